@@ -1,0 +1,131 @@
+"""User-facing simulation entry points: validated, jit-compiled, and batched over (A, f) grids."""
+
+from __future__ import annotations
+
+import functools
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._params import Params
+from ._trajectory import Trajectory, trajectory
+from ._validate import check_inputs, check_range
+
+__all__ = ["simulate", "simulate_grid", "enable_x64", "require_x64"]
+
+
+def enable_x64() -> None:
+    """Switch JAX to float64 (`jax.config.update("jax_enable_x64", True)`).
+
+    sinkrise never flips this global setting on import; the CLI and the inference scripts call
+    this, and notebook users should call it before creating arrays.
+    """
+    jax.config.update("jax_enable_x64", True)
+
+
+def require_x64() -> None:
+    """Warn once when float64 is disabled: the solver tolerances and root finding assume it."""
+    if not jax.config.jax_enable_x64:
+        warnings.warn(
+            "sinkrise solves the EoM in float64 but JAX is in float32 mode; call "
+            "sinkrise.enable_x64() (or jax.config.update('jax_enable_x64', True)) first.",
+            UserWarning,
+            stacklevel=3,
+        )
+
+
+_OPTIONS = ("variant", "smooth", "t1", "n_save", "rtol", "atol", "eq_tol", "max_steps", "n_grid")
+
+
+@functools.partial(jax.jit, static_argnames=_OPTIONS)
+def _solve(amplitude, frequency, h0, params, **options) -> Trajectory:
+    return trajectory(amplitude, frequency, h0, params, **options)
+
+
+@functools.partial(jax.jit, static_argnames=_OPTIONS)
+def _solve_batch(amplitude, frequency, h0, params, **options) -> Trajectory:
+    def one(a, f, h):
+        return trajectory(a, f, h, params, **options)
+
+    return jax.vmap(one)(amplitude, frequency, h0)
+
+
+def _as_array_params(params: Params) -> Params:
+    # Python floats would be baked into the compiled code; arrays keep one compilation.
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
+
+
+def simulate(
+    amplitude: float,
+    frequency: float,
+    h0: float,
+    params: Params | None = None,
+    variant: str = "derived",
+    smooth: float | None = None,
+    t1: float = 30.0,
+    n_save: int = 301,
+    **options,
+) -> Trajectory:
+    """Simulate one trajectory h(t) of Eq. EoM, validating the inputs first.
+
+    **Arguments:** as `sinkrise.trajectory`; `params` defaults to `Params.paper()`. Remaining
+    keyword options (`rtol`, `atol`, `eq_tol`, `max_steps`, `n_grid`) pass through.
+
+    **Returns:** a `Trajectory`.
+
+    **Raises:** `ParameterError` naming the parameter and its allowed range.
+    """
+    params = Params.paper() if params is None else params
+    check_inputs(amplitude, frequency, h0, params, variant, smooth)
+    check_range("t1", t1, 0.0, np.inf, unit="s")
+    require_x64()
+    return _solve(
+        jnp.asarray(amplitude, float), jnp.asarray(frequency, float), jnp.asarray(h0, float),
+        _as_array_params(params), variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save),
+        **_defaults(options),
+    )  # fmt: skip
+
+
+def _defaults(options):
+    unknown = set(options) - set(_OPTIONS)
+    if unknown:
+        raise TypeError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(_OPTIONS[2:])}")
+    base = dict(rtol=1e-8, atol=1e-10, eq_tol=1e-4, max_steps=4096, n_grid=256)
+    base.update(options)
+    return base
+
+
+def simulate_grid(
+    amplitudes,
+    frequencies,
+    h0: float,
+    params: Params | None = None,
+    variant: str = "derived",
+    smooth: float | None = None,
+    t1: float = 30.0,
+    n_save: int = 301,
+    **options,
+) -> Trajectory:
+    """Simulate every (A, f) pair of the outer product `amplitudes` x `frequencies` from `h0`.
+
+    One vmapped diffrax solve. Fields of the returned `Trajectory` have leading shape
+    (len(amplitudes), len(frequencies)).
+    """
+    params = Params.paper() if params is None else params
+    A = np.atleast_1d(np.asarray(amplitudes, float))
+    f = np.atleast_1d(np.asarray(frequencies, float))
+    check_inputs(A, f, h0, params, variant, smooth)
+    check_range("t1", t1, 0.0, np.inf, unit="s")
+    require_x64()
+    AA, FF = np.meshgrid(A, f, indexing="ij")
+    out = _solve_batch(
+        jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel()), jnp.full(AA.size, float(h0)),
+        _as_array_params(params), variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save),
+        **_defaults(options),
+    )  # fmt: skip
+    shape = AA.shape
+    return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), out)
+
+

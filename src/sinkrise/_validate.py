@@ -1,0 +1,72 @@
+"""Input checks at the API boundary: clear errors that name the parameter and its allowed range.
+
+Checks run on concrete values only; inside `jit`/`grad`/numpyro tracing they are skipped (the
+kernels are NaN-free on the valid domain, which these checks enforce at the entry points).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import numpy as np
+
+from ._params import ParameterError, Params
+
+__all__ = ["check_range", "check_params", "check_inputs", "VARIANTS"]
+
+VARIANTS = ("paper", "derived")
+
+
+def _concrete(value):
+    if isinstance(value, jax.core.Tracer):
+        return None
+    return np.asarray(value, dtype=float)
+
+
+def check_range(name: str, value, low: float, high: float, closed_high: bool = False, unit: str = "") -> None:
+    """Raise `ParameterError` unless every element of `value` is finite and in (low, high)
+    (or (low, high] with `closed_high`)."""
+    arr = _concrete(value)
+    if arr is None:
+        return
+    u = f" {unit}" if unit else ""
+    interval = f"({low:g}, {high:g}{']' if closed_high else ')'}{u}"
+    if arr.size == 0:
+        raise ParameterError(f"`{name}` is empty; it must be a number in {interval}")
+    if not np.all(np.isfinite(arr)) and not (high == math.inf and np.all(arr[~np.isfinite(arr)] == math.inf)):
+        raise ParameterError(f"`{name}` must be finite and in {interval}, got {arr.ravel()[~np.isfinite(arr.ravel())][0]}")
+    upper_bad = arr > high if closed_high else arr >= high
+    bad = (arr <= low) | upper_bad | ~np.isfinite(arr)
+    if np.any(bad):
+        raise ParameterError(f"`{name}` must be in {interval}, got {arr.ravel()[bad.ravel()][0]:g}")
+
+
+def check_params(params: Params) -> None:
+    """Validate every field of `params` (see `Params.checks`)."""
+    if not isinstance(params, Params):
+        raise ParameterError(f"`params` must be a sinkrise.Params, got {type(params).__name__}")
+    for name, value, low, high, closed_high, unit in params.checks():
+        check_range(name, value, low, high, closed_high=closed_high, unit=unit)
+    if _concrete(params.H) is not None and _concrete(params.R) is not None:
+        if np.any(_concrete(params.H) <= 2 * _concrete(params.R)):
+            raise ParameterError(f"`H` must exceed 2 R = {2 * float(np.max(params.R)):g} m, got {float(np.min(params.H)):g}")
+
+
+def check_variant(variant: str) -> None:
+    if variant not in VARIANTS:
+        raise ParameterError(f"`variant` must be one of {', '.join(VARIANTS)}; got {variant!r}")
+
+
+def check_inputs(amplitude, frequency, h0, params: Params, variant: str, smooth=None) -> None:
+    """Validate a simulation request: A > 0 m, f > 0 Hz, R < h0 < H - R, parameters, variant."""
+    check_variant(variant)
+    check_params(params)
+    check_range("amplitude", amplitude, 0.0, math.inf, unit="m")
+    check_range("frequency", frequency, 0.0, math.inf, unit="Hz")
+    if h0 is not None:
+        R, H = _concrete(params.R), _concrete(params.H)
+        if R is not None and H is not None:
+            check_range("h0", h0, float(np.max(R)), float(np.min(H - R)), unit="m")
+    if smooth is not None:
+        check_range("smooth", smooth, 0.0, math.inf)
