@@ -6,40 +6,35 @@ float64: sinkrise does not change JAX's global precision on import. Call `sinkri
 
 import importlib.metadata
 
-from ._cone import (
-    cone_lift as cone_lift,
-    cone_resistance as cone_resistance,
-    lift_from_resistance as lift_from_resistance,
-    lifted_mass as lifted_mass,
-    pressure_coefficient as pressure_coefficient,
-)
-from ._eom import depth_rate as depth_rate, jump_code as jump_code, per_stroke as per_stroke
-from ._params import (
-    ConstantVc as ConstantVc,
-    ParameterError as ParameterError,
-    Params as Params,
-    SaturatingVc as SaturatingVc,
-)
+from ._cone import cone_lift as cone_lift
+from ._cone import cone_resistance as cone_resistance
+from ._cone import lift_from_resistance as lift_from_resistance
+from ._cone import lifted_mass as lifted_mass
+from ._cone import pressure_coefficient as pressure_coefficient
+from ._eom import depth_rate as depth_rate
+from ._eom import jump_code as jump_code
+from ._eom import per_stroke as per_stroke
+from ._params import ConstantVc as ConstantVc
+from ._params import ParameterError as ParameterError
+from ._params import Params as Params
+from ._params import SaturatingVc as SaturatingVc
 from ._phase import phase_diagram as phase_diagram
-from ._resistance import (
-    excess_energy as excess_energy,
-    lift_acceleration as lift_acceleration,
-    resistance_force as resistance_force,
-    unjamming_phase as unjamming_phase,
-    work as work,
-)
-from ._simulate import (
-    enable_x64 as enable_x64,
-    simulate as simulate,
-    simulate_grid as simulate_grid,
-)
-from ._stroke import REGIMES as REGIMES, Stroke as Stroke, regime as regime, stroke as stroke
-from ._trajectory import (
-    FATES as FATES,
-    Trajectory as Trajectory,
-    equilibrium_depth as equilibrium_depth,
-    trajectory as trajectory,
-)
+from ._resistance import excess_energy as excess_energy
+from ._resistance import lift_acceleration as lift_acceleration
+from ._resistance import resistance_force as resistance_force
+from ._resistance import unjamming_phase as unjamming_phase
+from ._resistance import work as work
+from ._simulate import enable_x64 as enable_x64
+from ._simulate import simulate as simulate
+from ._simulate import simulate_grid as simulate_grid
+from ._stroke import REGIMES as REGIMES
+from ._stroke import Stroke as Stroke
+from ._stroke import regime as regime
+from ._stroke import stroke as stroke
+from ._trajectory import FATES as FATES
+from ._trajectory import Trajectory as Trajectory
+from ._trajectory import equilibrium_depth as equilibrium_depth
+from ._trajectory import trajectory as trajectory
 from ._validate import VARIANTS as VARIANTS
 
 try:

@@ -44,7 +44,10 @@ class SaturatingVc(eqx.Module):
         return self.v_inf * -jnp.expm1(-h / self.length)
 
     def checks(self):
-        return [("vc.v_inf", self.v_inf, 0.0, math.inf, False, "m/s"), ("vc.length", self.length, 0.0, math.inf, False, "m")]
+        return [
+            ("vc.v_inf", self.v_inf, 0.0, math.inf, False, "m/s"),
+            ("vc.length", self.length, 0.0, math.inf, False, "m"),
+        ]
 
 
 class ConstantVc(eqx.Module):

@@ -127,5 +127,3 @@ def simulate_grid(
     )  # fmt: skip
     shape = AA.shape
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), out)
-
-

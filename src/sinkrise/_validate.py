@@ -35,7 +35,9 @@ def check_range(name: str, value, low: float, high: float, closed_high: bool = F
     if arr.size == 0:
         raise ParameterError(f"`{name}` is empty; it must be a number in {interval}")
     if not np.all(np.isfinite(arr)) and not (high == math.inf and np.all(arr[~np.isfinite(arr)] == math.inf)):
-        raise ParameterError(f"`{name}` must be finite and in {interval}, got {arr.ravel()[~np.isfinite(arr.ravel())][0]}")
+        raise ParameterError(
+            f"`{name}` must be finite and in {interval}, got {arr.ravel()[~np.isfinite(arr.ravel())][0]}"
+        )
     upper_bad = arr > high if closed_high else arr >= high
     bad = (arr <= low) | upper_bad | ~np.isfinite(arr)
     if np.any(bad):
@@ -50,7 +52,9 @@ def check_params(params: Params) -> None:
         check_range(name, value, low, high, closed_high=closed_high, unit=unit)
     if _concrete(params.H) is not None and _concrete(params.R) is not None:
         if np.any(_concrete(params.H) <= 2 * _concrete(params.R)):
-            raise ParameterError(f"`H` must exceed 2 R = {2 * float(np.max(params.R)):g} m, got {float(np.min(params.H)):g}")
+            raise ParameterError(
+                f"`H` must exceed 2 R = {2 * float(np.max(params.R)):g} m, got {float(np.min(params.H)):g}"
+            )
 
 
 def check_variant(variant: str) -> None:

@@ -107,7 +107,9 @@ def cmd_simulate(args):
         "solver_ok": bool(tr.solver_ok),
     }  # fmt: skip
     if plot is not None:
-        fig = plot_trajectory(t_out, h_out, params, title=f"A = {args.amplitude} m, f = {args.frequency} Hz: {tr.fate_name}")
+        fig = plot_trajectory(
+            t_out, h_out, params, title=f"A = {args.amplitude} m, f = {args.frequency} Hz: {tr.fate_name}"
+        )
         fig.savefig(plot, dpi=120)
     if args.json:
         print(json.dumps(result))

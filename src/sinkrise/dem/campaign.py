@@ -108,7 +108,9 @@ def run_campaign(spec_path, workdir, cores: int = 2, log=sys.stderr, on_record=N
         duration = float(r.get("duration", spec.get("duration", 8.0)))
 
         def progress(t, tmax):
-            print(f"  {rid}: {t:.2f}/{tmax:g} s simulated ({time.perf_counter() - t0:.0f} s wall)", file=log, flush=True)
+            print(
+                f"  {rid}: {t:.2f}/{tmax:g} s simulated ({time.perf_counter() - t0:.0f} s wall)", file=log, flush=True
+            )
 
         result = run_one(
             cfg, bed, r["A"], r["f"], duration, work / "runs" / rid, nprocs=nprocs,
@@ -125,5 +127,3 @@ def run_campaign(spec_path, workdir, cores: int = 2, log=sys.stderr, on_record=N
             if on_record is not None:
                 on_record(records)
     return sorted(p.stem for p in records.glob("*.json"))
-
-

@@ -83,12 +83,10 @@ def oscillate_deck(
 ) -> str:
     """One restart chunk of the oscillation, steps `step_start .. step_start + n_steps`."""
     omega = 2 * math.pi * frequency
-    t_start = step_start * cfg.dt
     return _template("oscillate.in").substitute(
         _common(cfg, processors),
         restart_in=restart_in, restart_out=restart_out, ao_file=ao_file,
         amplitude=repr(float(amplitude)), omega=repr(omega),
-        x_at_start=repr(amplitude * math.sin(omega * t_start)),
         print_every=cfg.print_every, thermo_every=max(cfg.print_every, 2000),
         n_steps=n_steps, chunk=chunk, step_start=step_start, step_end=step_start + n_steps,
     )  # fmt: skip

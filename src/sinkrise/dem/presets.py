@@ -97,8 +97,14 @@ PRESETS = {
     "paper": DEMConfig(name="paper", box_x=1.0, box_y=0.5, bed_depth=1.0, n_grains=82340, h0=0.5),
     # A few hundred grains for a fraction of a second: CI's end-to-end smoke test.
     "smoke": DEMConfig(
-        name="smoke", box_x=0.2, box_y=0.12, bed_depth=0.2, ao_radius=0.03, h0=0.08,
-        settle_time=0.3, ke_threshold=1e-2,
+        name="smoke",
+        box_x=0.2,
+        box_y=0.12,
+        bed_depth=0.2,
+        ao_radius=0.03,
+        h0=0.08,
+        settle_time=0.3,
+        ke_threshold=1e-2,
     ),  # fmt: skip
 }
 

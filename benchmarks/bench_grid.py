@@ -1,0 +1,187 @@
+"""Benchmark: trajectories over a 100 x 100 (A, f) grid, sinkrise against a scipy reference, and
+the cost of a gradient relative to the forward solve.
+
+    python benchmarks/bench_grid.py [--n 100] [--sample 100] [--variant derived]
+
+The reference is what a physicist would write: the same EoM in plain numpy (scalar, one call per
+right-hand-side evaluation), `scipy.integrate.solve_ivp` (RK45) with the same rtol/atol, terminal
+events at the surface and the bottom, and a terminal event when dh/dt changes sign (the natural
+way to stop at an equilibrium without locating it first). It runs on a random subsample of the
+grid (fixed seed); its per-trajectory mean is scaled to the full grid, and every sampled trajectory
+is compared with sinkrise's (fate and final depth). All figures come from one run on one machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.integrate import solve_ivp
+
+jax.config.update("jax_enable_x64", True)
+
+import sinkrise as sr  # noqa: E402
+from sinkrise._simulate import _as_array_params, _solve_batch  # noqa: E402
+
+RTOL, ATOL, T1 = 1e-8, 1e-10, 30.0
+
+
+class NumpyEoM:
+    """The derived/paper EoM in plain numpy for one (A, f) (the reference implementation)."""
+
+    def __init__(self, p: sr.Params, A: float, f: float, variant: str):
+        self.R, self.rho_m, self.rho_b = float(p.R), float(p.rho_m), float(p.rho_b)
+        self.C, self.Cs, self.beta, self.eta = float(p.C), float(p.C_sink), float(p.beta), float(p.eta)
+        self.s2a = float(np.sin(2 * p.alpha))
+        self.vinf, self.ell = float(p.vc.v_inf), float(p.vc.length)
+        self.m = 4 / 3 * np.pi * self.R**3 * self.rho_m
+        self.A, self.f, self.w, self.variant = A, f, 2 * np.pi * f, variant
+
+    def __call__(self, t, y):
+        h = y[0]
+        A, w, C = self.A, self.w, self.C
+        vc = self.vinf * (1 - np.exp(-h / self.ell))
+        M = 2 * np.pi * self.R**3 * self.rho_b / 3 * ((1.5 * h / self.R - 1) * self.eta + 2 * self.rho_m / self.rho_b)
+        K = C * self.R * self.s2a / (24 * M * w**2)
+        r = vc / (A * w)
+        if r >= 1:
+            return [2 * self.f * (-K * (np.pi**2 - 4))]
+        s, c = np.sqrt(1 - r * r), r
+        a = np.arctan2(s, c)
+        G = self.beta * self.m * A * w**2 / (C * h)
+        q = (1 - s) / G
+        u = 2 * (1 - s * q) / (np.sqrt(q * q + 4 * (1 - s * q)) + q)
+        theta = a if u >= s else np.arcsin(u)
+        X, Y = theta + a, theta - a
+        mean_cos2 = 0.5 + 0.5 * np.sin(X) / X * np.cos(Y)
+        mean_sin = np.sin(X / 2) / (X / 2) * np.sin(Y / 2)
+        L = np.pi / 2 - a
+        before = K * (L * L - 2 * (1 - s))
+        if self.variant == "derived":
+            sink = (
+                self.Cs
+                * (self.beta * self.m * (A * w) ** 2 / 2 * mean_cos2 - C * h * A * (1 - s) / 2 * (s + mean_sin))
+                / h
+            )
+            after = K * ((1 - 2 * s) * L * L + 2 * c * L - 2 * (1 - s))
+        else:
+            sink = self.Cs * C * A / 2 * (G / 2 + (1 - s) * (-s + (mean_cos2 - 0.5) + mean_sin))
+            sink = sink if G >= s * (1 - s) else 0.0
+            after = K * ((1 - s) * L * L - 2 * (1 - s))
+        return [2 * self.f * (sink - before - after)]
+
+
+def reference(p, A, f, h0, variant):
+    rhs = NumpyEoM(p, A, f, variant)
+    R, H = float(p.R), float(p.H)
+
+    def surface(t, y):
+        return y[0] - R
+
+    def bottom(t, y):
+        return (H - R) - y[0]
+
+    d0 = np.sign(rhs(0, [h0])[0])
+
+    def stall(t, y):
+        return d0 * rhs(t, y)[0]
+
+    for e in (surface, bottom, stall):
+        e.terminal = True
+    sol = solve_ivp(rhs, (0, T1), [h0], method="RK45", rtol=RTOL, atol=ATOL, events=(surface, bottom, stall))
+    if sol.t_events[0].size:
+        fate = "surface"
+    elif sol.t_events[1].size:
+        fate = "bottom"
+    elif sol.t_events[2].size:
+        fate = "equilibrium"
+    else:
+        fate = "moving"
+    return fate, sol.y[0, -1], sol.nfev
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--sample", type=int, default=100)
+    ap.add_argument("--variant", default="derived")
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    p = sr.Params.paper()
+    A = np.linspace(0.05, 0.25, args.n)
+    f = np.linspace(1.0, 20.0, args.n)
+    AA, FF = np.meshgrid(A, f, indexing="ij")
+    a, ff = jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel())
+    h0 = jnp.full(a.shape, 0.5)
+    pa = _as_array_params(p)
+    opts = dict(variant=args.variant, smooth=None, t1=T1, n_save=31, rtol=RTOL, atol=ATOL, eq_tol=1e-4,
+                max_steps=4096, n_grid=256)  # fmt: skip
+
+    t0 = time.perf_counter()
+    out = _solve_batch(a, ff, h0, pa, **opts)
+    out.h.block_until_ready()
+    compile_and_run = time.perf_counter() - t0
+    times = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        out = _solve_batch(a, ff, h0, pa, **opts)
+        out.h.block_until_ready()
+        times.append(time.perf_counter() - t0)
+    t_sr = min(times)
+
+    # gradient of a trajectory loss (all grid trajectories) w.r.t. every parameter
+    def loss(params):
+        tr = _solve_batch(a, ff, h0, params, **opts)
+        return jnp.mean((tr.h - 0.5) ** 2)
+
+    fwd = jax.jit(loss)
+    grad = jax.jit(jax.grad(loss))
+    fwd(pa).block_until_ready()
+    jax.tree_util.tree_leaves(grad(pa))[0].block_until_ready()
+    tf, tg = [], []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        fwd(pa).block_until_ready()
+        tf.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        g = grad(pa)
+        jax.tree_util.tree_leaves(g)[0].block_until_ready()
+        tg.append(time.perf_counter() - t0)
+    finite_grad = all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
+
+    rng = np.random.default_rng(0)
+    idx = rng.choice(a.size, size=min(args.sample, a.size), replace=False)
+    fates = np.asarray(out.fate)
+    h_end = np.asarray(out.h)[:, -1]
+    t_ref, nfev, agree, dh = 0.0, [], 0, []
+    for i in idx:
+        t0 = time.perf_counter()
+        fate, y_end, n = reference(p, float(a[i]), float(ff[i]), 0.5, args.variant)
+        t_ref += time.perf_counter() - t0
+        nfev.append(n)
+        agree += fate == sr.FATES[fates[i]]
+        dh.append(abs(y_end - h_end[i]))
+    per_traj = t_ref / len(idx)
+    t_ref_grid = per_traj * a.size
+
+    print(
+        f"# sinkrise grid benchmark ({args.n} x {args.n} = {a.size} trajectories, t1 = {T1} s, variant {args.variant})"
+    )
+    print(f"jax {jax.__version__}, device {jax.devices()[0].platform}; rtol {RTOL}, atol {ATOL}")
+    print(f"sinkrise: first call (compile + run) {compile_and_run:.2f} s; steady {t_sr:.3f} s "
+          f"({1e3 * t_sr / a.size:.3f} ms/trajectory); max steps {int(out.num_steps.max())}, "
+          f"all solver_ok {bool(np.all(out.solver_ok))}")  # fmt: skip
+    print(f"scipy reference on {len(idx)} sampled trajectories: {t_ref:.2f} s ({1e3 * per_traj:.2f} ms/trajectory, "
+          f"mean nfev {np.mean(nfev):.0f}, max nfev {np.max(nfev)}); scaled to the grid {t_ref_grid:.1f} s")  # fmt: skip
+    print(f"agreement on the sample: fate {agree}/{len(idx)}, max |h_end difference| {np.max(dh):.2e} m, "
+          f"median {np.median(dh):.2e} m")  # fmt: skip
+    print(f"SPEED-UP sinkrise vs scipy (grid): {t_ref_grid / t_sr:.1f}x  (target >= 100x)")
+    print(f"gradient: forward {min(tf):.3f} s, grad {min(tg):.3f} s, RATIO grad/forward {min(tg) / min(tf):.2f}  "
+          f"(target <= 5); gradient finite: {finite_grad}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

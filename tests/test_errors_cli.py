@@ -1,0 +1,107 @@
+"""Bad input gives a clear error naming the parameter and range; the CLI exits 2 with one line on
+stderr and never overwrites a result; --json output has the documented keys."""
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import sinkrise as sr
+from sinkrise.cli import main
+
+
+@pytest.mark.parametrize(
+    "kwargs,match",
+    [
+        (dict(amplitude=0.0), r"`amplitude` must be in \(0, inf\) m"),
+        (dict(amplitude=-0.1), "`amplitude`"),
+        (dict(frequency=0.0), r"`frequency` must be in \(0, inf\) Hz"),
+        (dict(frequency=math.nan), "`frequency` must be finite"),
+        (dict(h0=0.06), r"`h0` must be in \(0.06, 0.94\) m"),
+        (dict(h0=0.99), "`h0`"),
+        (dict(params=sr.Params.paper(rho_m=math.nan)), "`rho_m` must be finite"),
+        (dict(params=sr.Params.paper(rho_b=-1725.0)), r"`rho_b` must be in \(0, inf\) kg/m\^3"),
+        (dict(params=sr.Params.paper(beta=1.5)), r"`beta` must be in \(0, 1\]"),
+        (dict(params=sr.Params.paper(vc=sr.SaturatingVc(v_inf=-1.0))), "`vc.v_inf`"),
+        (dict(params=sr.Params.paper(H=0.1)), "`H` must exceed 2 R"),
+        (dict(variant="printed"), "`variant` must be one of paper, derived"),
+        (dict(smooth=-0.1), "`smooth`"),
+    ],
+)
+def test_simulate_rejects_bad_input(kwargs, match):
+    args = dict(amplitude=0.1, frequency=5.0, h0=0.5)
+    args.update(kwargs)
+    with pytest.raises(sr.ParameterError, match=match):
+        sr.simulate(**args)
+
+
+def test_grid_rejects_bad_input():
+    with pytest.raises(sr.ParameterError, match="`frequency`"):
+        sr.simulate_grid([0.1, 0.2], [1.0, -2.0], 0.5)
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "sinkrise.cli", *args], capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["simulate", "-A", "0", "-f", "3"], "`amplitude` must be in (0, inf) m"),
+        (["simulate", "-A", "0.1", "-f", "-3"], "`frequency`"),
+        (["simulate", "-A", "0.1", "-f", "3", "--h0", "1.5"], "`h0` must be in (0.06, 0.94) m"),
+        (["simulate", "-A", "0.1", "-f", "nan"], "`frequency` must be finite"),
+        (["simulate", "-A", "0.1", "-f", "3", "--rho-b", "-1"], "`rho_b`"),
+        (["simulate", "-A", "0.1", "-f", "3", "--variant", "nope"], "`variant`"),
+        (["simulate", "-A", "abc", "-f", "3"], "`amplitude` must be a number"),
+        (["simulate", "-f", "3"], "required"),
+        (["frobnicate"], "invalid choice"),
+    ],
+)
+def test_cli_bad_input_exit_2_one_line(args, needle):
+    proc = run_cli(*args)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_cli_simulate_json_and_plot(tmp_path, capsys):
+    plot = tmp_path / "traj.png"
+    assert (
+        main(["simulate", "--amplitude", "0.1", "--frequency", "12", "--h0", "0.5", "--json", "--plot", str(plot)]) == 0
+    )
+    out = json.loads(capsys.readouterr().out)
+    for key in ("fate", "event_time", "equilibrium_depth", "initial_velocity", "t", "h", "inputs"):
+        assert key in out
+    assert out["fate"] in sr.FATES and out["initial_velocity"] > 0
+    assert out["inputs"]["amplitude"] == 0.1 and out["inputs"]["variant"] == "derived"
+    assert len(out["t"]) == len(out["h"]) and out["t"][-1] == pytest.approx(out["event_time"])
+    assert plot.stat().st_size > 1000
+    before = plot.read_bytes()
+    assert main(["simulate", "-A", "0.1", "-f", "3", "--plot", str(plot)]) == 2  # refuses to overwrite
+    assert plot.read_bytes() == before
+    assert "refusing to overwrite" in capsys.readouterr().err
+
+
+def test_cli_phase_diagram_small(tmp_path, capsys):
+    out = tmp_path / "pd"
+    args = ["phase-diagram", "--out", str(out), "--na", "4", "--nf", "5", "--t1", "20"]
+    assert main(args) == 0
+    for v in ("paper", "derived"):
+        ds = xr.open_dataset(out / f"phase-{v}.nc", engine="h5netcdf")
+        assert ds["initial_velocity"].shape == (4, 5)
+        assert set(np.unique(ds["fate"].values)) <= {0, 1, 2, 3}
+        assert ds.attrs["variant"] == v
+        direct = sr.phase_diagram(
+            variant=v, amplitudes=ds["amplitude"].values, frequencies=ds["frequency"].values, t1=20.0
+        )
+        np.testing.assert_allclose(ds["initial_velocity"].values, direct["initial_velocity"].values)
+        ds.close()
+        assert (out / f"phase-{v}.png").exists()
+    assert main(args) == 2  # existing outputs are not overwritten
+    assert main([*args, "--force"]) == 0
