@@ -74,8 +74,19 @@ class NumpyEoM:
         return [2 * self.f * (sink - before - after)]
 
 
-def reference(p, A, f, h0, variant):
-    rhs = NumpyEoM(p, A, f, variant)
+class Budget(Exception):
+    pass
+
+
+def reference(p, A, f, h0, variant, budget_s=None):
+    eom = NumpyEoM(p, A, f, variant)
+    deadline = None if budget_s is None else time.perf_counter() + budget_s
+
+    def rhs(t, y):
+        if deadline is not None and time.perf_counter() > deadline:
+            raise Budget
+        return eom(t, y)
+
     R, H = float(p.R), float(p.H)
 
     def surface(t, y):
@@ -84,14 +95,18 @@ def reference(p, A, f, h0, variant):
     def bottom(t, y):
         return (H - R) - y[0]
 
-    d0 = np.sign(rhs(0, [h0])[0])
+    d0 = np.sign(eom(0, [h0])[0])
 
     def stall(t, y):
-        return d0 * rhs(t, y)[0]
+        return d0 * eom(t, y)[0]
 
     for e in (surface, bottom, stall):
         e.terminal = True
-    sol = solve_ivp(rhs, (0, T1), [h0], method="RK45", rtol=RTOL, atol=ATOL, events=(surface, bottom, stall))
+    with np.errstate(invalid="ignore"):  # trial stages may leave the bed; the step is then rejected
+        try:
+            sol = solve_ivp(rhs, (0, T1), [h0], method="RK45", rtol=RTOL, atol=ATOL, events=(surface, bottom, stall))
+        except Budget:
+            return "timeout", np.nan, -1
     if sol.t_events[0].size:
         fate = "surface"
     elif sol.t_events[1].size:
@@ -109,6 +124,7 @@ def main():
     ap.add_argument("--sample", type=int, default=100)
     ap.add_argument("--variant", default="derived")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--ref-budget", type=float, default=30.0, help="wall-clock cap per reference trajectory (s)")
     args = ap.parse_args()
     p = sr.Params.paper()
     A = np.linspace(0.05, 0.25, args.n)
@@ -156,11 +172,14 @@ def main():
     idx = rng.choice(a.size, size=min(args.sample, a.size), replace=False)
     fates = np.asarray(out.fate)
     h_end = np.asarray(out.h)[:, -1]
-    t_ref, nfev, agree, dh = 0.0, [], 0, []
+    t_ref, nfev, agree, dh, capped = 0.0, [], 0, [], 0
     for i in idx:
         t0 = time.perf_counter()
-        fate, y_end, n = reference(p, float(a[i]), float(ff[i]), 0.5, args.variant)
+        fate, y_end, n = reference(p, float(a[i]), float(ff[i]), 0.5, args.variant, args.ref_budget)
         t_ref += time.perf_counter() - t0
+        if fate == "timeout":
+            capped += 1
+            continue
         nfev.append(n)
         agree += fate == sr.FATES[fates[i]]
         dh.append(abs(y_end - h_end[i]))
@@ -176,7 +195,9 @@ def main():
           f"all solver_ok {bool(np.all(out.solver_ok))}")  # fmt: skip
     print(f"scipy reference on {len(idx)} sampled trajectories: {t_ref:.2f} s ({1e3 * per_traj:.2f} ms/trajectory, "
           f"mean nfev {np.mean(nfev):.0f}, max nfev {np.max(nfev)}); scaled to the grid {t_ref_grid:.1f} s")  # fmt: skip
-    print(f"agreement on the sample: fate {agree}/{len(idx)}, max |h_end difference| {np.max(dh):.2e} m, "
+    print(f"{capped} reference trajectories hit the {args.ref_budget:g} s cap and count at the cap: "
+          "the scipy time (and the speed-up) is a lower bound")  # fmt: skip
+    print(f"agreement on the {len(idx) - capped} finished: fate {agree}/{len(idx) - capped}, max |h_end difference| {np.max(dh):.2e} m, "
           f"median {np.median(dh):.2e} m")  # fmt: skip
     print(f"SPEED-UP sinkrise vs scipy (grid): {t_ref_grid / t_sr:.1f}x  (target >= 100x)")
     print(f"gradient: forward {min(tf):.3f} s, grad {min(tg):.3f} s, RATIO grad/forward {min(tg) / min(tf):.2f}  "

@@ -187,6 +187,7 @@ def trajectory(
     eq_tol: float = 1e-4,
     max_steps: int = 4096,
     n_grid: int = 256,
+    save_times=None,
 ) -> Trajectory:
     """Integrate dh/dt (Eq. EoM) from h(0) = `h0` to `t1` or the first event.
 
@@ -200,6 +201,8 @@ def trajectory(
     - `eq_tol`: distance to the equilibrium depth at which it counts as reached, m.
     - `max_steps`: solver step limit (`solver_ok` is False when it is hit).
     - `n_grid`: points of the sign scan that locates the equilibrium.
+    - `save_times`: optional non-decreasing array of save times (s) starting at >= 0; replaces
+      `t1`/`n_save` (t1 becomes its last element). Used to evaluate the model at observed times.
 
     **Returns:** a `Trajectory`. Pure JAX: vmap over any of the numeric arguments for grids
     (see `simulate_grid`), `jax.grad` through `h`, `event_time` and `equilibrium_depth`.
@@ -237,7 +240,11 @@ def trajectory(
     event = diffrax.Event(
         [hit_surface, hit_bottom, hit_equilibrium, stalled], root_finder=optx.Newton(rtol=1e-10, atol=1e-12)
     )
-    ts = jnp.linspace(0.0, t1, n_save, dtype=dtype)
+    if save_times is None:
+        ts = jnp.linspace(0.0, t1, n_save, dtype=dtype)
+    else:
+        ts = jnp.asarray(save_times, dtype)
+        t1 = ts[-1]
     sol = diffrax.diffeqsolve(
         diffrax.ODETerm(vector_field),
         diffrax.Tsit5(),

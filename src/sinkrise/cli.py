@@ -157,6 +157,141 @@ def cmd_report(args):
     return 0
 
 
+def _load_data(paths):
+    from .data import TrajectorySet, load
+
+    runs, attrs = [], {}
+    for path in paths:
+        ts = load(path)
+        runs += ts.runs
+        attrs[str(path)] = ts.attrs
+    return TrajectorySet(runs, attrs).validate(", ".join(map(str, paths)))
+
+
+def cmd_calibrate(args):
+    from .calibration import FitSettings, calibrate, diagnostics, save_idata
+
+    out = _check_new(Path(args.out), args.force)
+    report = _check_new(out.with_suffix(".txt"), args.force)
+    for name in ("chains", "draws", "warmup"):
+        if getattr(args, name) < 1:
+            raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
+    if args.variant not in ("paper", "derived"):
+        raise UserError(f"`variant` must be one of paper, derived; got {args.variant!r}")
+    data = _load_data(args.data)
+    smooth = None if args.smooth == 0 else args.smooth
+    settings = FitSettings(variant=args.variant, smooth=smooth, chains=args.chains, warmup=args.warmup,
+                           draws=args.draws, seed=args.seed, progress=not args.quiet)  # fmt: skip
+    print(f"calibrating {len(data)} runs ({args.variant} variant, {args.chains} chains x {args.draws} draws)")
+    idata = calibrate(data, settings, data_files=args.data)
+    passed, text, _ = diagnostics(idata)
+    save_idata(idata, out, force=args.force)
+    report.write_text(text + "\n")
+    print(text)
+    print(f"wrote {out} and {report}")
+    if not passed:
+        print("sinkrise: WARNING: the fit failed its diagnostics; do not trust this posterior", file=sys.stderr)
+    return 0
+
+
+def cmd_ppc(args):
+    import arviz as az
+    import numpy as np
+
+    from .calibration._ppc import plot_ppc_plane, plot_run_bands, ppc_plane
+
+    src = Path(args.posterior)
+    if not src.exists():
+        raise UserError(f"{src}: file not found")
+    out = Path(args.out)
+    targets = [out / "ppc-plane.nc", out / "ppc-plane.png", out / "ppc-runs.png"]
+    for t in targets:
+        _check_new(t, args.force)
+    try:
+        idata = az.from_netcdf(str(src))
+        idata.posterior.attrs["runs_meta"]
+    except Exception as e:  # noqa: BLE001 -- a file that is not a sinkrise posterior
+        raise UserError(f"{src}: not a sinkrise posterior ({type(e).__name__}: {e})") from None
+    out.mkdir(parents=True, exist_ok=True)
+    ds = ppc_plane(idata, np.linspace(args.amin, args.amax, args.na), np.linspace(args.fmin, args.fmax, args.nf),
+                   h0=args.h0, t1=args.t1, n_draws=args.draws)  # fmt: skip
+    ds.to_netcdf(targets[0], engine="h5netcdf")
+    runs = json.loads(idata.posterior.attrs["runs_meta"])
+    plot_ppc_plane(ds, runs).savefig(targets[1], dpi=110)
+    plot_run_bands(idata).savefig(targets[2], dpi=110)
+    print(f"wrote {', '.join(map(str, targets))}")
+    return 0
+
+
+def cmd_dem_run(args):
+    from . import data as data_mod
+    from .dem import preset, runner
+    from .dem.campaign import run_id
+    from .dem.dataset import downsample
+
+    overrides = dict(kv.split("=", 1) for kv in args.set)
+    cfg = preset(args.preset, **{k: type(getattr(preset(args.preset), k))(v) for k, v in overrides.items()})
+    out = _check_new(Path(args.out), args.force) if args.out else None
+    work = Path(args.workdir)
+    rid = run_id(cfg, args.amplitude, args.frequency)
+    res = runner.run(cfg, args.amplitude, args.frequency, args.duration, work / rid, bed=runner.settle(cfg, work / "bed"),
+                     nprocs=args.np, chunk_time=args.chunk,
+                     progress=lambda t, T: print(f"{rid}: {t:.2f}/{T:g} s simulated", flush=True))  # fmt: skip
+    print(
+        f"{rid}: {res.end} after {res.series['t'][-1]:.3f} s; depth {res.series['depth'][0]:.3f} -> {res.series['depth'][-1]:.3f} m"
+    )
+    if out is not None:
+        t, h, sig = downsample(res.series["t"], res.series["depth"], 0.05, 1e-3)
+        t[0], h[0] = 0.0, res.meta["h0"]
+        m = res.meta
+        ts = data_mod.TrajectorySet([data_mod.Run(run_id=rid, A=m["A"], f=m["f"], h0=m["h0"], R=m["R"], rho_m=m["rho_m"],
+                                                  mu=m["mu"], H=m["H"], source="dem", provenance=json.dumps(m),
+                                                  t=t, h=h, sigma=sig)])  # fmt: skip
+        data_mod.save(ts, out, overwrite=args.force)
+        print(f"wrote {out}")
+    return 0
+
+
+def cmd_dem_campaign(args):
+    from .dem.campaign import run_campaign
+    from .dem.dataset import build_dataset
+
+    def rebuild(records):
+        paths = build_dataset(records, args.out, name=args.name)
+        print(f"dataset updated: {', '.join(map(str, paths))}", flush=True)
+
+    records = Path(args.records) if args.records else Path(args.workdir) / "records"
+    done = run_campaign(args.spec, args.workdir, cores=args.cores, log=sys.stdout, on_record=rebuild, records=records)
+    if done:
+        rebuild(records)
+    print(f"{len(done)} runs finished")
+    return 0
+
+
+def cmd_sensitivity(args):
+    import numpy as np
+
+    from .sensitivity import OUTPUTS, plot_elasticities, sensitivity_grid
+
+    out = Path(args.out)
+    targets = [out / "sensitivity.nc"] + [out / f"elasticity-{o}.png" for o in OUTPUTS]
+    for t in targets:
+        _check_new(t, args.force)
+    params = _params_from_args(args)
+    from ._validate import check_params, check_variant
+
+    check_variant(args.variant)
+    check_params(params)
+    ds = sensitivity_grid(params, np.linspace(args.amin, args.amax, args.na), np.linspace(args.fmin, args.fmax, args.nf),
+                          h0=args.h0, variant=args.variant, smooth=args.smooth, t1=args.t1)  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    ds.to_netcdf(targets[0], engine="h5netcdf")
+    for o, t in zip(OUTPUTS, targets[1:]):
+        plot_elasticities(ds, o).savefig(t, dpi=100)
+    print(f"wrote {', '.join(map(str, targets))}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sinkrise", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -187,6 +322,71 @@ def build_parser() -> argparse.ArgumentParser:
     _add_param_args(p, default_variant="both")
     p.set_defaults(func=cmd_phase_diagram)
 
+    c = sub.add_parser("calibrate", help="Bayesian calibration (MAP + NUTS) to trajectory data")
+    c.add_argument("data", nargs="+", help="datasets (.nc or CSV directories)")
+    c.add_argument("--variant", default="derived")
+    c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
+    c.add_argument("--chains", type=int, default=4)
+    c.add_argument("--draws", type=int, default=500)
+    c.add_argument("--warmup", type=int, default=500)
+    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--out", required=True, help="posterior InferenceData (.nc); a .txt report goes beside it")
+    c.add_argument("--force", action="store_true")
+    c.add_argument("--quiet", action="store_true", help="no progress bar")
+    c.set_defaults(func=cmd_calibrate)
+
+    q = sub.add_parser("ppc", help="posterior predictive checks over (A, f) and per run")
+    q.add_argument("posterior")
+    q.add_argument("--out", default="ppc")
+    q.add_argument("--h0", type=_finite("h0"), default=0.5)
+    q.add_argument("--t1", type=_finite("t1"), default=60.0)
+    q.add_argument("--amin", type=_finite("amin"), default=0.05)
+    q.add_argument("--amax", type=_finite("amax"), default=0.25)
+    q.add_argument("--na", type=int, default=21)
+    q.add_argument("--fmin", type=_finite("fmin"), default=1.0)
+    q.add_argument("--fmax", type=_finite("fmax"), default=20.0)
+    q.add_argument("--nf", type=int, default=20)
+    q.add_argument("--draws", type=int, default=50)
+    q.add_argument("--force", action="store_true")
+    q.set_defaults(func=cmd_ppc)
+
+    d = sub.add_parser("dem", help="LIGGGHTS DEM runs")
+    dsub = d.add_subparsers(dest="dem_command", required=True, parser_class=_Parser)
+    dr = dsub.add_parser("run", help="one DEM run (settles a bed first, resumes an interrupted run)")
+    dr.add_argument("--preset", default="lab")
+    dr.add_argument("--amplitude", "-A", type=_finite("amplitude"), required=True)
+    dr.add_argument("--frequency", "-f", type=_finite("frequency"), required=True)
+    dr.add_argument("--duration", type=_finite("duration"), default=8.0)
+    dr.add_argument("--np", type=int, default=1, help="MPI ranks")
+    dr.add_argument("--chunk", type=_finite("chunk"), default=0.5, help="restart chunk length (s)")
+    dr.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a preset field")
+    dr.add_argument("--workdir", default="dem-work")
+    dr.add_argument("--out", help="write the trajectory (sinkrise data format, .nc or CSV directory)")
+    dr.add_argument("--force", action="store_true")
+    dr.set_defaults(func=cmd_dem_run)
+    dc = dsub.add_parser("campaign", help="run a campaign spec (JSON), resumable")
+    dc.add_argument("spec")
+    dc.add_argument("--workdir", default="dem-work")
+    dc.add_argument("--out", default="data/dem")
+    dc.add_argument("--name", default="lab")
+    dc.add_argument("--cores", type=int, default=2)
+    dc.add_argument("--records", help="where finished runs are kept (default WORKDIR/records)")
+    dc.set_defaults(func=cmd_dem_campaign)
+
+    z = sub.add_parser("sensitivity", help="derivatives and elasticities over (A, f) by autodiff")
+    z.add_argument("--out", default="sensitivity")
+    z.add_argument("--h0", type=_finite("h0"), default=0.5)
+    z.add_argument("--t1", type=_finite("t1"), default=60.0)
+    z.add_argument("--amin", type=_finite("amin"), default=0.05)
+    z.add_argument("--amax", type=_finite("amax"), default=0.25)
+    z.add_argument("--na", type=int, default=9)
+    z.add_argument("--fmin", type=_finite("fmin"), default=1.0)
+    z.add_argument("--fmax", type=_finite("fmax"), default=20.0)
+    z.add_argument("--nf", type=int, default=10)
+    z.add_argument("--force", action="store_true")
+    _add_param_args(z)
+    z.set_defaults(func=cmd_sensitivity)
+
     r = sub.add_parser("report", help="regenerate the reproduction report (docs/reproduction.md)")
     r.add_argument("path", nargs="?", default="docs/reproduction.md")
     r.add_argument("--force", action="store_true")
@@ -208,7 +408,7 @@ def main(argv=None) -> int:
 
         enable_x64()  # the CLI is an entry point: float64 for every solve
         return args.func(args)
-    except (UserError, ParameterError, ValueError, FileNotFoundError) as e:
+    except (UserError, ParameterError, ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"sinkrise: error: {e}".replace("sinkrise: error: sinkrise", "sinkrise"), file=sys.stderr)
         return 2
 

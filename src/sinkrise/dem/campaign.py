@@ -82,14 +82,15 @@ def run_one(cfg, bed, amplitude, frequency, duration, workdir, nprocs=1, chunk_t
     )  # fmt: skip
 
 
-def run_campaign(spec_path, workdir, cores: int = 2, log=sys.stderr, on_record=None) -> list[str]:
+def run_campaign(spec_path, workdir, cores: int = 2, log=sys.stderr, on_record=None, records=None) -> list[str]:
     """Run every unfinished run of the spec in `workdir`, at most `cores` LIGGGHTS processes at
-    once. Returns the ids of all finished runs. `on_record(records_dir)` is called after each run
-    (e.g. to rebuild the dataset files)."""
+    once. Returns the ids of all finished runs. `records` (default `workdir/records`) is where
+    finished runs are kept; point it into the repository to keep them with the data.
+    `on_record(records_dir)` is called after each run (e.g. to rebuild the dataset files)."""
     spec = load_spec(spec_path)
     cfg = presets.preset(spec.get("preset", "lab"), **spec.get("overrides", {}))
     work = Path(workdir)
-    records = work / "records"
+    records = work / "records" if records is None else Path(records)
     nprocs = int(spec.get("nprocs", 1))
     if nprocs < 1 or nprocs > max(1, cores):
         raise ValueError(f"campaign `nprocs` must be in [1, cores={cores}], got {nprocs}")

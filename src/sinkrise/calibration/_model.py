@@ -1,0 +1,128 @@
+"""The numpyro model: priors on the calibrated parameters and the trajectory likelihood.
+
+Calibrated (the paper's five plus noise): C, the v_c(h) parameters (v_inf, vc_length), C_sink,
+alpha and beta, and `sigma_model`, a model-discrepancy/noise scale added in quadrature to any
+per-point sigma the data carry. Each run keeps its own A, f, h0, R, rho_m (and H when given).
+
+Priors (each physically bounded; the reason for each):
+
+- `C ~ LogNormal(log 1770, 0.5)` N/m: positive; centred on the paper's fit, a factor ~1.6 wide
+  because the bed, friction and AO differ between set-ups.
+- `v_inf ~ LogNormal(log 4.3, 0.3)` m/s, `vc_length ~ LogNormal(log 0.236, 0.5)` m: positive
+  (v_c > 0 and monotone rising to a plateau); centred on the values that reproduce the paper's
+  3.1 m/s at 0.3 m and ≈4.2 m/s plateau.
+- `C_sink ~ LogNormal(log 1e-4, 1.0)` s²/kg: positive; the paper only says "≈ 1e-4", so an order
+  of magnitude either way.
+- `alpha ~ Uniform(pi/6, pi/4)` rad: the paper's argument (alpha <= pi/4 by construction, > pi/6
+  from earlier work), nothing more.
+- `beta ~ Beta(2, 2)`: a fraction in (0, 1); the paper's 1/4 is an equipartition guess.
+- `sigma_model ~ HalfNormal(0.01)` m: depth noise and model error of order a grain radius.
+
+Trajectories that reach the surface or bottom are held there by the EoM solver, and observed
+depths stop at the boundary, so no unphysical continuation is fitted.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+
+from .._params import Params, SaturatingVc
+from .._trajectory import trajectory
+from ..data import TrajectorySet
+
+__all__ = ["FIT_PARAMS", "Batch", "make_batch", "priors", "params_from", "predict_runs", "model"]
+
+FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
+
+
+def priors() -> dict:
+    """The prior of every calibrated parameter (see module docstring)."""
+    return {
+        "C": dist.LogNormal(math.log(1770.0), 0.5),
+        "v_inf": dist.LogNormal(math.log(4.3), 0.3),
+        "vc_length": dist.LogNormal(math.log(0.236), 0.5),
+        "C_sink": dist.LogNormal(math.log(1e-4), 1.0),
+        "alpha": dist.Uniform(math.pi / 6, math.pi / 4),
+        "beta": dist.Beta(2.0, 2.0),
+        "sigma_model": dist.HalfNormal(0.01),
+    }
+
+
+class Batch(NamedTuple):
+    """Runs padded to a common number of observations (arrays, leading axis = run)."""
+
+    A: jax.Array
+    f: jax.Array
+    h0: jax.Array
+    R: jax.Array
+    rho_m: jax.Array
+    H: jax.Array
+    t: jax.Array
+    h: jax.Array
+    sigma: jax.Array
+    mask: jax.Array
+
+
+def make_batch(ts: TrajectorySet, base: Params | None = None) -> Batch:
+    """Pad the runs of `ts` to one array batch. Missing H takes `base.H`; missing sigma is 0."""
+    base = Params.paper() if base is None else base
+    n = max(len(r.t) for r in ts.runs)
+
+    def pad(x, fill):
+        x = np.asarray(x, float)
+        return np.concatenate([x, np.full(n - len(x), fill if fill is not None else x[-1])])
+
+    cols = {k: [] for k in Batch._fields}
+    for r in ts.runs:
+        cols["A"].append(r.A)
+        cols["f"].append(r.f)
+        cols["h0"].append(r.h0)
+        cols["R"].append(r.R)
+        cols["rho_m"].append(r.rho_m)
+        cols["H"].append(r.H if math.isfinite(r.H) else float(base.H))
+        cols["t"].append(pad(r.t, None))  # repeated last time: save times stay non-decreasing
+        cols["h"].append(pad(r.h, None))
+        cols["sigma"].append(pad(np.zeros(len(r.t)) if r.sigma is None else r.sigma, 0.0))
+        cols["mask"].append(np.arange(n) < len(r.t))
+    return Batch(**{k: jnp.asarray(np.array(v)) for k, v in cols.items()})
+
+
+def params_from(theta: dict, base: Params) -> Params:
+    """`base` with the calibrated fields replaced by `theta` (a dict keyed by FIT_PARAMS)."""
+    return Params(
+        R=base.R, rho_m=base.rho_m, rho_b=base.rho_b, H=base.H, g=base.g, C=theta["C"], C_sink=theta["C_sink"],
+        alpha=theta["alpha"], beta=theta["beta"], eta=base.eta,
+        vc=SaturatingVc(v_inf=theta["v_inf"], length=theta["vc_length"]),
+    )  # fmt: skip
+
+
+def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int = 48):
+    """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs)."""
+    p = params_from(theta, base)
+
+    def one(A, f, h0, R, rho_m, H, t):
+        pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
+                    beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
+        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, n_grid=n_grid, rtol=1e-6, atol=1e-8,
+                        max_steps=512)  # fmt: skip
+        return tr.h
+
+    return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
+
+
+def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, observed: bool = True):
+    """numpyro model. `observed=False` draws the depths (prior/posterior predictive)."""
+    pri = priors()
+    theta = {k: numpyro.sample(k, pri[k]) for k in FIT_PARAMS}
+    sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
+    h_pred = predict_runs(theta, batch, base, variant, smooth)
+    sd = jnp.sqrt(batch.sigma**2 + sigma_model**2)
+    with numpyro.plate("run", batch.A.shape[0]):
+        numpyro.sample("h", dist.Normal(h_pred, sd).mask(batch.mask).to_event(1), obs=batch.h if observed else None)

@@ -1,0 +1,160 @@
+"""Posterior predictive checks over the amplitude-frequency plane and against each observed run."""
+
+from __future__ import annotations
+
+import json
+
+import arviz as az
+import jax
+import jax.numpy as jnp
+import numpy as np
+import xarray as xr
+
+from .._params import Params
+from .._trajectory import FATES, trajectory
+from ._model import FIT_PARAMS, params_from
+
+__all__ = ["posterior_draws", "ppc_plane", "plot_ppc_plane", "plot_run_bands"]
+
+
+def posterior_draws(idata: az.InferenceData, n: int) -> dict:
+    """`n` draws spread evenly over all chains and draws, as {name: array(n)}."""
+    post = idata.posterior.stack(sample=("chain", "draw"))
+    total = post.sizes["sample"]
+    take = np.linspace(0, total - 1, min(n, total)).astype(int)
+    return {k: jnp.asarray(post[k].values[take]) for k in FIT_PARAMS}
+
+
+def base_from(idata: az.InferenceData) -> Params:
+    b = json.loads(idata.posterior.attrs.get("base_params", "{}"))
+    return Params.paper(**b)
+
+
+def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5, t1: float = 60.0,
+              n_draws: int = 50, variant: str | None = None, smooth="from-fit") -> xr.Dataset:  # fmt: skip
+    """Posterior predictive over (A, f): the initial velocity (median, 5 % and 95 %), the fate
+    probabilities and the equilibrium depth (median over draws that equilibrate, and 90 % interval)."""
+    attrs = idata.posterior.attrs
+    variant = variant or attrs.get("variant", "derived")
+    if smooth == "from-fit":
+        sm = attrs.get("smooth", "none")
+        smooth = None if sm == "none" else float(sm)
+    base = base_from(idata)
+    draws = posterior_draws(idata, n_draws)
+    A = np.asarray(amplitudes, float)
+    f = np.asarray(frequencies, float)
+    AA, FF = (x.ravel() for x in np.meshgrid(A, f, indexing="ij"))
+
+    @jax.jit
+    def one_draw(theta):
+        p = params_from(theta, base)
+
+        def cell(a, ff):
+            tr = trajectory(a, ff, h0, p, variant, smooth, t1=t1, n_save=2)
+            return tr.initial_velocity, tr.fate, tr.equilibrium_depth
+
+        return jax.vmap(cell)(jnp.asarray(AA), jnp.asarray(FF))
+
+    v, fate, heq = jax.lax.map(one_draw, draws)
+    shape = (len(draws["C"]), len(A), len(f))
+    v, fate, heq = (np.asarray(x).reshape(shape) for x in (v, fate, heq))
+    dims = ("amplitude", "frequency")
+    out = {
+        "v_median": (dims, np.median(v, 0), {"units": "m/s"}),
+        "v_q05": (dims, np.quantile(v, 0.05, 0), {"units": "m/s"}),
+        "v_q95": (dims, np.quantile(v, 0.95, 0), {"units": "m/s"}),
+    }
+    for k, name in enumerate(FATES):
+        out[f"p_{name}"] = (dims, (fate == k).mean(0))
+    eq = np.where(fate == FATES.index("equilibrium"), heq, np.nan)
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            out["h_eq_median"] = (dims, np.nanmedian(eq, 0), {"units": "m"})
+            out["h_eq_q05"] = (dims, np.nanquantile(eq, 0.05, 0), {"units": "m"})
+            out["h_eq_q95"] = (dims, np.nanquantile(eq, 0.95, 0), {"units": "m"})
+    return xr.Dataset(
+        out,
+        coords={"amplitude": ("amplitude", A, {"units": "m"}), "frequency": ("frequency", f, {"units": "Hz"})},
+        attrs={
+            "variant": variant,
+            "h0": h0,
+            "t1": t1,
+            "n_draws": shape[0],
+            "smooth": "none" if smooth is None else smooth,
+        },
+    )
+
+
+def _overlay(ax, runs):
+    for r in runs:
+        ax.plot(r["f"], r["A"], "k*", ms=9, mec="w")
+
+
+def plot_ppc_plane(ds: xr.Dataset, runs=()):
+    """Maps: initial velocity (median and 90 % width), P(surface), P(equilibrium), P(bottom), h_eq."""
+    from ..plotting import plt
+
+    f, A = ds["frequency"].values, ds["amplitude"].values
+    fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True, sharey=True)
+    panels = [
+        ("v_median", "median initial dh/dt (m/s)", "RdBu_r"),
+        (None, "90 % width of initial dh/dt (m/s)", "viridis"),
+        ("h_eq_median", "median equilibrium depth (m)", "cividis"),
+        ("p_surface", "P(surface)", "Blues"),
+        ("p_equilibrium", "P(equilibrium)", "Greens"),
+        ("p_bottom", "P(bottom)", "Reds"),
+    ]
+    for ax, (name, title, cmap) in zip(axes.ravel(), panels):
+        values = (ds["v_q95"] - ds["v_q05"]).values if name is None else ds[name].values
+        kw = {"vmin": 0, "vmax": 1} if name and name.startswith("p_") else {}
+        if name == "v_median":
+            lim = float(np.nanquantile(np.abs(values), 0.98)) or 1.0
+            kw = {"vmin": -lim, "vmax": lim}
+        m = ax.pcolormesh(f, A, values, cmap=cmap, shading="nearest", **kw)
+        fig.colorbar(m, ax=ax)
+        _overlay(ax, runs)
+        ax.set_title(title, fontsize=10)
+    for ax in axes[-1]:
+        ax.set_xlabel("f (Hz)")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("A (m)")
+    fig.suptitle(
+        f"posterior predictive ({ds.attrs['variant']}, h0 = {ds.attrs['h0']} m, {ds.attrs['n_draws']} draws); ★ observed runs"
+    )
+    fig.tight_layout()
+    return fig
+
+
+def plot_run_bands(idata: az.InferenceData):
+    """Posterior predictive bands (median, 50 % and 90 %) of h(t) against each observed run."""
+    from ..plotting import plt
+
+    attrs = idata.posterior.attrs
+    runs = json.loads(attrs["runs_meta"])
+    t = np.array(json.loads(attrs["obs_times"]))
+    mask = np.array(json.loads(attrs["mask"]), bool)
+    pp = idata.posterior_predictive["h"].stack(sample=("chain", "draw")).transpose("sample", ...).values
+    obs = idata.observed_data["h"].values
+    n = len(runs)
+    cols = min(3, n)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
+    for k, (ax, r) in enumerate(zip(axes.ravel(), runs)):
+        m = mask[k]
+        q = np.quantile(pp[:, k, m], [0.05, 0.25, 0.5, 0.75, 0.95], axis=0)
+        ax.fill_between(t[k, m], q[0], q[4], alpha=0.25, label="90 %")
+        ax.fill_between(t[k, m], q[1], q[3], alpha=0.4, label="50 %")
+        ax.plot(t[k, m], q[2], lw=1.5, label="median")
+        ax.plot(t[k, m], obs[k, m], "k.", ms=3, label="observed")
+        ax.invert_yaxis()
+        ax.set_title(f"{r['run_id']}: A={r['A']:g} m, f={r['f']:g} Hz", fontsize=9)
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("h (m)")
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    axes.ravel()[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
