@@ -124,6 +124,7 @@ def main():
     ap.add_argument("--sample", type=int, default=100)
     ap.add_argument("--variant", default="derived")
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--checkpoints", type=int, default=None, help="RecursiveCheckpointAdjoint checkpoints")
     ap.add_argument("--ref-budget", type=float, default=30.0, help="wall-clock cap per reference trajectory (s)")
     args = ap.parse_args()
     p = sr.Params.paper()
@@ -134,7 +135,7 @@ def main():
     h0 = jnp.full(a.shape, 0.5)
     pa = _as_array_params(p)
     opts = dict(variant=args.variant, smooth=None, t1=T1, n_save=31, rtol=RTOL, atol=ATOL, eq_tol=1e-4,
-                max_steps=4096, n_grid=256)  # fmt: skip
+                max_steps=4096, n_grid=256, checkpoints=args.checkpoints)  # fmt: skip
 
     t0 = time.perf_counter()
     out = _solve_batch(a, ff, h0, pa, **opts)
@@ -200,7 +201,7 @@ def main():
     print(f"agreement on the {len(idx) - capped} finished: fate {agree}/{len(idx) - capped}, max |h_end difference| {np.max(dh):.2e} m, "
           f"median {np.median(dh):.2e} m")  # fmt: skip
     print(f"SPEED-UP sinkrise vs scipy (grid): {t_ref_grid / t_sr:.1f}x  (target >= 100x)")
-    print(f"gradient: forward {min(tf):.3f} s, grad {min(tg):.3f} s, RATIO grad/forward {min(tg) / min(tf):.2f}  "
+    print(f"gradient (checkpoints={args.checkpoints}): forward {min(tf):.3f} s, grad {min(tg):.3f} s, RATIO grad/forward {min(tg) / min(tf):.2f}  "
           f"(target <= 5); gradient finite: {finite_grad}")  # fmt: skip
 
 

@@ -36,7 +36,7 @@ def require_x64() -> None:
         )
 
 
-_OPTIONS = ("variant", "smooth", "t1", "n_save", "rtol", "atol", "eq_tol", "max_steps", "n_grid")
+_OPTIONS = ("variant", "smooth", "t1", "n_save", "rtol", "atol", "eq_tol", "max_steps", "n_grid", "checkpoints")
 
 
 @functools.partial(jax.jit, static_argnames=_OPTIONS)
@@ -77,24 +77,23 @@ def simulate(
 
     **Raises:** `ParameterError` naming the parameter and its allowed range.
     """
+    params, opts = _prepare(amplitude, frequency, h0, params, variant, smooth, t1, n_save, options)
+    a, f, h = (jnp.asarray(x, float) for x in (amplitude, frequency, h0))
+    return _solve(a, f, h, params, **opts)
+
+
+def _prepare(amplitude, frequency, h0, params, variant, smooth, t1, n_save, options):
+    """Validate a request and return (array params, solver options) for the jitted kernels."""
     params = Params.paper() if params is None else params
     check_inputs(amplitude, frequency, h0, params, variant, smooth)
     check_range("t1", t1, 0.0, np.inf, unit="s")
     require_x64()
-    return _solve(
-        jnp.asarray(amplitude, float), jnp.asarray(frequency, float), jnp.asarray(h0, float),
-        _as_array_params(params), variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save),
-        **_defaults(options),
-    )  # fmt: skip
-
-
-def _defaults(options):
     unknown = set(options) - set(_OPTIONS)
     if unknown:
         raise TypeError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(_OPTIONS[2:])}")
-    base = dict(rtol=1e-8, atol=1e-10, eq_tol=1e-4, max_steps=4096, n_grid=256)
-    base.update(options)
-    return base
+    opts = dict(rtol=1e-8, atol=1e-10, eq_tol=1e-4, max_steps=4096, n_grid=256, checkpoints=None)
+    opts.update(options, variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save))
+    return _as_array_params(params), opts
 
 
 def simulate_grid(
@@ -113,17 +112,10 @@ def simulate_grid(
     One vmapped diffrax solve. Fields of the returned `Trajectory` have leading shape
     (len(amplitudes), len(frequencies)).
     """
-    params = Params.paper() if params is None else params
     A = np.atleast_1d(np.asarray(amplitudes, float))
     f = np.atleast_1d(np.asarray(frequencies, float))
-    check_inputs(A, f, h0, params, variant, smooth)
-    check_range("t1", t1, 0.0, np.inf, unit="s")
-    require_x64()
+    params, opts = _prepare(A, f, h0, params, variant, smooth, t1, n_save, options)
     AA, FF = np.meshgrid(A, f, indexing="ij")
-    out = _solve_batch(
-        jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel()), jnp.full(AA.size, float(h0)),
-        _as_array_params(params), variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save),
-        **_defaults(options),
-    )  # fmt: skip
+    out = _solve_batch(jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel()), jnp.full(AA.size, float(h0)), params, **opts)
     shape = AA.shape
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), out)

@@ -188,6 +188,7 @@ def trajectory(
     max_steps: int = 4096,
     n_grid: int = 256,
     save_times=None,
+    checkpoints: int | None = None,
 ) -> Trajectory:
     """Integrate dh/dt (Eq. EoM) from h(0) = `h0` to `t1` or the first event.
 
@@ -201,6 +202,9 @@ def trajectory(
     - `eq_tol`: distance to the equilibrium depth at which it counts as reached, m.
     - `max_steps`: solver step limit (`solver_ok` is False when it is hit).
     - `n_grid`: points of the sign scan that locates the equilibrium.
+    - `checkpoints`: checkpoints of diffrax's `RecursiveCheckpointAdjoint` for reverse-mode
+      gradients (None: diffrax's default for `max_steps`; at least the number of steps taken
+      means no recomputation, at the cost of memory).
     - `save_times`: optional non-decreasing array of save times (s) starting at >= 0; replaces
       `t1`/`n_save` (t1 becomes its last element). Used to evaluate the model at observed times.
 
@@ -256,6 +260,7 @@ def trajectory(
         stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
         event=event,
         max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint(checkpoints=checkpoints),
         throw=False,
     )
     # With a terminating event diffrax compacts the output: the save times before the event,

@@ -61,6 +61,15 @@ def _add_param_args(p, default_variant="derived"):
     p.add_argument("--smooth", type=_finite("smooth"), default=None, help="logistic width of regime switches")
 
 
+def _add_grid_args(p, na, nf):
+    p.add_argument("--amin", type=_finite("amin"), default=0.05, help="smallest A (m)")
+    p.add_argument("--amax", type=_finite("amax"), default=0.25, help="largest A (m)")
+    p.add_argument("--na", type=int, default=na, help=f"number of amplitudes (default {na})")
+    p.add_argument("--fmin", type=_finite("fmin"), default=1.0, help="smallest f (Hz)")
+    p.add_argument("--fmax", type=_finite("fmax"), default=20.0, help="largest f (Hz)")
+    p.add_argument("--nf", type=int, default=nf, help=f"number of frequencies (default {nf})")
+
+
 def _params_dict(params):
     out = {}
     for k in ("R", "rho_m", "rho_b", "H", "g", "C", "C_sink", "alpha", "beta", "eta"):
@@ -312,12 +321,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results", help="output directory (default: results)")
     p.add_argument("--h0", type=_finite("h0"), default=0.5)
     p.add_argument("--t1", type=_finite("t1"), default=60.0)
-    p.add_argument("--amin", type=_finite("amin"), default=0.05)
-    p.add_argument("--amax", type=_finite("amax"), default=0.25)
-    p.add_argument("--na", type=int, default=41)
-    p.add_argument("--fmin", type=_finite("fmin"), default=1.0)
-    p.add_argument("--fmax", type=_finite("fmax"), default=20.0)
-    p.add_argument("--nf", type=int, default=39)
+    _add_grid_args(p, na=41, nf=39)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     _add_param_args(p, default_variant="both")
     p.set_defaults(func=cmd_phase_diagram)
@@ -340,12 +344,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--out", default="ppc")
     q.add_argument("--h0", type=_finite("h0"), default=0.5)
     q.add_argument("--t1", type=_finite("t1"), default=60.0)
-    q.add_argument("--amin", type=_finite("amin"), default=0.05)
-    q.add_argument("--amax", type=_finite("amax"), default=0.25)
-    q.add_argument("--na", type=int, default=21)
-    q.add_argument("--fmin", type=_finite("fmin"), default=1.0)
-    q.add_argument("--fmax", type=_finite("fmax"), default=20.0)
-    q.add_argument("--nf", type=int, default=20)
+    _add_grid_args(q, na=21, nf=20)
     q.add_argument("--draws", type=int, default=50)
     q.add_argument("--force", action="store_true")
     q.set_defaults(func=cmd_ppc)
@@ -377,12 +376,7 @@ def build_parser() -> argparse.ArgumentParser:
     z.add_argument("--out", default="sensitivity")
     z.add_argument("--h0", type=_finite("h0"), default=0.5)
     z.add_argument("--t1", type=_finite("t1"), default=60.0)
-    z.add_argument("--amin", type=_finite("amin"), default=0.05)
-    z.add_argument("--amax", type=_finite("amax"), default=0.25)
-    z.add_argument("--na", type=int, default=9)
-    z.add_argument("--fmin", type=_finite("fmin"), default=1.0)
-    z.add_argument("--fmax", type=_finite("fmax"), default=20.0)
-    z.add_argument("--nf", type=int, default=10)
+    _add_grid_args(z, na=9, nf=10)
     z.add_argument("--force", action="store_true")
     _add_param_args(z)
     z.set_defaults(func=cmd_sensitivity)
