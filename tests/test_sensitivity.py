@@ -3,7 +3,6 @@
 import jax
 import numpy as np
 
-
 from sinkrise.sensitivity import SENS_PARAMS, _params, _vector, outputs_at, sensitivity_grid
 
 
