@@ -169,6 +169,29 @@ def main():
         tg.append(time.perf_counter() - t0)
     finite_grad = all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
 
+    # the same ratio for small batches: one trajectory and a 5-run calibration-sized batch
+    def small_ratio(m):
+        idx_small = np.linspace(0, a.size - 1, m).astype(int)
+        sa, sf, sh = a[idx_small], ff[idx_small], h0[idx_small]
+
+        def loss_small(params):
+            return jnp.mean((_solve_batch(sa, sf, sh, params, **opts).h - 0.5) ** 2)
+
+        fs, gs = jax.jit(loss_small), jax.jit(jax.grad(loss_small))
+        fs(pa).block_until_ready()
+        jax.tree_util.tree_leaves(gs(pa))[0].block_until_ready()
+        best_f = best_g = np.inf
+        for _ in range(20):
+            t0 = time.perf_counter()
+            fs(pa).block_until_ready()
+            best_f = min(best_f, time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            jax.tree_util.tree_leaves(gs(pa))[0].block_until_ready()
+            best_g = min(best_g, time.perf_counter() - t0)
+        return best_f, best_g
+
+    small = {m: small_ratio(m) for m in (1, 5)}
+
     rng = np.random.default_rng(0)
     idx = rng.choice(a.size, size=min(args.sample, a.size), replace=False)
     fates = np.asarray(out.fate)
@@ -203,6 +226,10 @@ def main():
     print(f"SPEED-UP sinkrise vs scipy (grid): {t_ref_grid / t_sr:.1f}x  (target >= 100x)")
     print(f"gradient (checkpoints={args.checkpoints}): forward {min(tf):.3f} s, grad {min(tg):.3f} s, RATIO grad/forward {min(tg) / min(tf):.2f}  "
           f"(target <= 5); gradient finite: {finite_grad}")  # fmt: skip
+    for m, (sf_, sg_) in small.items():
+        print(
+            f"gradient, {m} trajectory(ies): forward {1e3 * sf_:.2f} ms, grad {1e3 * sg_:.2f} ms, RATIO {sg_ / sf_:.2f}"
+        )
 
 
 if __name__ == "__main__":
