@@ -115,3 +115,28 @@ def test_smoke_run_end_to_end(tmp_path):
     # resuming a finished run does not run LIGGGHTS again
     again = runner.run(cfg, 0.03, 5.0, 0.1, tmp_path / "run", bed=bed, chunk_time=0.05, executable="liggghts")
     np.testing.assert_array_equal(again.series["t"], t)
+
+
+def test_resistance_analysis_recovers_C_and_vc():
+    """A synthetic force series built from Eq. ResForce with known C and v_c is analysed back."""
+    import sinkrise as sr
+    from sinkrise.dem.analysis import fit_C, stroke_table, vc_estimates
+
+    C, vc = 1500.0, 2.0
+    p = sr.Params.paper(C=C, vc=sr.ConstantVc(v=vc))
+    tables = []
+    for A, f in [(0.1, 2.0), (0.1, 6.0)]:  # A w = 1.26 (case A) and 3.77 m/s (case B)
+        w = 2 * np.pi * f
+        t = np.arange(0, 3.0, 1e-3)
+        depth = 0.3 - 0.02 * t
+        phase = (w * t + np.pi / 2) % np.pi - np.pi / 2  # phase within the current stroke
+        F = np.asarray(sr.resistance_force(phase / w, depth, A, w, p))
+        rng = np.random.default_rng(0)
+        series = {"t": t, "fx": F * (1 + 0.01 * rng.standard_normal(t.size)), "depth": depth}
+        tables.append(stroke_table(series, A, f))
+    C_hat, se = fit_C(tables)
+    assert abs(C_hat - C) < 0.05 * C and se < 0.05 * C
+    assert tables[0]["censored"].all()  # A w < v_c: the force grows through the whole stroke
+    _, med, n = vc_estimates(tables[1:])
+    assert n.sum() > 10
+    np.testing.assert_allclose(np.nanmedian(med), vc, rtol=0.1)
