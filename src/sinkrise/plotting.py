@@ -7,7 +7,7 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
-from matplotlib.colors import BoundaryNorm, ListedColormap, TwoSlopeNorm  # noqa: E402
+from matplotlib.colors import BoundaryNorm, ListedColormap, SymLogNorm  # noqa: E402
 
 __all__ = ["plot_trajectory", "plot_phase_diagram", "FATE_COLOURS"]
 
@@ -37,7 +37,9 @@ def plot_phase_diagram(ds, title: str | None = None):
     A = ds["amplitude"].values
     v = ds["initial_velocity"].values * 100.0  # cm/s
     lim = float(np.nanmax(np.abs(v))) or 1.0
-    m = ax1.pcolormesh(f, A, v, cmap="RdBu_r", norm=TwoSlopeNorm(0.0, -lim, lim), shading="nearest")
+    # rising speeds are a few cm/s, sinking ones up to metres per second: a symmetric log scale
+    # (linear within ±1 cm/s) keeps both visible
+    m = ax1.pcolormesh(f, A, v, cmap="RdBu_r", norm=SymLogNorm(linthresh=1.0, vmin=-lim, vmax=lim), shading="nearest")
     ax1.contour(f, A, v, levels=[0.0], colors="k", linewidths=1)
     fig.colorbar(m, ax=ax1, label="initial dh/dt (cm/s), > 0 sinks")
     ax1.set_xlabel("f (Hz)")
