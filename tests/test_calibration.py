@@ -83,3 +83,30 @@ def test_parameter_recovery(tmp_path):
     assert float(summary["r_hat"].max()) < 1.01, text
     assert int(np.asarray(idata.sample_stats["diverging"]).sum()) == 0, text
     assert idata.log_likelihood["h"].shape[-1] == len(ts)
+
+
+def test_paper_claims_likelihood(tmp_path):
+    """The shipped claims load; the likelihood is finite with finite gradients; and on claims made
+    from the model's own fates it prefers the parameters that made them."""
+    from pathlib import Path
+
+    from sinkrise.calibration._claims import FATE_NAMES, claims_log_likelihood, load_claims
+
+    root = Path(__file__).resolve().parents[1]
+    claims = load_claims(root / "data" / "paper_claims.json")
+    assert claims["fates"]["claims"][:8] == ["surface"] * 8 and claims["C"]["value"] == 1770.0
+    base = sr.Params.paper()
+    theta = {k: jnp.asarray(v) for k, v in TRUTH.items()}
+    value, grad = jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base))(theta)
+    assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
+
+    own = {"fates": dict(claims["fates"], frequencies=[3.0, 9.0, 16.0])}
+    fates = [sr.simulate(0.1, f, 0.5, sr.calibration.params_from(theta, base), smooth=0.02, t1=60.0).fate_name
+             for f in own["fates"]["frequencies"]]  # fmt: skip
+    own["fates"]["claims"] = [n if n in FATE_NAMES else "equilibrium" for n in fates]
+    other = dict(theta, C_sink=jnp.asarray(TRUTH["C_sink"] / 20))  # hardly sinks: the bottom claims fail
+    assert float(claims_log_likelihood(theta, own, base)) > float(claims_log_likelihood(other, own, base))
+    bad = tmp_path / "c.json"
+    bad.write_text('{"fates": {"A": 0.1, "h0": 0.5, "t1": 60, "frequencies": [1], "claims": ["sideways"]}}')
+    with pytest.raises(data.DataError, match="must be one of"):
+        load_claims(bad)

@@ -1,0 +1,105 @@
+"""Conditioning the model on a paper's own statements: categorical fates and point values.
+
+`data/paper_claims.json` encodes what the paper states in numbers: the fate at A = 0.1 m,
+h0 = 0.5 m for f = 1..20 Hz (surface below 9 Hz, equilibrium for 9-14 Hz, bottom above 14 Hz),
+v_c = 3.1 ± 0.1 m/s at h = 0.3 m and 4.2 ± 0.5 m/s at h = 0.7 m, and C = 1770 ± 10 N/m.
+
+Likelihoods:
+
+- point claims are Gaussian: value ~ Normal(model value, sd);
+- a fate claim is a soft classification of the model's depth at t1 (held at the surface or bottom
+  once reached): with margin d = 2 cm and softness s = 1 cm, p(surface) = sigmoid((R + d - h)/s),
+  p(bottom) = sigmoid((h - (H - R - d))/s), p(equilibrium) = sigmoid((h - R - d)/s) *
+  sigmoid((H - R - d - h)/s) ("still inside the bed at t1"); a claim is read with a 5 %
+  misclassification floor, log((1 - eps) p + eps/3), so one contradicted claim cannot dominate.
+  It is differentiable in the parameters, so NUTS can be used with the smooth switches.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpyro
+
+from .._params import Params
+from .._trajectory import trajectory
+from ..data import DataError
+from ._model import FIT_PARAMS, params_from, priors
+
+__all__ = ["load_claims", "claims_log_likelihood", "claims_model"]
+
+FATE_NAMES = ("surface", "equilibrium", "bottom")
+MARGIN, SOFTNESS, EPS = 0.02, 0.01, 0.05
+
+
+def load_claims(path) -> dict:
+    """Read and validate a claims file (see `data/paper_claims.json`)."""
+    path = Path(path)
+    try:
+        c = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise DataError(f"{path}: file not found") from None
+    except json.JSONDecodeError as e:
+        raise DataError(f"{path}: invalid JSON ({e})") from None
+    fates = c.get("fates")
+    if fates is not None:
+        for key in ("A", "h0", "t1", "frequencies", "claims"):
+            if key not in fates:
+                raise DataError(f"{path}: field `fates.{key}` is missing")
+        if len(fates["frequencies"]) != len(fates["claims"]):
+            raise DataError(f"{path}: `fates.frequencies` and `fates.claims` differ in length")
+        for i, name in enumerate(fates["claims"]):
+            if name not in FATE_NAMES:
+                raise DataError(f"{path}: `fates.claims[{i}]` must be one of {FATE_NAMES}, got {name!r}")
+    for i, v in enumerate(c.get("vc", [])):
+        if not (v.get("h", 0) > 0 and v.get("sd", 0) > 0 and v.get("value", 0) > 0):
+            raise DataError(f"{path}: `vc[{i}]` needs h > 0 m, value > 0 m/s and sd > 0 m/s")
+    if "C" in c and not (c["C"].get("value", 0) > 0 and c["C"].get("sd", 0) > 0):
+        raise DataError(f"{path}: `C` needs value > 0 N/m and sd > 0 N/m")
+    return c
+
+
+def _fate_logp(h_end, claim_index, p: Params):
+    sig = jax.nn.sigmoid
+    lo, hi = p.R + MARGIN, p.H - p.R - MARGIN
+    probs = jnp.stack(
+        [
+            sig((lo - h_end) / SOFTNESS),
+            sig((h_end - lo) / SOFTNESS) * sig((hi - h_end) / SOFTNESS),
+            sig((h_end - hi) / SOFTNESS),
+        ]
+    )
+    return jnp.log((1 - EPS) * probs[claim_index] + EPS / 3)
+
+
+def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str = "derived", smooth=0.02):
+    """Total log-likelihood of all claims at parameters `theta` (dict keyed by FIT_PARAMS)."""
+    p = params_from(theta, base)
+    total = 0.0
+    fates = claims.get("fates")
+    if fates is not None:
+        f = jnp.asarray(fates["frequencies"], float)
+        idx = jnp.asarray([FATE_NAMES.index(c) for c in fates["claims"]])
+
+        def one(ff):
+            return trajectory(fates["A"], ff, fates["h0"], p, variant, smooth, t1=fates["t1"], n_save=2, n_grid=64).h[
+                -1
+            ]
+
+        h_end = jax.vmap(one)(f)
+        total = total + jnp.sum(jax.vmap(lambda h, k: _fate_logp(h, k, p))(h_end, idx))
+    for v in claims.get("vc", []):
+        total = total + jax.scipy.stats.norm.logpdf(v["value"], p.vc(v["h"]), v["sd"])
+    if "C" in claims:
+        total = total + jax.scipy.stats.norm.logpdf(claims["C"]["value"], p.C, claims["C"]["sd"])
+    return total
+
+
+def claims_model(claims: dict, base: Params, variant: str = "derived", smooth=0.02):
+    """numpyro model: the calibration priors conditioned on a paper's claims."""
+    pri = priors()
+    theta = {k: numpyro.sample(k, pri[k]) for k in FIT_PARAMS}
+    numpyro.factor("claims", claims_log_likelihood(theta, claims, base, variant, smooth))
