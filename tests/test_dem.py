@@ -140,3 +140,20 @@ def test_resistance_analysis_recovers_C_and_vc():
     _, med, n = vc_estimates(tables[1:])
     assert n.sum() > 10
     np.testing.assert_allclose(np.nanmedian(med), vc, rtol=0.1)
+
+
+@pytest.mark.skipif(not HAVE_LIGGGHTS, reason="LIGGGHTS not installed (.ci/run installs it)")
+def test_dem_run_cli_writes_the_data_format(tmp_path, capsys):
+    from sinkrise import data
+    from sinkrise.cli import main
+
+    out = tmp_path / "run.nc"
+    args = ["dem", "run", "--preset", "smoke", "-A", "0.03", "-f", "5", "--duration", "0.1", "--chunk", "0.1",
+            "--workdir", str(tmp_path / "w"), "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    ts = data.load(out)
+    run = ts.runs[0]
+    assert run.source == "dem" and run.A == 0.03 and run.f == 5.0 and run.t[-1] > 0.05
+    assert json.loads(run.provenance)["liggghts_version"].startswith("LIGGGHTS")
+    assert main(args) == 2  # the result file is not overwritten
+    assert main(["dem", "run", "--preset", "smoke", "-A", "-1", "-f", "5", "--workdir", str(tmp_path / "w")]) == 2

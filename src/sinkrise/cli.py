@@ -236,7 +236,7 @@ def cmd_dem_run(args):
     from . import data as data_mod
     from .dem import preset, runner
     from .dem.campaign import run_id
-    from .dem.dataset import downsample
+    from .dem.dataset import trajectory_run
 
     overrides = dict(kv.split("=", 1) for kv in args.set)
     cfg = preset(args.preset, **{k: type(getattr(preset(args.preset), k))(v) for k, v in overrides.items()})
@@ -250,12 +250,8 @@ def cmd_dem_run(args):
         f"{rid}: {res.end} after {res.series['t'][-1]:.3f} s; depth {res.series['depth'][0]:.3f} -> {res.series['depth'][-1]:.3f} m"
     )
     if out is not None:
-        t, h, sig = downsample(res.series["t"], res.series["depth"], 0.05, 1e-3)
-        t[0], h[0] = 0.0, res.meta["h0"]
-        m = res.meta
-        ts = data_mod.TrajectorySet([data_mod.Run(run_id=rid, A=m["A"], f=m["f"], h0=m["h0"], R=m["R"], rho_m=m["rho_m"],
-                                                  mu=m["mu"], H=m["H"], source="dem", provenance=json.dumps(m),
-                                                  t=t, h=h, sigma=sig)])  # fmt: skip
+        meta = dict(res.meta, run_id=rid, end=res.end)
+        ts = data_mod.TrajectorySet([trajectory_run(meta, res.series)])
         data_mod.save(ts, out, overwrite=args.force)
         print(f"wrote {out}")
     return 0

@@ -19,7 +19,7 @@ from .. import data
 from .campaign import read_records
 from .parse import AO_COLUMNS
 
-__all__ = ["build_dataset", "downsample"]
+__all__ = ["build_dataset", "downsample", "trajectory_run"]
 
 
 def downsample(t, h, window: float, floor: float):
@@ -37,6 +37,20 @@ def downsample(t, h, window: float, floor: float):
     return np.array(out_t), np.array(out_h), np.array(out_s)
 
 
+def trajectory_run(meta: dict, series: dict, window: float = 0.05, floor: float = 1e-3) -> data.Run:
+    """One DEM run (its metadata as recorded by the campaign, and its AO series) as a `data.Run`
+    of window-mean depths; the provenance keeps the simulator, deck hash, seeds and wall time."""
+    keys = ("preset", "liggghts_version", "deck_hash", "seed", "wall_time_s", "nprocs", "n_grains",
+            "duration_requested", "end", "config")  # fmt: skip
+    prov = {k: meta[k] for k in keys if k in meta}
+    t, h, sig = downsample(series["t"], series["depth"], window, floor)
+    t[0], h[0] = 0.0, float(meta["h0"])  # the settled initial depth
+    return data.Run(
+        run_id=meta["run_id"], A=meta["A"], f=meta["f"], h0=meta["h0"], R=meta["R"], rho_m=meta["rho_m"], mu=meta["mu"],
+        H=meta["H"], source="dem", provenance=json.dumps(prov), t=t, h=h, sigma=sig,
+    )  # fmt: skip
+
+
 def build_dataset(records: str | os.PathLike, out_dir: str | os.PathLike, name: str = "lab", window: float = 0.05,
                   floor: float = 1e-3) -> tuple[Path, Path]:  # fmt: skip
     """Write `<name>-ao.nc` and `<name>-trajectories.nc` into `out_dir` from campaign records."""
@@ -50,28 +64,8 @@ def build_dataset(records: str | os.PathLike, out_dir: str | os.PathLike, name: 
     runs = []
     series_sets = []
     for meta, s in recs:
+        runs.append(trajectory_run(meta, s, window, floor))
         rid = meta["run_id"]
-        prov = {k: meta[k] for k in ("preset", "liggghts_version", "deck_hash", "seed", "wall_time_s", "nprocs",
-                                     "n_grains", "duration_requested", "end", "config")}  # fmt: skip
-        t, h, sig = downsample(s["t"], s["depth"], window, floor)
-        t[0], h[0] = 0.0, float(meta["h0"])  # the settled initial depth
-        runs.append(
-            data.Run(
-                run_id=rid,
-                A=meta["A"],
-                f=meta["f"],
-                h0=meta["h0"],
-                R=meta["R"],
-                rho_m=meta["rho_m"],
-                mu=meta["mu"],
-                H=meta["H"],
-                source="dem",
-                provenance=json.dumps(prov),
-                t=t,
-                h=h,
-                sigma=sig,
-            )  # fmt: skip
-        )
         series_sets.append((rid, meta, s))
     traj = data.TrajectorySet(runs, {"source": "LIGGGHTS DEM campaign", "window_s": window, "sigma_floor_m": floor})
     traj_path = data.save(traj, out / f"{name}-trajectories.nc", overwrite=True)
