@@ -5,6 +5,7 @@ import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
+import numpyro.distributions as dist
 import pytest
 from numpyro import handlers
 
@@ -35,8 +36,9 @@ def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
 def test_log_likelihood_is_one_value_per_run(synthetic):
     base = sr.Params.paper()
     batch = make_batch(synthetic, base)
-    values = dict(TRUTH, sigma_model=0.002)
+    values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
     tr = handlers.trace(handlers.substitute(model, values)).get_trace(batch, base, "derived", 0.02)
+    np.testing.assert_allclose([float(tr["C"]["value"]), float(tr["C_sink"]["value"])], [TRUTH["C"], TRUTH["C_sink"]])
     site = tr["h"]
     assert site["fn"].batch_shape == (2,) and site["fn"].event_shape == (batch.h.shape[1],)
     lp = np.asarray(site["fn"].log_prob(site["value"]))
@@ -55,6 +57,29 @@ def test_priors_bound_the_parameters():
         assert np.all(np.asarray(pri[k].sample(key, (1000,))) > 0)
 
 
+def test_sampling_coordinates_keep_the_documented_priors():
+    """`sample_theta` samples (log C sin 2 alpha, log C_sink beta) for NUTS; the prior it implies on
+    the physical parameters must still be the documented one. NUTS on the prior alone, then a
+    Kolmogorov-Smirnov test of every marginal against `priors()`."""
+    from numpyro.infer import MCMC, NUTS
+    from scipy import stats
+
+    def prior_only():
+        sr.calibration.sample_theta()
+
+    mcmc = MCMC(NUTS(prior_only), num_warmup=500, num_samples=4000, progress_bar=False)
+    mcmc.run(jax.random.PRNGKey(3))
+    s = mcmc.get_samples()
+    pri = sr.calibration.priors()
+    for k in FIT_PARAMS:
+        x = np.asarray(s[k])[::4]  # thinned towards independent draws
+        ref = np.asarray(pri[k].sample(jax.random.PRNGKey(4), (20000,)))
+        assert stats.ks_2samp(x, ref).pvalue > 0.01, k
+    # and a wrong prior is detected by the same test (it has power at this sample size)
+    wrong = np.asarray(dist.LogNormal(np.log(1770.0 * 1.15), 0.5).sample(jax.random.PRNGKey(5), (20000,)))
+    assert stats.ks_2samp(np.asarray(s["C"])[::4], wrong).pvalue < 0.01
+
+
 def test_calibrate_cli_errors(tmp_path, synthetic):
     path = data.save(synthetic, tmp_path / "syn.nc")
     assert main(["calibrate", str(tmp_path / "missing.nc"), "--out", str(tmp_path / "p.nc")]) == 2
@@ -71,11 +96,6 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    strict=True,
-    reason="known open problem (issue 3): the posterior is multimodal and the multi-start MAP of calibrate(seed=0) "
-    "lands in a wrong mode (v_inf ~ 6.5-7.1 vs truth 4.0); 34 min on 2 cores. Remove this mark once it passes.",
-)
 def test_parameter_recovery(tmp_path):
     """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no divergences."""
     ts = make_synthetic(seed=0)
@@ -115,3 +135,71 @@ def test_paper_claims_likelihood(tmp_path):
     bad.write_text('{"fates": {"A": 0.1, "h0": 0.5, "t1": 60, "frequencies": [1], "claims": ["sideways"]}}')
     with pytest.raises(data.DataError, match="must be one of"):
         load_claims(bad)
+
+
+def test_rank_uniformity_statistic():
+    """The SBC rank test accepts uniform ranks and rejects the shapes a broken sampler gives
+    (ranks piled at the ends: overconfident; in the middle: underconfident)."""
+    from sinkrise.calibration._sbc import rank_uniformity
+
+    rng = np.random.default_rng(0)
+    p_uniform, counts = rank_uniformity(rng.integers(0, 20, 200), 19)
+    assert p_uniform > 0.01 and counts.sum() == 200
+    ends = np.concatenate([rng.integers(0, 3, 100), rng.integers(17, 20, 100)])
+    middle = rng.integers(8, 12, 200)
+    assert rank_uniformity(ends, 19)[0] < 1e-6 and rank_uniformity(middle, 19)[0] < 1e-6
+    with pytest.raises(ValueError, match="divide"):
+        rank_uniformity(ends, 19, n_bins=3)
+    with pytest.raises(ValueError, match=r"\[0, 19\]"):
+        rank_uniformity(np.array([20]), 19)
+
+
+def test_sbc_replicates_tiny():
+    """Two SBC replicates at tiny size run the whole recipe (prior draw, simulation from the model,
+    MAP, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a prior draw."""
+    from sinkrise.calibration._sbc import sbc
+
+    settings = FitSettings(chains=1, warmup=30, draws=30, map_starts=2, map_steps=20, progress=False)
+    res = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0)
+    for k in (*FIT_PARAMS, "sigma_model"):
+        r = res["ranks"][k]
+        assert r.shape == (2,) and np.all((r >= 0) & (r <= 9))
+    assert np.all((res["truths"]["alpha"] > np.pi / 6) & (res["truths"]["alpha"] < np.pi / 4))
+    assert res["truths"]["C"][0] != res["truths"]["C"][1]
+
+
+def test_calibrate_and_ppc_end_to_end(tmp_path, synthetic):
+    """CLI end to end at tiny size: `calibrate` writes a posterior (all groups, per-run
+    log-likelihood labelled by run, provenance) and its report, refuses to overwrite it, and `ppc`
+    turns it into the A-f maps and run bands, whose fate probabilities are probabilities."""
+    import xarray as xr
+
+    src = data.save(synthetic, tmp_path / "syn.nc")
+    post = tmp_path / "post.nc"
+    args = ["calibrate", str(src), "--chains", "1", "--warmup", "20", "--draws", "20", "--quiet", "--out", str(post)]
+    assert main(args) == 0
+    idata = az.from_netcdf(str(post))
+    for group in ("posterior", "sample_stats", "log_likelihood", "posterior_predictive", "observed_data"):
+        assert group in idata.groups(), group
+    ids = [r.run_id for r in synthetic.runs]
+    assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
+    assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
+    assert (tmp_path / "post.txt").read_text().startswith(("DIAGNOSTICS PASSED", "WARNING: DIAGNOSTICS FAILED"))
+    assert main(args) == 2  # never overwritten
+    out = tmp_path / "ppc"
+    assert main(["ppc", str(post), "--out", str(out), "--na", "2", "--nf", "3", "--draws", "4", "--t1", "5"]) == 0
+    ds = xr.open_dataset(out / "ppc-plane.nc", engine="h5netcdf")
+    total = sum(ds[f"p_{k}"] for k in ("surface", "bottom", "equilibrium", "moving"))
+    np.testing.assert_allclose(total.values, 1.0)
+    assert ds["v_q05"].shape == (2, 3) and bool((ds["v_q05"] <= ds["v_q95"]).all())
+    assert (out / "ppc-plane.png").stat().st_size > 0 and (out / "ppc-runs.png").stat().st_size > 0
+
+
+def test_calibrate_claims_cli_errors(tmp_path, synthetic):
+    path = data.save(synthetic, tmp_path / "syn.nc")
+    from pathlib import Path
+
+    claims = str(Path(__file__).resolve().parents[1] / "data" / "paper_claims.json")
+    assert main(["calibrate", "--out", str(tmp_path / "p.nc")]) == 2  # neither data nor claims
+    assert main(["calibrate", str(path), "--claims", claims, "--out", str(tmp_path / "p.nc")]) == 2  # both
+    assert main(["calibrate", "--claims", str(tmp_path / "none.json"), "--out", str(tmp_path / "p.nc")]) == 2

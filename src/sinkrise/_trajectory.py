@@ -72,7 +72,7 @@ class Trajectory(eqx.Module):
         return FATES[int(self.fate)]
 
 
-def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4):
+def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4, has_jumps: bool = True):
     """Where a trajectory from h0 stops: the first zero crossing of `rate` in the direction of
     sign(rate(h0)), before lo/hi, whether at a regular root or at a jump of `rate` that changes
     its sign (a sliding equilibrium).
@@ -84,6 +84,9 @@ def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4):
     it (bisected), a sliding equilibrium at it, or a regular root after it (bisected). A pair of
     regular roots closer than the scan spacing |hi - lo| / n_grid inside one smooth piece can be
     missed (the trajectory's own sign-change event is the backstop).
+
+    With `has_jumps=False` (the smooth model: `code` is constant) the first sign change is always
+    a regular root, so one candidate and no jump bisection are needed.
 
     Returns (found, root, direction).
     """
@@ -118,7 +121,10 @@ def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4):
         a, b = hs[kk], hs[kk + 1]
         label_a = labels[kk]
         changed = labels[kk + 1] != label_a
-        sa, sb = bisect(lambda h: code(h) == label_a, a, b, 60)
+        if has_jumps:
+            sa, sb = bisect(lambda h: code(h) == label_a, a, b, 60)
+        else:
+            sa, sb = b, b
         sa, sb = jnp.where(changed, sa, b), jnp.where(changed, sb, b)
         pre = ~positive(sa)
         slide = ~pre & changed & ~positive(sb)
@@ -162,7 +168,8 @@ def _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid):
     def code(h):
         return jump_code(h, amplitude, frequency, p, variant, smooth)
 
-    found, root, d = _first_stop(rate, code, h0, p.R, p.H - p.R, n_grid)
+    sharp = _is_sharp(smooth)
+    found, root, d = _first_stop(rate, code, h0, p.R, p.H - p.R, n_grid, 4 if sharp else 1, has_jumps=sharp)
     width = _IMPLICIT_WIDTH if _is_sharp(smooth) else smooth
 
     def rate_smooth(h):

@@ -187,13 +187,32 @@ def cmd_calibrate(args):
             raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
     if args.variant not in ("paper", "derived"):
         raise UserError(f"`variant` must be one of paper, derived; got {args.variant!r}")
-    data = _load_data(args.data)
+    if bool(args.data) == bool(args.claims):
+        raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
     settings = FitSettings(variant=args.variant, smooth=smooth, chains=args.chains, warmup=args.warmup,
                            draws=args.draws, seed=args.seed, progress=not args.quiet)  # fmt: skip
-    print(f"calibrating {len(data)} runs ({args.variant} variant, {args.chains} chains x {args.draws} draws)")
-    idata = calibrate(data, settings, data_files=args.data)
-    passed, text, _ = diagnostics(idata)
+    if args.claims:
+        from .calibration._claims import calibrate_claims, fate_check, load_claims
+
+        claims = load_claims(args.claims)
+        print(
+            f"calibrating to the claims in {args.claims} ({args.variant} variant, {args.chains} chains x {args.draws} draws)"
+        )
+        idata = calibrate_claims(claims, settings, claims_file=args.claims)
+        passed, text, _ = diagnostics(idata)
+        if "fates" in claims:
+            rows = fate_check(idata, claims, n_draws=min(100, args.chains * args.draws))
+            agree = sum(r["agrees"] for r in rows)
+            text += f"\nposterior predictive modal fate agrees with the claim at {agree}/{len(rows)} frequencies:\n"
+            text += "\n".join(f"  f = {r['f']:g} Hz: claim {r['claim']}, modal {r['modal']} "
+                               f"(P surface {r['p_surface']:.2f}, equilibrium {r['p_equilibrium']:.2f}, "
+                               f"bottom {r['p_bottom']:.2f}, moving {r['p_moving']:.2f})" for r in rows)  # fmt: skip
+    else:
+        data = _load_data(args.data)
+        print(f"calibrating {len(data)} runs ({args.variant} variant, {args.chains} chains x {args.draws} draws)")
+        idata = calibrate(data, settings, data_files=args.data)
+        passed, text, _ = diagnostics(idata)
     save_idata(idata, out, force=args.force)
     report.write_text(text + "\n")
     print(text)
@@ -323,7 +342,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_phase_diagram)
 
     c = sub.add_parser("calibrate", help="Bayesian calibration (MAP + NUTS) to trajectory data")
-    c.add_argument("data", nargs="+", help="datasets (.nc or CSV directories)")
+    c.add_argument("data", nargs="*", help="datasets (.nc or CSV directories)")
+    c.add_argument("--claims", help="fit to a paper's claims instead (e.g. data/paper_claims.json)")
     c.add_argument("--variant", default="derived")
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
     c.add_argument("--chains", type=int, default=4)

@@ -11,3 +11,5 @@ from ._model import model as model
 from ._model import params_from as params_from
 from ._model import predict_runs as predict_runs
 from ._model import priors as priors
+from ._model import sample_theta as sample_theta
+from ._model import sampling_values as sampling_values

@@ -27,9 +27,9 @@ import numpyro
 from .._params import Params
 from .._trajectory import trajectory
 from ..data import DataError
-from ._model import FIT_PARAMS, params_from, priors
+from ._model import params_from, sample_theta
 
-__all__ = ["load_claims", "claims_log_likelihood", "claims_model"]
+__all__ = ["load_claims", "claims_log_likelihood", "claims_model", "calibrate_claims", "fate_check"]
 
 FATE_NAMES = ("surface", "equilibrium", "bottom")
 MARGIN, SOFTNESS, EPS = 0.02, 0.01, 0.05
@@ -100,6 +100,61 @@ def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str 
 
 def claims_model(claims: dict, base: Params, variant: str = "derived", smooth=0.02):
     """numpyro model: the calibration priors conditioned on a paper's claims."""
-    pri = priors()
-    theta = {k: numpyro.sample(k, pri[k]) for k in FIT_PARAMS}
+    theta = sample_theta()
     numpyro.factor("claims", claims_log_likelihood(theta, claims, base, variant, smooth))
+
+
+def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_file=None):
+    """Fit the model to a paper's claims (`claims_model`) with the recipe of `calibrate` (multi-
+    start MAP, Laplace mass matrix, NUTS); returns InferenceData with posterior, sample_stats and
+    the provenance attributes that `ppc_plane` reads (no trajectories, so `runs_meta` is empty)."""
+    import dataclasses
+
+    import arviz as az
+
+    from .. import __version__
+    from ._fit import VAR_NAMES, file_sha256, run_nuts
+
+    base = Params.paper() if base is None else base
+    key = jax.random.PRNGKey(settings.seed)
+    mcmc, fit, timing = run_nuts(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
+    idata = az.from_numpyro(mcmc, log_likelihood=False)
+    prov = {
+        "sinkrise_version": __version__,
+        "data_sha256": json.dumps({} if claims_file is None else {str(claims_file): file_sha256(claims_file)}),
+        "claims": json.dumps(claims),
+        "variant": settings.variant,
+        "smooth": "none" if settings.smooth is None else settings.smooth,
+        "seed": settings.seed,
+        "sampler": json.dumps(dataclasses.asdict(settings)),
+        "map_values": json.dumps({k: float(fit.values[k]) for k in VAR_NAMES if k in fit.values}),
+        "mass_matrix_init": timing["mass_init"],
+        "wall_time_map_s": timing["map"],
+        "wall_time_nuts_s": timing["nuts"],
+        "runs_meta": "[]",
+        "base_params": json.dumps({k: float(getattr(base, k)) for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}),
+    }
+    for group in idata.groups():
+        getattr(idata, group).attrs.update(prov)
+    return idata
+
+
+def fate_check(idata, claims: dict, n_draws: int = 100):
+    """Posterior predictive fate probabilities at the claims' (A, h0, t1) for each claimed
+    frequency, beside the claim: a list of dicts (f, claim, p_surface, p_equilibrium, p_bottom,
+    p_moving, modal fate, whether the modal fate is the claim). Fates come from the trajectory
+    solver at the fit's variant and smooth width (`ppc_plane`)."""
+
+    from ._ppc import ppc_plane
+
+    fates = claims["fates"]
+    ds = ppc_plane(idata, [fates["A"]], fates["frequencies"], h0=fates["h0"], t1=fates["t1"], n_draws=n_draws)
+    rows = []
+    for j, (f, claim) in enumerate(zip(fates["frequencies"], fates["claims"])):
+        p = {k: float(ds[f"p_{k}"].values[0, j]) for k in ("surface", "equilibrium", "bottom", "moving")}
+        modal = max(p, key=p.get)
+        # a trajectory still moving at t1 is inside the bed, which is what the soft claim scores
+        read = "equilibrium" if modal == "moving" else modal
+        rows.append({"f": float(f), "claim": claim, **{f"p_{k}": v for k, v in p.items()}, "modal": modal,
+                     "agrees": read == claim})  # fmt: skip
+    return rows

@@ -9,13 +9,15 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from numpyro.infer import MCMC, NUTS, Predictive, init_to_median, init_to_uniform, init_to_value
+from jax.flatten_util import ravel_pytree
+from numpyro.infer import MCMC, NUTS, Predictive, init_to_median, init_to_value
 from numpyro.infer.util import initialize_model
 
 from .. import __version__
@@ -23,23 +25,47 @@ from .._params import Params
 from ..data import TrajectorySet
 from ._model import FIT_PARAMS, make_batch, model
 
-__all__ = ["map_fit", "FitSettings", "calibrate", "diagnostics", "save_idata", "file_sha256"]
+__all__ = [
+    "MapResult",
+    "map_fit",
+    "laplace_covariance",
+    "run_nuts",
+    "FitSettings",
+    "calibrate",
+    "diagnostics",
+    "save_idata",
+    "file_sha256",
+]
 
 VAR_NAMES = [*FIT_PARAMS, "sigma_model"]
 
 
-def map_fit(batch, base: Params, variant: str, smooth, key, steps: int = 400, learning_rate: float = 0.05,
-            n_starts: int = 8):  # fmt: skip
-    """Maximum a posteriori by Adam on the unconstrained parameters, from `n_starts` starts (the
-    prior median and draws uniform in (-2, 2) around it in unconstrained space), run in parallel;
-    the posterior can be multimodal, so the best end point wins. Returns (values, losses of the
-    winning start, final losses of all starts)."""
-    args = (batch, base, variant, smooth)
-    keys = jax.random.split(key, n_starts)
-    inits = [initialize_model(keys[0], model, model_args=args, init_strategy=init_to_median())]
-    inits += [initialize_model(k, model, model_args=args, init_strategy=init_to_uniform(radius=2.0)) for k in keys[1:]]
-    potential = inits[0].potential_fn
-    z0 = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *[i.param_info.z for i in inits])
+class MapResult(NamedTuple):
+    """A MAP fit: `values` (every site, constrained), `z` (the winning unconstrained point),
+    `losses` (its potential per Adam step), `start_losses` (final potential of every start),
+    `potential_fn` (of the unconstrained parameters)."""
+
+    values: dict
+    z: dict
+    losses: np.ndarray
+    start_losses: np.ndarray
+    potential_fn: object
+
+
+def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 0.05, n_starts: int = 8,
+            radius: float = 1.0) -> MapResult:  # fmt: skip
+    """Maximum a posteriori of `model_fn(*model_args)` by Adam on the unconstrained parameters,
+    from `n_starts` starts (the prior median and points uniform within +-`radius` of it in every
+    unconstrained coordinate), run in parallel; the posterior can be multimodal, so the best end
+    point wins."""
+    init = initialize_model(key, model_fn, model_args=model_args, init_strategy=init_to_median())
+    potential = init.potential_fn
+    # starts: the prior median and uniform perturbations of it in unconstrained space (one model
+    # initialisation only: each `initialize_model` call runs the model eagerly)
+    z_med = init.param_info.z
+    flat, unravel = ravel_pytree(z_med)
+    u = jax.random.uniform(key, (n_starts, flat.size), minval=-radius, maxval=radius).at[0].set(0.0)
+    z0 = jax.vmap(unravel)(flat + u)
     opt = optax.adam(learning_rate)
 
     def run(x0):
@@ -47,9 +73,8 @@ def map_fit(batch, base: Params, variant: str, smooth, key, steps: int = 400, le
             x, state = carry
             loss, g = jax.value_and_grad(potential)(x)
             # a non-finite gradient (a rare corner of parameter space) skips the update
-            ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in jax.tree_util.tree_leaves(g)])) & jnp.isfinite(
-                loss
-            )
+            leaves = jax.tree_util.tree_leaves(g)
+            ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves])) & jnp.isfinite(loss)
             updates, new_state = opt.update(g, state, x)
             new_x = optax.apply_updates(x, updates)
             x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_x, x)
@@ -61,8 +86,28 @@ def map_fit(batch, base: Params, variant: str, smooth, key, steps: int = 400, le
     xs, losses, final = jax.jit(jax.vmap(run))(z0)
     final = jnp.where(jnp.isfinite(final), final, jnp.inf)
     best = int(jnp.argmin(final))
-    values = inits[0].postprocess_fn(jax.tree_util.tree_map(lambda x: x[best], xs))
-    return {k: values[k] for k in VAR_NAMES}, np.asarray(losses[best]), np.asarray(final)
+    z = jax.tree_util.tree_map(lambda x: x[best], xs)
+    values = init.postprocess_fn(z)
+    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), potential)
+
+
+def laplace_covariance(potential_fn, z: dict, eps: float = 1e-3):
+    """Inverse Hessian of the potential at `z` (unconstrained, ravelled in sorted-site order), from
+    central differences of its autodiff gradient (the solver's adjoint supports reverse mode only;
+    `eps` is large against the adaptive solver's gradient noise, small against posterior widths).
+    Eigenvalues are floored at 1e-3 of the largest, so a nearly flat or slightly non-convex
+    direction gets a wide but finite scale. Returns None when the Hessian is not finite (then NUTS
+    starts from the identity)."""
+    flat, unravel = ravel_pytree(z)
+    grad = jax.jit(jax.grad(lambda x: potential_fn(unravel(x))))
+    cols = [(grad(flat.at[i].add(eps)) - grad(flat.at[i].add(-eps))) / (2 * eps) for i in range(flat.size)]
+    H = np.asarray(jnp.stack(cols))
+    H = 0.5 * (H + H.T)
+    if not np.all(np.isfinite(H)):
+        return None
+    lam, vec = np.linalg.eigh(H)
+    lam = np.maximum(lam, 1e-3 * lam.max())
+    return (vec / lam) @ vec.T
 
 
 @dataclasses.dataclass(frozen=True)
@@ -94,6 +139,31 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
+def run_nuts(model_fn, model_args, settings: FitSettings, key):
+    """The fitting recipe shared by `calibrate` and the claims fit: multi-start MAP, a Laplace
+    covariance at the MAP as the initial (dense) inverse mass matrix, then NUTS with
+    `settings.chains` vectorised chains started at the MAP. Returns (mcmc, MapResult, timings)."""
+    k_map, k_mcmc = jax.random.split(key)
+    t0 = time.perf_counter()
+    fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
+    cov = laplace_covariance(fit.potential_fn, fit.z) if settings.dense_mass else None
+    t_map = time.perf_counter() - t0
+    sites = {k: v for k, v in fit.values.items() if k in fit.z}
+    kernel = NUTS(
+        model_fn, init_strategy=init_to_value(values=sites), target_accept_prob=settings.target_accept,
+        max_tree_depth=settings.max_tree_depth, dense_mass=settings.dense_mass,
+        inverse_mass_matrix=None if cov is None else {tuple(sorted(fit.z)): jnp.asarray(cov)},
+    )  # fmt: skip
+    mcmc = MCMC(
+        kernel, num_warmup=settings.warmup, num_samples=settings.draws, num_chains=settings.chains,
+        chain_method="vectorized", progress_bar=settings.progress,
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    mcmc.run(k_mcmc, *model_args, extra_fields=("diverging", "num_steps"))
+    timing = {"map": t_map, "nuts": time.perf_counter() - t0, "mass_init": "identity" if cov is None else "laplace"}
+    return mcmc, fit, timing
+
+
 def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: Params | None = None,
               data_files=()) -> az.InferenceData:  # fmt: skip
     """MAP then NUTS on `data`; returns InferenceData with posterior, sample_stats, log_likelihood
@@ -101,40 +171,21 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     base = Params.paper() if base is None else base
     batch = make_batch(data, base)
     key = jax.random.PRNGKey(settings.seed)
-    k_map, k_mcmc, k_pp = jax.random.split(key, 3)
-    t0 = time.perf_counter()
-    map_values, losses, starts = map_fit(
-        batch, base, settings.variant, settings.smooth, k_map, steps=settings.map_steps, n_starts=settings.map_starts
-    )
-    t_map = time.perf_counter() - t0
-    kernel = NUTS(
-        model, init_strategy=init_to_value(values=map_values), target_accept_prob=settings.target_accept,
-        max_tree_depth=settings.max_tree_depth, dense_mass=settings.dense_mass,
-    )  # fmt: skip
-    mcmc = MCMC(
-        kernel, num_warmup=settings.warmup, num_samples=settings.draws, num_chains=settings.chains,
-        chain_method="vectorized", progress_bar=settings.progress,
-    )  # fmt: skip
-    t0 = time.perf_counter()
-    mcmc.run(k_mcmc, batch, base, settings.variant, settings.smooth, extra_fields=("diverging",))
-    t_mcmc = time.perf_counter() - t0
+    k_fit, k_pp = jax.random.split(key)
+    args = (batch, base, settings.variant, settings.smooth)
+    mcmc, fit, timing = run_nuts(model, args, settings, k_fit)
     samples = mcmc.get_samples()
     n = len(samples["C"])
     take = np.linspace(0, n - 1, min(settings.ppc_draws, n)).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    pp = Predictive(model, posterior_samples=thinned)(k_pp, batch, base, settings.variant, settings.smooth, False)
-    idata = az.from_numpyro(mcmc, log_likelihood=True)
-    pp_h = np.asarray(pp["h"])
+    pp = Predictive(model, posterior_samples=thinned)(k_pp, *args, False)
+    run_ids = [r.run_id for r in data.runs]
+    idata = az.from_numpyro(mcmc, log_likelihood=True, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
     idata.add_groups(
-        posterior_predictive={"h": pp_h[None]},
-        dims={"h": ["run", "obs"]},
-        coords={"run": [r.run_id for r in data.runs]},
+        posterior_predictive={"h": np.asarray(pp["h"])[None]}, coords={"run": run_ids}, dims={"h": ["run", "obs"]}
     )
-    idata.observed_data = (
-        idata.observed_data.assign_coords(h_dim_0=[r.run_id for r in data.runs])
-        if "h_dim_0" in idata.observed_data.dims
-        else idata.observed_data
-    )
+    map_values, losses, starts = fit.values, fit.losses, fit.start_losses
+    t_map, t_mcmc = timing["map"], timing["nuts"]
     prov = {
         "sinkrise_version": __version__,
         "data_sha256": json.dumps({str(f): file_sha256(f) for f in data_files}),
@@ -143,7 +194,8 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
         "seed": settings.seed,
         "sampler": json.dumps(dataclasses.asdict(settings)),
         "run_ids": json.dumps([r.run_id for r in data.runs]),
-        "map_values": json.dumps({k: float(v) for k, v in map_values.items()}),
+        "map_values": json.dumps({k: float(map_values[k]) for k in VAR_NAMES}),
+        "mass_matrix_init": timing["mass_init"],
         "map_final_loss": float(losses[-1]),
         "map_start_losses": json.dumps([float(x) for x in starts]),
         "wall_time_map_s": t_map,

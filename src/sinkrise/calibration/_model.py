@@ -20,6 +20,16 @@ Priors (each physically bounded; the reason for each):
 
 Trajectories that reach the surface or bottom are held there by the EoM solver, and observed
 depths stop at the boundary, so no unphysical continuation is fitted.
+
+Sampling coordinates. The trajectories see C and alpha almost only through the rise stiffness
+C_rise = C sin 2 alpha (Eqs. RiseHA, RiseHBC), and C_sink and beta mostly through the kinetic
+sinking coefficient C_kin = C_sink beta (Eq. Hsink); in (C, alpha, C_sink, beta) the posterior is
+a pair of thin curved ridges (Laplace correlations -1.000 and -0.998 on 5 synthetic runs) that
+NUTS crosses slowly. `sample_theta` therefore samples log C_rise, alpha, log C_kin and beta and
+returns C and C_sink as deterministic sites. The map (log C, log C_sink) -> (log C_rise, log C_kin)
+at fixed (alpha, beta) is a shift with unit Jacobian, so a `factor` carrying the documented priors
+of C and C_sink (as densities of log C, log C_sink) makes this a change of coordinates only: the
+posterior over the physical parameters is exactly the one defined by the priors above.
 """
 
 from __future__ import annotations
@@ -37,9 +47,12 @@ from .._params import Params, SaturatingVc
 from .._trajectory import trajectory
 from ..data import TrajectorySet
 
-__all__ = ["FIT_PARAMS", "Batch", "make_batch", "priors", "params_from", "predict_runs", "model"]
+__all__ = ["FIT_PARAMS", "Batch", "make_batch", "priors", "sample_theta", "sampling_values", "params_from", "predict_runs", "model"]
 
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
+# Proposal scales of the sampling coordinates (any proper density works: it is divided out again).
+_LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
+_LOG_C_KIN = (math.log(0.5e-4), 1.2)
 
 
 def priors() -> dict:
@@ -117,10 +130,44 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
     return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
 
 
+def sample_theta() -> dict:
+    """Sample the calibrated parameters under `priors()` in the sampling coordinates of the module
+    docstring; returns a dict keyed by FIT_PARAMS (C and C_sink are deterministic sites)."""
+    pri = priors()
+    alpha = numpyro.sample("alpha", pri["alpha"])
+    beta = numpyro.sample("beta", pri["beta"])
+    v_inf = numpyro.sample("v_inf", pri["v_inf"])
+    vc_length = numpyro.sample("vc_length", pri["vc_length"])
+    q_rise, q_kin = dist.Normal(*_LOG_C_RISE), dist.Normal(*_LOG_C_KIN)
+    log_c_rise = numpyro.sample("log_C_rise", q_rise)
+    log_c_kin = numpyro.sample("log_C_kin", q_kin)
+    log_c = log_c_rise - jnp.log(jnp.sin(2.0 * alpha))
+    log_c_sink = log_c_kin - jnp.log(beta)
+    C = numpyro.deterministic("C", jnp.exp(log_c))
+    C_sink = numpyro.deterministic("C_sink", jnp.exp(log_c_sink))
+    # target density of (log C, log C_sink) divided by the proposal densities sampled above
+    numpyro.factor(
+        "prior_C_C_sink",
+        pri["C"].log_prob(C) + log_c + pri["C_sink"].log_prob(C_sink) + log_c_sink
+        - q_rise.log_prob(log_c_rise) - q_kin.log_prob(log_c_kin),
+    )  # fmt: skip
+    return {"C": C, "v_inf": v_inf, "vc_length": vc_length, "C_sink": C_sink, "alpha": alpha, "beta": beta}
+
+
+def sampling_values(theta: dict) -> dict:
+    """The sample-site values of `sample_theta` for physical parameters `theta` (keyed by
+    FIT_PARAMS, plus any other site such as `sigma_model`, passed through): for substituting
+    known parameters into the model."""
+    out = {k: v for k, v in theta.items() if k not in ("C", "C_sink")}
+    out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * theta["alpha"]))
+    out["log_C_kin"] = jnp.log(theta["C_sink"] * theta["beta"])
+    return out
+
+
 def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, observed: bool = True):
     """numpyro model. `observed=False` draws the depths (prior/posterior predictive)."""
     pri = priors()
-    theta = {k: numpyro.sample(k, pri[k]) for k in FIT_PARAMS}
+    theta = sample_theta()
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
     h_pred = predict_runs(theta, batch, base, variant, smooth)
     sd = jnp.sqrt(batch.sigma**2 + sigma_model**2)

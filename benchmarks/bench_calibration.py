@@ -1,0 +1,209 @@
+"""Benchmark: effective samples per second of `sinkrise calibrate` against emcee + scipy.
+
+    python benchmarks/bench_calibration.py [--chains 4 --warmup 300 --draws 500] [--ref-steps 3000]
+
+Both sample the same posterior: the 5 synthetic runs of `sinkrise.synthetic.DEFAULT_RUNS` (the
+truth recorded in `sinkrise.synthetic.TRUTH`), the `derived` variant with the smooth regime switch
+(w = 0.02), the priors of `sinkrise.calibration.priors()`, Gaussian depth noise.
+
+- sinkrise: `calibrate()` (multi-start MAP, Laplace mass matrix, NUTS with vectorised chains),
+  timed end to end (compilation, MAP and NUTS; not the posterior predictive draws).
+- reference, what a physicist would otherwise write: the same EoM in plain numpy
+  (`bench_grid.NumpyEoM`, with the same logistic A/B blend), `scipy.integrate.solve_ivp` (RK45,
+  same rtol/atol as the calibration likelihood) per run per likelihood evaluation, terminal events
+  at the surface, the bottom and where dh/dt changes sign (then held there), and emcee's
+  affine-invariant ensemble (2 d + 2 walkers) in the physical parameters. It is started from
+  sinkrise's MAP (a head start it would not have on its own) and its first half is discarded.
+
+Figure: bulk ESS of the slowest parameter / wall time, each as arviz computes it (emcee walkers
+as chains; the emcee integrated autocorrelation time is printed beside it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import arviz as az
+import emcee
+import jax
+import numpy as np
+from scipy import stats
+from scipy.integrate import solve_ivp
+
+jax.config.update("jax_enable_x64", True)
+
+from bench_grid import NumpyEoM  # noqa: E402
+
+import sinkrise as sr  # noqa: E402
+from sinkrise.calibration import FitSettings, calibrate, params_from  # noqa: E402
+from sinkrise.calibration._fit import VAR_NAMES  # noqa: E402
+from sinkrise.synthetic import make_synthetic  # noqa: E402
+
+SMOOTH, RTOL, ATOL = 0.02, 1e-6, 1e-8
+
+
+class SmoothNumpyEoM(NumpyEoM):
+    """`NumpyEoM` (derived variant) with the library's logistic A/B blend of width w."""
+
+    def __init__(self, p, A, f, w):
+        super().__init__(p, A, f, "derived")
+        self.width = w
+
+    def _parts(self, h):
+        A, w, C = self.A, self.w, self.C  # self.w is omega (rad/s)
+        vc = self.vinf * (1 - np.exp(-h / self.ell))
+        M = 2 * np.pi * self.R**3 * self.rho_b / 3 * ((1.5 * h / self.R - 1) * self.eta + 2 * self.rho_m / self.rho_b)
+        K = C * self.R * self.s2a / (24 * M * w**2)
+        r_raw = vc / (A * w)
+        r = min(r_raw, 1 - 1e-10)
+        s, c = math.sqrt(1 - r * r), r
+        a = math.atan2(s, c)
+        G = self.beta * self.m * A * w**2 / (C * h)
+        q = (1 - s) / G
+        u = 2 * (1 - s * q) / (math.sqrt(q * q + 4 * (1 - s * q)) + q)
+        theta = a if u >= s else math.asin(u)
+        X, Y = theta + a, theta - a
+        mean_cos2 = 0.5 + 0.5 * math.sin(X) / X * math.cos(Y)
+        mean_sin = math.sin(X / 2) / (X / 2) * math.sin(Y / 2)
+        L = math.pi / 2 - a
+        rise_b = K * (L * L - 2 * (1 - s)) + K * ((1 - 2 * s) * L * L + 2 * c * L - 2 * (1 - s))
+        sink_b = (
+            self.Cs * (self.beta * self.m * (A * w) ** 2 / 2 * mean_cos2 - C * h * A * (1 - s) / 2 * (s + mean_sin)) / h
+        )
+        wb = 1 / (1 + math.exp(-(1 - r_raw) / self.width))
+        return 2 * self.f * (wb * sink_b - (wb * rise_b + (1 - wb) * K * (math.pi**2 - 4)))
+
+    def __call__(self, t, y):
+        return [self._parts(y[0])]
+
+
+def solve_run(p, A, f, h0, t_obs):
+    """Depths at t_obs; held at the surface, bottom or sign change once reached."""
+    eom = SmoothNumpyEoM(p, A, f, SMOOTH)
+    R, H = float(p.R), float(p.H)
+    d0 = np.sign(eom(0, [h0])[0])
+
+    def surface(t, y):
+        return y[0] - R
+
+    def bottom(t, y):
+        return (H - R) - y[0]
+
+    def stall(t, y):
+        return d0 * eom(t, y)[0]
+
+    for e in (surface, bottom, stall):
+        e.terminal = True
+    sol = solve_ivp(eom, (0, t_obs[-1]), [h0], method="RK45", rtol=RTOL, atol=ATOL, t_eval=t_obs,
+                    events=(surface, bottom, stall))  # fmt: skip
+    h = np.full(t_obs.shape, sol.y[0, -1] if sol.y.size else h0)
+    h[: sol.y.shape[1]] = sol.y[0]
+    if sol.status == 1:  # an event: hold the state at the event
+        h[sol.y.shape[1] :] = np.concatenate(sol.y_events)[0, 0] if sol.y_events else sol.y[0, -1]
+    return np.clip(h, R, H - R)
+
+
+PRI = {
+    "C": stats.lognorm(s=0.5, scale=1770.0),
+    "v_inf": stats.lognorm(s=0.3, scale=4.3),
+    "vc_length": stats.lognorm(s=0.5, scale=0.236),
+    "C_sink": stats.lognorm(s=1.0, scale=1e-4),
+    "alpha": stats.uniform(math.pi / 6, math.pi / 4 - math.pi / 6),
+    "beta": stats.beta(2, 2),
+    "sigma_model": stats.halfnorm(scale=0.01),
+}
+
+
+def log_prob_factory(ts, base):
+    runs = ts.runs
+
+    def log_prob(x):
+        theta = dict(zip(VAR_NAMES, x))
+        lp = sum(PRI[k].logpdf(v) for k, v in theta.items())
+        if not np.isfinite(lp):
+            return -np.inf
+        p = params_from({k: float(theta[k]) for k in VAR_NAMES[:-1]}, base)
+        for r in runs:
+            h = solve_run(p, r.A, r.f, r.h0, np.asarray(r.t))
+            lp += stats.norm.logpdf(r.h, h, theta["sigma_model"]).sum()
+        return lp if np.isfinite(lp) else -np.inf
+
+    return log_prob
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--chains", type=int, default=4)
+    ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--draws", type=int, default=500)
+    ap.add_argument("--ref-steps", type=int, default=3000)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args()
+    ts = make_synthetic(seed=0)
+    base = sr.Params.paper()
+
+    settings = FitSettings(chains=args.chains, warmup=args.warmup, draws=args.draws, seed=args.seed, ppc_draws=1,
+                           progress=False)  # fmt: skip
+    t0 = time.perf_counter()
+    idata = calibrate(ts, settings, base)
+    t_total = time.perf_counter() - t0
+    at = idata.posterior.attrs
+    t_fit = at["wall_time_map_s"] + at["wall_time_nuts_s"]
+    ess_sr = az.ess(idata, var_names=VAR_NAMES)
+    ess_sr = {k: float(ess_sr[k]) for k in VAR_NAMES}
+    slow_sr = min(ess_sr, key=ess_sr.get)
+    div = int(np.asarray(idata.sample_stats["diverging"]).sum())
+    rhat_sr = float(max(az.rhat(idata, var_names=VAR_NAMES)[k] for k in VAR_NAMES))
+    import json
+
+    map_values = json.loads(at["map_values"])
+
+    # the two likelihoods agree: depths of both solvers at the MAP
+    from sinkrise.calibration import make_batch, predict_runs
+
+    theta_map = {k: map_values[k] for k in VAR_NAMES[:-1]}
+    pred = np.asarray(predict_runs(theta_map, make_batch(ts, base), base, "derived", SMOOTH))
+    p_map = params_from(theta_map, base)
+    dh = max(float(np.max(np.abs(solve_run(p_map, r.A, r.f, r.h0, np.asarray(r.t)) - pred[k, : len(r.t)])))
+             for k, r in enumerate(ts.runs))  # fmt: skip
+    log_prob = log_prob_factory(ts, base)
+    x0 = np.array([map_values[k] for k in VAR_NAMES])
+    ndim = x0.size
+    nwalk = 2 * ndim + 2
+    rng = np.random.default_rng(args.seed)
+    p0 = x0 * (1 + 1e-3 * rng.standard_normal((nwalk, ndim)))
+    t0 = time.perf_counter()
+    lp0 = log_prob(x0)
+    t_eval = time.perf_counter() - t0
+    sampler = emcee.EnsembleSampler(nwalk, ndim, log_prob)
+    t0 = time.perf_counter()
+    sampler.run_mcmc(p0, args.ref_steps, progress=False)
+    t_ref = time.perf_counter() - t0
+    chain = sampler.get_chain()[args.ref_steps // 2 :]  # (steps, walkers, ndim)
+    post = {k: chain[:, :, i].T for i, k in enumerate(VAR_NAMES)}
+    ess_ref = {k: float(az.ess(v)) for k, v in post.items()}
+    slow_ref = min(ess_ref, key=ess_ref.get)
+    tau = sampler.get_autocorr_time(discard=args.ref_steps // 2, quiet=True)
+
+    print("# calibration ESS/s benchmark: 5 synthetic runs, derived variant, smooth 0.02")
+    print(f"jax {jax.__version__}, emcee {emcee.__version__}, device {jax.devices()[0].platform}")
+    print(f"sinkrise: {args.chains} chains x ({args.warmup} warmup + {args.draws} draws); wall {t_total:.1f} s "
+          f"(MAP + Laplace {at['wall_time_map_s']:.1f} s, NUTS {at['wall_time_nuts_s']:.1f} s incl. compilation); "
+          f"divergences {div}; max R-hat {rhat_sr:.3f}")  # fmt: skip
+    print("  bulk ESS: " + ", ".join(f"{k} {v:.0f}" for k, v in ess_sr.items()))
+    print(f"  slowest {slow_sr}: ESS {ess_sr[slow_sr]:.0f}, ESS/s {ess_sr[slow_sr] / t_fit:.3f}")
+    print(f"reference (emcee + solve_ivp): {nwalk} walkers x {args.ref_steps} steps, wall {t_ref:.1f} s "
+          f"({1e3 * t_ref / (nwalk * args.ref_steps):.1f} ms per log-density; first one {1e3 * t_eval:.1f} ms, "
+          f"log p at the MAP {lp0:.1f}); acceptance {np.mean(sampler.acceptance_fraction):.2f}")  # fmt: skip
+    print("  bulk ESS (second half, walkers as chains): " + ", ".join(f"{k} {v:.0f}" for k, v in ess_ref.items()))
+    print("  emcee autocorrelation time (steps): " + ", ".join(f"{k} {t:.0f}" for k, t in zip(VAR_NAMES, tau)))
+    print(f"  slowest {slow_ref}: ESS {ess_ref[slow_ref]:.0f}, ESS/s {ess_ref[slow_ref] / t_ref:.4f}")
+    print(f"max |depth difference| between the two likelihoods' solvers at the MAP: {dh:.2e} m")
+    ratio = (ess_sr[slow_sr] / t_fit) / (ess_ref[slow_ref] / t_ref)
+    print(f"RATIO ESS/s sinkrise / reference: {ratio:.1f}x  (target >= 10x)")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,57 @@
+"""Simulation-based calibration of the fitting recipe, N >= 100 replicates.
+
+    python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 150 --draws 150] [--out sbc.npz]
+
+Design (small, so that 100 replicates fit in a few CPU hours): three runs, A = 0.1 m at f = 3 and
+12 Hz from h0 = 0.5 m and A = 0.15 m at 6 Hz, observed every second for 10 s, `derived` variant,
+smooth switch 0.02. Prints, per parameter, the chi-square p-value of rank uniformity on 5 bins,
+and the bin counts; saves ranks and truths to --out.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+from sinkrise.calibration import FitSettings  # noqa: E402
+from sinkrise.calibration._sbc import rank_uniformity, sbc  # noqa: E402
+
+RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]
+T_OBS = np.linspace(0.0, 10.0, 11)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=100)
+    ap.add_argument("--chains", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=150)
+    ap.add_argument("--draws", type=int, default=150)
+    ap.add_argument("--map-starts", type=int, default=8)
+    ap.add_argument("--n-rank", type=int, default=19)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="sbc.npz")
+    args = ap.parse_args()
+    settings = FitSettings(chains=args.chains, warmup=args.warmup, draws=args.draws, map_starts=args.map_starts,
+                           map_steps=200, progress=False)  # fmt: skip
+    t0 = time.perf_counter()
+
+    def progress(i, r):
+        print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {r}", flush=True)
+
+    res = sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=progress)
+    np.savez(args.out, **{f"rank_{k}": v for k, v in res["ranks"].items()},
+             **{f"truth_{k}": v for k, v in res["truths"].items()}, divergences=res["divergences"])  # fmt: skip
+    print(f"# SBC: {args.n} replicates, {args.chains} chains x ({args.warmup} + {args.draws}), L = {args.n_rank}; "
+          f"wall {time.perf_counter() - t0:.0f} s; replicates with divergences: {(res['divergences'] > 0).sum()}")  # fmt: skip
+    for k, ranks in res["ranks"].items():
+        p, counts = rank_uniformity(ranks, args.n_rank)
+        print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}")
+
+
+if __name__ == "__main__":
+    main()

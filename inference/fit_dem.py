@@ -1,0 +1,148 @@
+"""Calibrate both variants to the shipped LIGGGHTS runs and write docs/dem-calibration.md.
+
+    python inference/fit_dem.py [--data data/dem/lab-trajectories.nc] [--chains 4 --warmup 300 --draws 300]
+                                [--loro] [--reuse] [--out results]
+
+Generated report (do not edit it by hand): the posterior of each variant with its diagnostics,
+posterior predictive bands against every run (docs/figures/dem-bands-{variant}.png), the DEM's own
+resistance-force estimates of C and v_c(h) (`sinkrise.dem.analysis` on data/dem/lab-ao.nc) beside
+the posterior, and with `--loro` a leave-one-run-out check of the `derived` fit: each run is left
+out in turn, the model is fitted to the others and predicts it (RMSE of the posterior predictive
+median, and the share of its observations inside the 90 % predictive band).
+Posteriors are saved under --out (`--reuse` reads existing ones instead of refitting).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import arviz as az
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+
+from sinkrise import Params  # noqa: E402
+from sinkrise.calibration import FitSettings, calibrate, make_batch, predict_runs, save_idata  # noqa: E402
+from sinkrise.calibration._ppc import plot_run_bands, posterior_draws  # noqa: E402
+from sinkrise.calibration._report import fit_header, loo_table, posterior_table, vc_at  # noqa: E402
+from sinkrise.data import TrajectorySet, load  # noqa: E402
+from sinkrise.dem.analysis import fit_C, stroke_table, vc_estimates  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def dem_estimates(ao_path: Path):
+    import xarray as xr
+
+    ds = xr.open_dataset(ao_path, engine="h5netcdf")
+    meta = json.loads(ds.attrs["meta"])
+    ids = [str(x) for x in ds["run_id"].values]
+    tables = []
+    for i, rid in enumerate(ids):
+        sel = ds["run"].values == i
+        series = {k: ds[k].values[sel] for k in ("t", "fx", "depth")}
+        tables.append(stroke_table(series, meta[rid]["A"], meta[rid]["f"]))
+    C, se = fit_C(tables)
+    centres, med, n = vc_estimates(tables)
+    return C, se, list(zip(centres, med, n)), sum(len(t["depth"]) for t in tables)
+
+
+def predictive_check(idata, ts_one: TrajectorySet, base: Params, n_draws: int = 100):
+    """RMSE of the posterior predictive median and 90 % band coverage (noise included) for runs not fitted."""
+    draws = posterior_draws(idata, n_draws)
+    sig_all = idata.posterior["sigma_model"].stack(sample=("chain", "draw")).values
+    sig = sig_all[np.linspace(0, sig_all.size - 1, len(draws["C"])).astype(int)]  # the draws' own indices
+    batch = make_batch(ts_one, base)
+    variant, smooth = idata.posterior.attrs["variant"], float(idata.posterior.attrs["smooth"])
+    pred = np.asarray(jax.lax.map(lambda th: predict_runs(th, batch, base, variant, smooth), draws))
+    rng = np.random.default_rng(0)
+    sd = np.sqrt(sig[:, None, None] ** 2 + np.asarray(batch.sigma)[None] ** 2)
+    noisy = pred + sd * rng.standard_normal(pred.shape)
+    m = np.asarray(batch.mask)
+    obs = np.asarray(batch.h)
+    med = np.median(pred, 0)
+    lo, hi = np.quantile(noisy, [0.05, 0.95], axis=0)
+    rmse = float(np.sqrt(np.mean((med - obs)[m] ** 2)))
+    cover = float(np.mean(((obs >= lo) & (obs <= hi))[m]))
+    return rmse, cover
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--data", default=str(ROOT / "data" / "dem" / "lab-trajectories.nc"))
+    ap.add_argument("--ao", default=str(ROOT / "data" / "dem" / "lab-ao.nc"))
+    ap.add_argument("--chains", type=int, default=4)
+    ap.add_argument("--warmup", type=int, default=300)
+    ap.add_argument("--draws", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--loro", action="store_true", help="leave-one-run-out check (one fit per run)")
+    ap.add_argument("--out", default=str(ROOT / "results"))
+    ap.add_argument("--doc", default=str(ROOT / "docs" / "dem-calibration.md"))
+    ap.add_argument("--reuse", action="store_true")
+    ap.add_argument("--force", action="store_true")
+    args = ap.parse_args(argv)
+    ts = load(args.data)
+    base = Params.paper()
+    out = Path(args.out)
+
+    def fit(runs, variant, name):
+        path = out / f"{name}.nc"
+        if path.exists() and args.reuse:
+            return az.from_netcdf(str(path))
+        settings = FitSettings(variant=variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
+                               seed=args.seed, progress=False)  # fmt: skip
+        idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data])
+        save_idata(idata, path, force=args.force)
+        print("fitted", name, flush=True)
+        return idata
+
+    fits = {v: fit(ts.runs, v, f"dem-{v}") for v in ("derived", "paper")}
+    C_dem, C_se, vc_rows, n_strokes = dem_estimates(Path(args.ao))
+    ids = ", ".join(f"{r.run_id}" for r in ts.runs)
+    lines = ["# Calibration against the LIGGGHTS DEM runs", "",
+             "Generated by `python inference/fit_dem.py` (do not edit).", "",
+             f"Data: `{Path(args.data).name}`, {len(ts.runs)} runs ({ids}); depths downsampled to 0.05 s with "
+             "per-point σ from the DEM series; the AO's R, ρ_m and the bed depth H are each run's own.",
+             "Other fixed parameters are the paper's (`Params.paper()`).", ""]  # fmt: skip
+    table, cmp = loo_table(fits)
+    for variant, idata in fits.items():
+        fig = plot_run_bands(idata)
+        fig_path = ROOT / "docs" / "figures" / f"dem-bands-{variant}.png"
+        fig.savefig(fig_path, dpi=100)
+        v3 = vc_at(idata, 0.3)
+        C = idata.posterior["C"].values.ravel()
+        lines += [f"## Variant `{variant}`", "", fit_header(idata), "", posterior_table(idata), "",
+                  f"Posterior C = {np.median(C):.0f} N/m [{np.quantile(C, 0.03):.0f}, {np.quantile(C, 0.97):.0f}]; "
+                  f"v_c(0.3 m) = {v3[0]:.3g} m/s [{v3[1]:.3g}, {v3[2]:.3g}].", "",
+                  f"![posterior predictive bands, {variant}](figures/dem-bands-{variant}.png)", ""]  # fmt: skip
+    lines += ["## DEM-measured resistance beside the posterior", "",
+              f"From the 1 kHz contact force ({n_strokes} strokes, `sinkrise.dem.analysis`): "
+              f"C = {C_dem:.0f} ± {C_se:.0f} N/m (peak force per stroke / depth over the strokes below v_c).", "",
+              "| depth bin centre (m) | median v_c from the force plateau (m/s) | strokes |", "|---|---|---|"]  # fmt: skip
+    lines += [f"| {c:.2f} | {m:.3g} | {n} |" for c, m, n in vc_rows]
+    lines += ["", "## `paper` vs `derived` (PSIS-LOO, one run = one observation)", "", table, ""]
+    if args.loro:
+        lines += ["## Leave one run out (`derived`)", "",
+                  "| left-out run | RMSE of predictive median (m) | share inside 90 % band |", "|---|---|---|"]  # fmt: skip
+        for k, r in enumerate(ts.runs):
+            others = [x for j, x in enumerate(ts.runs) if j != k]
+            idata_k = fit(others, "derived", f"dem-derived-without-{r.run_id}")
+            rmse, cover = predictive_check(idata_k, TrajectorySet([r], ts.attrs).validate(), base)
+            lines.append(f"| {r.run_id} | {rmse:.4f} | {cover:.2f} |")
+            print("left out", r.run_id, rmse, cover, flush=True)
+        lines.append("")
+    lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
+                                         "seed": args.seed}), ""]  # fmt: skip
+    Path(args.doc).write_text("\n".join(lines))
+    print("wrote", args.doc)
+
+
+if __name__ == "__main__":
+    main()

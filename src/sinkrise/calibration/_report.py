@@ -1,0 +1,82 @@
+"""Markdown reports of fits (generated, never typed): posterior tables, the claims check, LOO."""
+
+from __future__ import annotations
+
+import json
+
+import arviz as az
+import numpy as np
+
+from ._fit import VAR_NAMES, diagnostics
+
+__all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
+
+UNITS = {"C": "N/m", "v_inf": "m/s", "vc_length": "m", "C_sink": "s²/kg", "alpha": "rad", "beta": "1",
+         "sigma_model": "m"}  # fmt: skip
+
+
+def _fmt(x: float) -> str:
+    return f"{x:.4g}"
+
+
+def posterior_table(idata: az.InferenceData, truth: dict | None = None) -> str:
+    """Mean, sd, 94 % HDI, R-hat and bulk/tail ESS of every calibrated parameter (and the truth)."""
+    names = [k for k in VAR_NAMES if k in idata.posterior]
+    s = az.summary(idata, var_names=names, round_to="none")
+    head = "| parameter | unit | mean | sd | 94 % HDI | R-hat | ESS bulk | ESS tail |"
+    sep = "|---|---|---|---|---|---|---|---|"
+    if truth:
+        head += " truth | inside |"
+        sep += "---|---|"
+    rows = [head, sep]
+    for k in names:
+        r = s.loc[k]
+        row = (f"| {k} | {UNITS[k]} | {_fmt(r['mean'])} | {_fmt(r['sd'])} | [{_fmt(r['hdi_3%'])}, {_fmt(r['hdi_97%'])}] "
+               f"| {r['r_hat']:.3f} | {r['ess_bulk']:.0f} | {r['ess_tail']:.0f} |")  # fmt: skip
+        if truth:
+            t = truth.get(k)
+            row += " — | — |" if t is None else f" {_fmt(t)} | {'yes' if r['hdi_3%'] <= t <= r['hdi_97%'] else 'NO'} |"
+        rows.append(row)
+    return "\n".join(rows)
+
+
+def fit_header(idata: az.InferenceData) -> str:
+    """Sampler settings, wall times and the diagnostics verdict of one fit."""
+    at = idata.posterior.attrs
+    st = json.loads(at["sampler"])
+    passed, text, _ = diagnostics(idata)
+    div = int(np.asarray(idata.sample_stats["diverging"]).sum())
+    steps = float(np.asarray(idata.sample_stats["num_steps"]).mean()) if "num_steps" in idata.sample_stats else None
+    line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
+            f"smooth {st['smooth']}, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
+            f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
+    if steps is not None:
+        line += f"; mean leapfrog steps per draw {steps:.0f}"
+    return line + "\n\n" + ("Diagnostics: **passed**" if passed else "Diagnostics: **" + text.splitlines()[0] + "**")
+
+
+def vc_at(idata: az.InferenceData, h: float) -> tuple[float, float, float]:
+    """Posterior median and 94 % interval (3 %, 97 % quantiles) of v_c(h) = v_inf (1 - exp(-h / l)), m/s."""
+    post = idata.posterior
+    v = (post["v_inf"] * (1 - np.exp(-h / post["vc_length"]))).values.ravel()
+    return float(np.median(v)), float(np.quantile(v, 0.03)), float(np.quantile(v, 0.97))
+
+
+def fate_table(rows: list[dict]) -> str:
+    out = ["| f (Hz) | claim | P(surface) | P(equilibrium) | P(bottom) | P(moving at t1) | modal | agrees |",
+           "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for r in rows:
+        out.append(f"| {r['f']:g} | {r['claim']} | {r['p_surface']:.2f} | {r['p_equilibrium']:.2f} | "
+                   f"{r['p_bottom']:.2f} | {r['p_moving']:.2f} | {r['modal']} | {'yes' if r['agrees'] else 'no'} |")  # fmt: skip
+    return "\n".join(out)
+
+
+def loo_table(idatas: dict) -> tuple[str, object]:
+    """`az.compare` (PSIS-LOO, one trajectory = one observation) of fits keyed by name."""
+    cmp = az.compare(idatas, ic="loo")
+    out = ["| model | rank | elpd_loo | p_loo | elpd_diff | se | dse | weight | warning |",
+           "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for name, r in cmp.iterrows():
+        out.append(f"| {name} | {int(r['rank'])} | {r['elpd_loo']:.1f} | {r['p_loo']:.1f} | {r['elpd_diff']:.1f} | "
+                   f"{r['se']:.1f} | {r['dse']:.1f} | {r['weight']:.2f} | {bool(r['warning'])} |")  # fmt: skip
+    return "\n".join(out), cmp

@@ -1,0 +1,88 @@
+"""Simulation-based calibration (Talts et al. 2018) of the whole fitting recipe.
+
+Each replicate draws parameters from `priors()`, simulates a dataset from the model itself
+(`predict_runs` plus Gaussian noise of the drawn `sigma_model`, every observation kept, the model
+holding depths at a boundary exactly as the likelihood does), fits it with `run_nuts` (the recipe
+of `calibrate`), and records the rank of each true value among `n_rank` posterior draws thinned
+evenly from all chains. If the recipe samples the true posterior, every parameter's ranks are
+uniform on {0, ..., n_rank}; `rank_uniformity` tests that with a chi-square test on equal bins.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy import stats
+
+from .._params import Params
+from ._fit import VAR_NAMES, FitSettings, run_nuts
+from ._model import Batch, model, predict_runs, priors
+
+__all__ = ["design_batch", "sbc", "rank_uniformity"]
+
+
+def design_batch(runs, t_obs, base: Params) -> Batch:
+    """A Batch for the design `runs` = [(A m, f Hz, h0 m), ...] observed at times `t_obs` (s);
+    depths are placeholders (filled by each replicate)."""
+    n, m = len(runs), len(t_obs)
+    col = np.asarray(runs, float)
+    full = lambda x: jnp.full(n, float(x))  # noqa: E731
+    t = jnp.tile(jnp.asarray(t_obs, float), (n, 1))
+    return Batch(A=jnp.asarray(col[:, 0]), f=jnp.asarray(col[:, 1]), h0=jnp.asarray(col[:, 2]), R=full(base.R),
+                 rho_m=full(base.rho_m), H=full(base.H), t=t, h=jnp.zeros((n, m)), sigma=jnp.zeros((n, m)),
+                 mask=jnp.ones((n, m), bool))  # fmt: skip
+
+
+def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19, seed: int = 0,
+        base: Params | None = None, progress=None) -> dict:  # fmt: skip
+    """Run `n_replicates` SBC replicates with sampler `settings`. Returns {"ranks": {name: int
+    array (n_replicates,)}, "truths": {name: array}, "n_rank", "divergences" and "wall_s" per
+    replicate}. `progress(i, ranks_i)` is called after each replicate."""
+    base = Params.paper() if base is None else base
+    template = design_batch(runs, t_obs, base)
+    pri = priors()
+    key = jax.random.PRNGKey(seed)
+    ranks = {k: [] for k in VAR_NAMES}
+    truths = {k: [] for k in VAR_NAMES}
+    divergences, walls = [], []
+    for i in range(n_replicates):
+        key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
+        ks = jax.random.split(k_theta, len(VAR_NAMES))
+        theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, ks)}
+        h = predict_runs({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
+                         settings.smooth)  # fmt: skip
+        h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
+        batch = template._replace(h=h)
+        mcmc, _, timing = run_nuts(model, (batch, base, settings.variant, settings.smooth), settings, k_fit)
+        samples = mcmc.get_samples()
+        n = len(samples["C"])
+        take = np.linspace(0, n - 1, n_rank).astype(int)
+        for k in VAR_NAMES:
+            draws = np.asarray(samples[k])[take]
+            ranks[k].append(int(np.sum(draws < float(theta[k]))))
+            truths[k].append(float(theta[k]))
+        divergences.append(int(np.asarray(mcmc.get_extra_fields()["diverging"]).sum()))
+        walls.append(timing["map"] + timing["nuts"])
+        if progress is not None:
+            progress(i, {k: ranks[k][-1] for k in VAR_NAMES})
+    return {
+        "ranks": {k: np.asarray(v) for k, v in ranks.items()},
+        "truths": {k: np.asarray(v) for k, v in truths.items()},
+        "n_rank": n_rank,
+        "divergences": np.asarray(divergences),
+        "wall_s": np.asarray(walls),
+    }
+
+
+def rank_uniformity(ranks, n_rank: int, n_bins: int = 5) -> tuple[float, np.ndarray]:
+    """Chi-square test that `ranks` (integers in 0..n_rank) are uniform, on `n_bins` bins of equal
+    width over the n_rank + 1 possible values (n_bins must divide n_rank + 1). Returns (p-value,
+    counts per bin)."""
+    ranks = np.asarray(ranks)
+    if (n_rank + 1) % n_bins:
+        raise ValueError(f"`n_bins` must divide n_rank + 1 = {n_rank + 1}, got {n_bins}")
+    if ranks.size == 0 or ranks.min() < 0 or ranks.max() > n_rank:
+        raise ValueError(f"ranks must be integers in [0, {n_rank}]")
+    counts = np.bincount(ranks // ((n_rank + 1) // n_bins), minlength=n_bins)
+    return float(stats.chisquare(counts).pvalue), counts
