@@ -182,6 +182,7 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, synthetic):
     for group in ("posterior", "sample_stats", "log_likelihood", "posterior_predictive", "observed_data"):
         assert group in idata.groups(), group
     ids = [r.run_id for r in synthetic.runs]
+    assert list(idata.log_likelihood.data_vars) == ["h"]  # trajectories only: what LOO should see
     assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
     assert (tmp_path / "post.txt").read_text().startswith(("DIAGNOSTICS PASSED", "WARNING: DIAGNOSTICS FAILED"))

@@ -181,6 +181,8 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     pp = Predictive(model, posterior_samples=thinned)(k_pp, *args, False)
     run_ids = [r.run_id for r in data.runs]
     idata = az.from_numpyro(mcmc, log_likelihood=True, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
+    # the prior factor of the sampling coordinates is not data: LOO sees the trajectories only
+    idata.log_likelihood = idata.log_likelihood[["h"]]
     idata.add_groups(
         posterior_predictive={"h": np.asarray(pp["h"])[None]}, coords={"run": run_ids}, dims={"h": ["run", "obs"]}
     )

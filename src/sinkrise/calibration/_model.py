@@ -47,7 +47,17 @@ from .._params import Params, SaturatingVc
 from .._trajectory import trajectory
 from ..data import TrajectorySet
 
-__all__ = ["FIT_PARAMS", "Batch", "make_batch", "priors", "sample_theta", "sampling_values", "params_from", "predict_runs", "model"]
+__all__ = [
+    "FIT_PARAMS",
+    "Batch",
+    "make_batch",
+    "priors",
+    "sample_theta",
+    "sampling_values",
+    "params_from",
+    "predict_runs",
+    "model",
+]
 
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 # Proposal scales of the sampling coordinates (any proper density works: it is divided out again).

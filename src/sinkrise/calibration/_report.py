@@ -46,7 +46,8 @@ def fit_header(idata: az.InferenceData) -> str:
     st = json.loads(at["sampler"])
     passed, text, _ = diagnostics(idata)
     div = int(np.asarray(idata.sample_stats["diverging"]).sum())
-    steps = float(np.asarray(idata.sample_stats["num_steps"]).mean()) if "num_steps" in idata.sample_stats else None
+    name = next((k for k in ("n_steps", "num_steps") if k in idata.sample_stats), None)
+    steps = None if name is None else float(np.asarray(idata.sample_stats[name]).mean())
     line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
             f"smooth {st['smooth']}, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
             f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
@@ -73,7 +74,7 @@ def fate_table(rows: list[dict]) -> str:
 
 def loo_table(idatas: dict) -> tuple[str, object]:
     """`az.compare` (PSIS-LOO, one trajectory = one observation) of fits keyed by name."""
-    cmp = az.compare(idatas, ic="loo")
+    cmp = az.compare(idatas, ic="loo", var_name="h")
     out = ["| model | rank | elpd_loo | p_loo | elpd_diff | se | dse | weight | warning |",
            "|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for name, r in cmp.iterrows():
