@@ -9,7 +9,7 @@ truth recorded in `sinkrise.synthetic.TRUTH`), the `derived` variant with the sm
 - sinkrise: `calibrate()` (multi-start MAP, Laplace mass matrix, NUTS with vectorised chains),
   timed end to end (compilation, MAP and NUTS; not the posterior predictive draws).
 - reference, what a physicist would otherwise write: the same EoM in plain numpy
-  (`bench_grid.NumpyEoM`, with the same logistic A/B blend), `scipy.integrate.solve_ivp` (RK45,
+  (`bench_grid.NumpyEoM` with `width`: the same logistic A/B blend), `scipy.integrate.solve_ivp` (RK45,
   same rtol/atol as the calibration likelihood) per run per likelihood evaluation, terminal events
   at the surface, the bottom and where dh/dt changes sign (then held there), and emcee's
   affine-invariant ensemble (2 d + 2 walkers) in the physical parameters. It is started from
@@ -44,44 +44,9 @@ from sinkrise.synthetic import make_synthetic  # noqa: E402
 SMOOTH, RTOL, ATOL = 0.02, 1e-6, 1e-8
 
 
-class SmoothNumpyEoM(NumpyEoM):
-    """`NumpyEoM` (derived variant) with the library's logistic A/B blend of width w."""
-
-    def __init__(self, p, A, f, w):
-        super().__init__(p, A, f, "derived")
-        self.width = w
-
-    def _parts(self, h):
-        A, w, C = self.A, self.w, self.C  # self.w is omega (rad/s)
-        vc = self.vinf * (1 - np.exp(-h / self.ell))
-        M = 2 * np.pi * self.R**3 * self.rho_b / 3 * ((1.5 * h / self.R - 1) * self.eta + 2 * self.rho_m / self.rho_b)
-        K = C * self.R * self.s2a / (24 * M * w**2)
-        r_raw = vc / (A * w)
-        r = min(r_raw, 1 - 1e-10)
-        s, c = math.sqrt(1 - r * r), r
-        a = math.atan2(s, c)
-        G = self.beta * self.m * A * w**2 / (C * h)
-        q = (1 - s) / G
-        u = 2 * (1 - s * q) / (math.sqrt(q * q + 4 * (1 - s * q)) + q)
-        theta = a if u >= s else math.asin(u)
-        X, Y = theta + a, theta - a
-        mean_cos2 = 0.5 + 0.5 * math.sin(X) / X * math.cos(Y)
-        mean_sin = math.sin(X / 2) / (X / 2) * math.sin(Y / 2)
-        L = math.pi / 2 - a
-        rise_b = K * (L * L - 2 * (1 - s)) + K * ((1 - 2 * s) * L * L + 2 * c * L - 2 * (1 - s))
-        sink_b = (
-            self.Cs * (self.beta * self.m * (A * w) ** 2 / 2 * mean_cos2 - C * h * A * (1 - s) / 2 * (s + mean_sin)) / h
-        )
-        wb = 1 / (1 + math.exp(-(1 - r_raw) / self.width))
-        return 2 * self.f * (wb * sink_b - (wb * rise_b + (1 - wb) * K * (math.pi**2 - 4)))
-
-    def __call__(self, t, y):
-        return [self._parts(y[0])]
-
-
 def solve_run(p, A, f, h0, t_obs):
     """Depths at t_obs; held at the surface, bottom or sign change once reached."""
-    eom = SmoothNumpyEoM(p, A, f, SMOOTH)
+    eom = NumpyEoM(p, A, f, "derived", width=SMOOTH)
     R, H = float(p.R), float(p.H)
     d0 = np.sign(eom(0, [h0])[0])
 

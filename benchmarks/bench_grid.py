@@ -32,7 +32,11 @@ RTOL, ATOL, T1 = 1e-8, 1e-10, 30.0
 class NumpyEoM:
     """The derived/paper EoM in plain numpy for one (A, f) (the reference implementation)."""
 
-    def __init__(self, p: sr.Params, A: float, f: float, variant: str):
+    def __init__(self, p: sr.Params, A: float, f: float, variant: str, width: float | None = None):
+        # width: the library's logistic A/B blend (`smooth=w`), derived variant only; None = sharp
+        if width is not None and variant != "derived":
+            raise ValueError("the smooth blend is implemented for the derived variant only")
+        self.width = width
         self.R, self.rho_m, self.rho_b = float(p.R), float(p.rho_m), float(p.rho_b)
         self.C, self.Cs, self.beta, self.eta = float(p.C), float(p.C_sink), float(p.beta), float(p.eta)
         self.s2a = float(np.sin(2 * p.alpha))
@@ -46,9 +50,10 @@ class NumpyEoM:
         vc = self.vinf * (1 - np.exp(-h / self.ell))
         M = 2 * np.pi * self.R**3 * self.rho_b / 3 * ((1.5 * h / self.R - 1) * self.eta + 2 * self.rho_m / self.rho_b)
         K = C * self.R * self.s2a / (24 * M * w**2)
-        r = vc / (A * w)
-        if r >= 1:
+        r_raw = vc / (A * w)
+        if self.width is None and r_raw >= 1:
             return [2 * self.f * (-K * (np.pi**2 - 4))]
+        r = min(r_raw, 1 - 1e-10)
         s, c = np.sqrt(1 - r * r), r
         a = np.arctan2(s, c)
         G = self.beta * self.m * A * w**2 / (C * h)
@@ -71,7 +76,10 @@ class NumpyEoM:
             sink = self.Cs * C * A / 2 * (G / 2 + (1 - s) * (-s + (mean_cos2 - 0.5) + mean_sin))
             sink = sink if G >= s * (1 - s) else 0.0
             after = K * ((1 - s) * L * L - 2 * (1 - s))
-        return [2 * self.f * (sink - before - after)]
+        if self.width is None:
+            return [2 * self.f * (sink - before - after)]
+        wb = 1 / (1 + np.exp(-(1 - r_raw) / self.width))
+        return [2 * self.f * (wb * sink - (wb * (before + after) + (1 - wb) * K * (np.pi**2 - 4)))]
 
 
 class Budget(Exception):
