@@ -108,32 +108,16 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
     """Fit the model to a paper's claims (`claims_model`) with the recipe of `calibrate` (multi-
     start MAP, Laplace mass matrix, NUTS); returns InferenceData with posterior, sample_stats and
     the provenance attributes that `ppc_plane` reads (no trajectories, so `runs_meta` is empty)."""
-    import dataclasses
-
     import arviz as az
 
-    from .. import __version__
-    from ._fit import VAR_NAMES, file_sha256, run_nuts
+    from ._fit import fit_provenance, run_nuts
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
     mcmc, fit, timing = run_nuts(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
     idata = az.from_numpyro(mcmc, log_likelihood=False)
-    prov = {
-        "sinkrise_version": __version__,
-        "data_sha256": json.dumps({} if claims_file is None else {str(claims_file): file_sha256(claims_file)}),
-        "claims": json.dumps(claims),
-        "variant": settings.variant,
-        "smooth": "none" if settings.smooth is None else settings.smooth,
-        "seed": settings.seed,
-        "sampler": json.dumps(dataclasses.asdict(settings)),
-        "map_values": json.dumps({k: float(fit.values[k]) for k in VAR_NAMES if k in fit.values}),
-        "mass_matrix_init": timing["mass_init"],
-        "wall_time_map_s": timing["map"],
-        "wall_time_nuts_s": timing["nuts"],
-        "runs_meta": "[]",
-        "base_params": json.dumps({k: float(getattr(base, k)) for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}),
-    }
+    prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
+    prov |= {"claims": json.dumps(claims), "runs_meta": "[]"}
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)
     return idata

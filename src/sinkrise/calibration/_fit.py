@@ -164,6 +164,24 @@ def run_nuts(model_fn, model_args, settings: FitSettings, key):
     return mcmc, fit, timing
 
 
+def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=()) -> dict:
+    """Provenance attributes common to every fit: package version, data hashes, variant, smooth,
+    seed, sampler settings, MAP values, mass-matrix start, wall times and the fixed parameters."""
+    return {
+        "sinkrise_version": __version__,
+        "data_sha256": json.dumps({str(f): file_sha256(f) for f in data_files}),
+        "variant": settings.variant,
+        "smooth": "none" if settings.smooth is None else settings.smooth,
+        "seed": settings.seed,
+        "sampler": json.dumps(dataclasses.asdict(settings)),
+        "map_values": json.dumps({k: float(fit.values[k]) for k in VAR_NAMES if k in fit.values}),
+        "mass_matrix_init": timing["mass_init"],
+        "wall_time_map_s": timing["map"],
+        "wall_time_nuts_s": timing["nuts"],
+        "base_params": json.dumps({k: float(getattr(base, k)) for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}),
+    }
+
+
 def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: Params | None = None,
               data_files=()) -> az.InferenceData:  # fmt: skip
     """MAP then NUTS on `data`; returns InferenceData with posterior, sample_stats, log_likelihood
@@ -186,22 +204,12 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     idata.add_groups(
         posterior_predictive={"h": np.asarray(pp["h"])[None]}, coords={"run": run_ids}, dims={"h": ["run", "obs"]}
     )
-    map_values, losses, starts = fit.values, fit.losses, fit.start_losses
-    t_map, t_mcmc = timing["map"], timing["nuts"]
-    prov = {
-        "sinkrise_version": __version__,
-        "data_sha256": json.dumps({str(f): file_sha256(f) for f in data_files}),
-        "variant": settings.variant,
-        "smooth": "none" if settings.smooth is None else settings.smooth,
-        "seed": settings.seed,
-        "sampler": json.dumps(dataclasses.asdict(settings)),
+    losses, starts = fit.losses, fit.start_losses
+    prov = fit_provenance(settings, fit, timing, base, data_files)
+    prov |= {
         "run_ids": json.dumps([r.run_id for r in data.runs]),
-        "map_values": json.dumps({k: float(map_values[k]) for k in VAR_NAMES}),
-        "mass_matrix_init": timing["mass_init"],
         "map_final_loss": float(losses[-1]),
         "map_start_losses": json.dumps([float(x) for x in starts]),
-        "wall_time_map_s": t_map,
-        "wall_time_nuts_s": t_mcmc,
         "ppc_draw_index": json.dumps(take.tolist()),
         "mask": json.dumps(np.asarray(batch.mask).astype(int).tolist()),
         "obs_times": json.dumps(np.asarray(batch.t).tolist()),
@@ -211,7 +219,6 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
                 for r, b in zip(data.runs, np.asarray(batch.H))
             ]
         ),  # fmt: skip
-        "base_params": json.dumps({k: float(getattr(base, k)) for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}),
     }
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)
