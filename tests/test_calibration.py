@@ -57,15 +57,37 @@ def test_priors_bound_the_parameters():
         assert np.all(np.asarray(pri[k].sample(key, (1000,))) > 0)
 
 
-def test_sampling_coordinates_keep_the_documented_priors():
-    """`sample_theta` samples (log C sin 2 alpha, log C_sink beta) for NUTS; the prior it implies on
-    the physical parameters must still be the documented one. NUTS on the prior alone, then a
-    Kolmogorov-Smirnov test of every marginal against `priors()`."""
+def test_points_outside_the_support_are_rejected_not_raised():
+    """A leapfrog step deep into a tail can overflow a parameter (C = inf, beta = 0); the model
+    must then give a non-finite log density (NUTS rejects it as a divergence) instead of the
+    solver's event root-finder raising (as it did in the claims fit), and stay finite at an
+    ordinary point. Value and gradient, as NUTS evaluates them."""
+    from numpyro.infer.util import log_density
+
+    from sinkrise.calibration._claims import claims_model
+
+    base = sr.Params.paper()
+    claims = {"fates": {"A": 0.1, "h0": 0.5, "t1": 20.0, "frequencies": [3.0, 12.0], "claims": ["surface", "equilibrium"]},
+              "C": {"value": 1770.0, "sd": 10.0}}  # fmt: skip
+    good = sr.calibration.sampling_values(dict(TRUTH), direct_C=True)
+    logp = jax.jit(jax.value_and_grad(lambda v: log_density(claims_model, (claims, base, "derived", 0.02), {}, v)[0]))
+    value, grad = logp(good)
+    assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
+    for site, bad in (("C", np.inf), ("log_C_kin", np.inf), ("beta", 0.0), ("alpha", np.nan)):
+        assert not np.isfinite(float(logp({**good, site: jnp.asarray(bad)})[0])), site
+
+
+@pytest.mark.parametrize("direct_C", [False, True])
+def test_sampling_coordinates_keep_the_documented_priors(direct_C):
+    """`sample_theta` samples (log C sin 2 alpha, log C_sink beta) for NUTS (or C itself and
+    log C_sink beta, `direct_C`); the prior it implies on the physical parameters must still be the
+    documented one. NUTS on the prior alone, then a Kolmogorov-Smirnov test of every marginal
+    against `priors()`."""
     from numpyro.infer import MCMC, NUTS
     from scipy import stats
 
     def prior_only():
-        sr.calibration.sample_theta()
+        sr.calibration.sample_theta(direct_C)
 
     mcmc = MCMC(NUTS(prior_only), num_warmup=500, num_samples=4000, progress_bar=False)
     mcmc.run(jax.random.PRNGKey(3))

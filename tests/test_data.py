@@ -136,7 +136,11 @@ def test_synthetic_script_records_truth(tmp_path):
 
 def test_shipped_dem_dataset_loads():
     ts = data.load(ROOT / "data" / "dem" / "lab-trajectories.nc")
-    assert len(ts) >= 3
+    spec = json.loads((ROOT / "data" / "dem" / "campaign-lab.json").read_text())
+    # the whole committed campaign, nothing else
+    assert sorted((r.A, r.f) for r in ts.runs) == sorted((float(x["A"]), float(x["f"])) for x in spec["runs"])
+    for r in ts.runs:  # each to the surface region or the full duration (one 0.05 s window short)
+        assert r.t[-1] > spec["duration"] - 0.1 or r.h[-1] < r.R + 0.02, r.run_id
     for r in ts.runs:
         assert r.source == "dem" and r.R == 0.06 and r.sigma is not None
         prov = json.loads(r.provenance)

@@ -85,9 +85,9 @@ def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str 
         idx = jnp.asarray([FATE_NAMES.index(c) for c in fates["claims"]])
 
         def one(ff):
-            return trajectory(fates["A"], ff, fates["h0"], p, variant, smooth, t1=fates["t1"], n_save=2, n_grid=64).h[
-                -1
-            ]
+            tr = trajectory(fates["A"], ff, fates["h0"], p, variant, smooth, t1=fates["t1"], n_save=2, n_grid=64,
+                            rtol=1e-6, atol=1e-8, max_steps=1024)  # fmt: skip
+            return tr.h[-1]
 
         h_end = jax.vmap(one)(f)
         total = total + jnp.sum(jax.vmap(lambda h, k: _fate_logp(h, k, p))(h_end, idx))
@@ -99,8 +99,10 @@ def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str 
 
 
 def claims_model(claims: dict, base: Params, variant: str = "derived", smooth=0.02):
-    """numpyro model: the calibration priors conditioned on a paper's claims."""
-    theta = sample_theta()
+    """numpyro model: the calibration priors conditioned on a paper's claims. A claim on C itself
+    makes C a sampling coordinate (`sample_theta(direct_C=True)`): with C pinned, the trajectory
+    coordinate log C sin 2 alpha would tie alpha to a curved ridge."""
+    theta = sample_theta(direct_C="C" in claims)
     numpyro.factor("claims", claims_log_likelihood(theta, claims, base, variant, smooth))
 
 

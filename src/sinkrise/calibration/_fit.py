@@ -228,7 +228,8 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
 def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float = 100.0) -> tuple[bool, str, object]:
     """(passed, report text, az.summary table). Fails on R-hat >= rhat_max, bulk or tail ESS below
     `ess_min`, or any divergence."""
-    summary = az.summary(idata, var_names=VAR_NAMES, round_to="none")
+    names = [k for k in VAR_NAMES if k in idata.posterior]  # a claims fit has no sigma_model
+    summary = az.summary(idata, var_names=names, round_to="none")
     div = int(np.asarray(idata.sample_stats["diverging"]).sum())
     problems = []
     if float(summary["r_hat"].max()) >= rhat_max:

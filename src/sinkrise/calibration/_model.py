@@ -140,36 +140,60 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
     return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
 
 
-def sample_theta() -> dict:
+def sample_theta(direct_C: bool = False) -> dict:
     """Sample the calibrated parameters under `priors()` in the sampling coordinates of the module
-    docstring; returns a dict keyed by FIT_PARAMS (C and C_sink are deterministic sites)."""
+    docstring; returns a dict keyed by FIT_PARAMS (C and C_sink are deterministic sites).
+
+    `direct_C=True` samples C itself (site `C`) instead of log C_rise: for data that constrain C
+    directly (a stated value of C, as in the paper's claims), where fixing C turns (log C_rise,
+    alpha) into a curved ridge. C_sink is still reached through log C_kin."""
     pri = priors()
     alpha = numpyro.sample("alpha", pri["alpha"])
     beta = numpyro.sample("beta", pri["beta"])
     v_inf = numpyro.sample("v_inf", pri["v_inf"])
     vc_length = numpyro.sample("vc_length", pri["vc_length"])
-    q_rise, q_kin = dist.Normal(*_LOG_C_RISE), dist.Normal(*_LOG_C_KIN)
-    log_c_rise = numpyro.sample("log_C_rise", q_rise)
+    q_kin = dist.Normal(*_LOG_C_KIN)
     log_c_kin = numpyro.sample("log_C_kin", q_kin)
-    log_c = log_c_rise - jnp.log(jnp.sin(2.0 * alpha))
     log_c_sink = log_c_kin - jnp.log(beta)
-    C = numpyro.deterministic("C", jnp.exp(log_c))
     C_sink = numpyro.deterministic("C_sink", jnp.exp(log_c_sink))
-    # target density of (log C, log C_sink) divided by the proposal densities sampled above
-    numpyro.factor(
-        "prior_C_C_sink",
-        pri["C"].log_prob(C) + log_c + pri["C_sink"].log_prob(C_sink) + log_c_sink
-        - q_rise.log_prob(log_c_rise) - q_kin.log_prob(log_c_kin),
-    )  # fmt: skip
-    return {"C": C, "v_inf": v_inf, "vc_length": vc_length, "C_sink": C_sink, "alpha": alpha, "beta": beta}
+    # target density of log C_sink (and log C) divided by the proposal densities sampled above
+    log_w = pri["C_sink"].log_prob(C_sink) + log_c_sink - q_kin.log_prob(log_c_kin)
+    if direct_C:
+        C = numpyro.sample("C", pri["C"])
+    else:
+        q_rise = dist.Normal(*_LOG_C_RISE)
+        log_c_rise = numpyro.sample("log_C_rise", q_rise)
+        log_c = log_c_rise - jnp.log(jnp.sin(2.0 * alpha))
+        C = numpyro.deterministic("C", jnp.exp(log_c))
+        log_w = log_w + pri["C"].log_prob(C) + log_c - q_rise.log_prob(log_c_rise)
+    numpyro.factor("prior_C_C_sink", log_w)
+    theta = {"C": C, "v_inf": v_inf, "vc_length": vc_length, "C_sink": C_sink, "alpha": alpha, "beta": beta}
+    return _guard(theta)
 
 
-def sampling_values(theta: dict) -> dict:
-    """The sample-site values of `sample_theta` for physical parameters `theta` (keyed by
-    FIT_PARAMS, plus any other site such as `sigma_model`, passed through): for substituting
+_SAFE = {"C": 1770.0, "v_inf": 4.3, "vc_length": 0.236, "C_sink": 1e-4, "alpha": 0.65, "beta": 0.5}
+
+
+def _guard(theta: dict) -> dict:
+    """A leapfrog step far into a tail can overflow a parameter (exp -> inf, sigmoid -> 0 or 1);
+    the solver's event root-finder would then raise instead of returning NaN. Outside the
+    support, every parameter is replaced by a harmless value (double-`where`: no NaN reaches the
+    gradient) and a -inf factor rejects the point, which NUTS treats as a divergence."""
+    ok = jnp.isfinite(theta["beta"]) & (theta["beta"] > 0) & (theta["beta"] < 1)
+    ok &= (theta["alpha"] >= math.pi / 6) & (theta["alpha"] <= math.pi / 4)
+    for k in ("C", "v_inf", "vc_length", "C_sink"):
+        ok &= jnp.isfinite(theta[k]) & (theta[k] > 0)
+    numpyro.factor("support", jnp.where(ok, 0.0, -jnp.inf))
+    return {k: jnp.where(ok, v, _SAFE[k]) for k, v in theta.items()}
+
+
+def sampling_values(theta: dict, direct_C: bool = False) -> dict:
+    """The sample-site values of `sample_theta(direct_C)` for physical parameters `theta` (keyed
+    by FIT_PARAMS, plus any other site such as `sigma_model`, passed through): for substituting
     known parameters into the model."""
-    out = {k: v for k, v in theta.items() if k not in ("C", "C_sink")}
-    out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * theta["alpha"]))
+    out = {k: v for k, v in theta.items() if k != "C_sink" and (direct_C or k != "C")}
+    if not direct_C:
+        out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * theta["alpha"]))
     out["log_C_kin"] = jnp.log(theta["C_sink"] * theta["beta"])
     return out
 
