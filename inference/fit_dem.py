@@ -29,13 +29,14 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 
 from sinkrise import Params  # noqa: E402
-from sinkrise.calibration import FitSettings, calibrate, make_batch, predict_runs, save_idata  # noqa: E402
+from sinkrise.calibration import FitSettings, calibrate, diagnostics, make_batch, predict_runs, save_idata  # noqa: E402
 from sinkrise.calibration._ppc import plot_run_bands, posterior_draws  # noqa: E402
 from sinkrise.calibration._report import fit_header, loo_table, posterior_table, vc_at  # noqa: E402
 from sinkrise.data import TrajectorySet, load  # noqa: E402
 from sinkrise.dem.analysis import fit_C, stroke_table, vc_estimates  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
+VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)  # depth bins (m) of the DEM's v_c estimates; the lab bed is 0.6 m deep
 
 
 def dem_estimates(ao_path: Path):
@@ -50,8 +51,9 @@ def dem_estimates(ao_path: Path):
         series = {k: ds[k].values[sel] for k in ("t", "fx", "depth")}
         tables.append(stroke_table(series, meta[rid]["A"], meta[rid]["f"]))
     C, se = fit_C(tables)
-    centres, med, n = vc_estimates(tables)
-    return C, se, list(zip(centres, med, n)), sum(len(t["depth"]) for t in tables)
+    _, med, n = vc_estimates(tables, bins=VC_BINS)
+    rows = [(lo, hi, m, k) for lo, hi, m, k in zip(VC_BINS[:-1], VC_BINS[1:], med, n) if k > 0]
+    return C, se, rows, sum(len(t["depth"]) for t in tables)
 
 
 def predictive_check(idata, ts_one: TrajectorySet, base: Params, n_draws: int = 100):
@@ -83,6 +85,9 @@ def main(argv=None):
     ap.add_argument("--draws", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--loro", action="store_true", help="leave-one-run-out check (one fit per run)")
+    ap.add_argument("--loro-chains", type=int, default=2)
+    ap.add_argument("--loro-warmup", type=int, default=200)
+    ap.add_argument("--loro-draws", type=int, default=200)
     ap.add_argument("--out", default=str(ROOT / "results"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "dem-calibration.md"))
     ap.add_argument("--reuse", action="store_true")
@@ -92,12 +97,15 @@ def main(argv=None):
     base = Params.paper()
     out = Path(args.out)
 
-    def fit(runs, variant, name):
+    def fit(runs, variant, name, loro=False):
         path = out / f"{name}.nc"
         if path.exists() and args.reuse:
             return az.from_netcdf(str(path))
-        settings = FitSettings(variant=variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
-                               seed=args.seed, progress=False)  # fmt: skip
+        chains, warmup, draws = (
+            (args.loro_chains, args.loro_warmup, args.loro_draws) if loro else (args.chains, args.warmup, args.draws)
+        )
+        settings = FitSettings(variant=variant, chains=chains, warmup=warmup, draws=draws, seed=args.seed,
+                               progress=False)  # fmt: skip
         idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data])
         save_idata(idata, path, force=args.force)
         print("fitted", name, flush=True)
@@ -125,17 +133,29 @@ def main(argv=None):
     lines += ["## DEM-measured resistance beside the posterior", "",
               f"From the 1 kHz contact force ({n_strokes} strokes, `sinkrise.dem.analysis`): "
               f"C = {C_dem:.0f} ± {C_se:.0f} N/m (peak force per stroke / depth over the strokes below v_c).", "",
-              "| depth bin centre (m) | median v_c from the force plateau (m/s) | strokes |", "|---|---|---|"]  # fmt: skip
-    lines += [f"| {c:.2f} | {m:.3g} | {n} |" for c, m, n in vc_rows]
+              "Posterior v_c at the bin centre: median [94 % interval] of each variant.", "",
+              "| depth bin (m) | DEM median v_c from the force plateau (m/s) | strokes | "
+              + " | ".join(f"posterior v_c, `{v}` (m/s)" for v in fits) + " |",
+              "|---|---|---|" + "---|" * len(fits)]  # fmt: skip
+    for lo, hi, m, n in vc_rows:
+        post = [vc_at(idata, 0.5 * (lo + hi)) for idata in fits.values()]
+        lines.append(f"| {lo:.2f}–{hi:.2f} | {m:.3g} | {n} | "
+                     + " | ".join(f"{q[0]:.3g} [{q[1]:.3g}, {q[2]:.3g}]" for q in post) + " |")  # fmt: skip
     lines += ["", "## `paper` vs `derived` (PSIS-LOO, one run = one observation)", "", table, ""]
     if args.loro:
         lines += ["## Leave one run out (`derived`)", "",
-                  "| left-out run | RMSE of predictive median (m) | share inside 90 % band |", "|---|---|---|"]  # fmt: skip
+                  f"Each fit: {args.loro_chains} chains × ({args.loro_warmup} warmup + {args.loro_draws} draws) on the "
+                  "other runs (shorter than the main fits: one fit per run); its R-hat and divergences are listed.",
+                  "",
+                  "| left-out run | RMSE of predictive median (m) | share inside 90 % band | max R-hat | divergences |",
+                  "|---|---|---|---|---|"]  # fmt: skip
         for k, r in enumerate(ts.runs):
             others = [x for j, x in enumerate(ts.runs) if j != k]
-            idata_k = fit(others, "derived", f"dem-derived-without-{r.run_id}")
+            idata_k = fit(others, "derived", f"dem-derived-without-{r.run_id}", loro=True)
             rmse, cover = predictive_check(idata_k, TrajectorySet([r], ts.attrs).validate(), base)
-            lines.append(f"| {r.run_id} | {rmse:.4f} | {cover:.2f} |")
+            _, _, summ = diagnostics(idata_k)
+            div = int(np.asarray(idata_k.sample_stats["diverging"]).sum())
+            lines.append(f"| {r.run_id} | {rmse:.4f} | {cover:.2f} | {float(summ['r_hat'].max()):.3f} | {div} |")
             print("left out", r.run_id, rmse, cover, flush=True)
         lines.append("")
     lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
