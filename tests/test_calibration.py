@@ -226,3 +226,20 @@ def test_calibrate_claims_cli_errors(tmp_path, synthetic):
     assert main(["calibrate", "--out", str(tmp_path / "p.nc")]) == 2  # neither data nor claims
     assert main(["calibrate", str(path), "--claims", claims, "--out", str(tmp_path / "p.nc")]) == 2  # both
     assert main(["calibrate", "--claims", str(tmp_path / "none.json"), "--out", str(tmp_path / "p.nc")]) == 2
+
+
+def test_solver_errors_become_nan_inside_fits_only():
+    """Inside `solver_errors_as_nan` (around every fit) an equinox runtime check returns NaN, so a
+    breakdown of one trajectory's solve is a rejected point; outside it still raises."""
+    import equinox as eqx
+
+    from sinkrise.calibration._fit import solver_errors_as_nan
+
+    def checked(x):
+        return eqx.error_if(x, x > 1.0, "x too large")
+
+    with solver_errors_as_nan():
+        inside = jax.jit(checked)(jnp.asarray(2.0))
+    assert np.isnan(float(inside))
+    with pytest.raises(Exception, match="x too large"):
+        jax.jit(lambda x: checked(x) + 0.0)(jnp.asarray(2.0)).block_until_ready()

@@ -3,6 +3,7 @@ chains, packaged as an arviz InferenceData with diagnostics and provenance."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
@@ -139,10 +140,44 @@ def file_sha256(path) -> str:
     return h.hexdigest()
 
 
+@contextlib.contextmanager
+def solver_errors_as_nan():
+    """While tracing inside this context, a runtime check of the solver stack (equinox
+    `error_if`, e.g. lineax refusing a non-finite input in the event root-finder's Newton solve)
+    returns NaN instead of raising. Used around the fits: a leapfrog step or Adam step into a
+    region where one trajectory's solve breaks down must become a rejected point (NaN potential
+    = a divergence for NUTS, a skipped step for the MAP fit), not a crash of the whole fit.
+    Programs traced outside it keep equinox's default (raise). equinox caches its compiled check
+    per signature, so JAX's caches are cleared on entry and exit (the fits compile their own
+    programs anyway; anything else recompiles once afterwards)."""
+    try:
+        import equinox._errors as eqx_errors
+    except ImportError:  # pragma: no cover - equinox internals moved; keep the default
+        yield
+        return
+    old = getattr(eqx_errors, "EQX_ON_ERROR", None)
+    if old is None:  # pragma: no cover
+        yield
+        return
+    jax.clear_caches()
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = old
+        jax.clear_caches()
+
+
 def run_nuts(model_fn, model_args, settings: FitSettings, key):
     """The fitting recipe shared by `calibrate` and the claims fit: multi-start MAP, a Laplace
     covariance at the MAP as the initial (dense) inverse mass matrix, then NUTS with
-    `settings.chains` vectorised chains started at the MAP. Returns (mcmc, MapResult, timings)."""
+    `settings.chains` vectorised chains started at the MAP. Returns (mcmc, MapResult, timings).
+    Solver breakdowns at extreme parameters are rejections, not errors (`solver_errors_as_nan`)."""
+    with solver_errors_as_nan():
+        return _run_nuts(model_fn, model_args, settings, key)
+
+
+def _run_nuts(model_fn, model_args, settings: FitSettings, key):
     k_map, k_mcmc = jax.random.split(key)
     t0 = time.perf_counter()
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
