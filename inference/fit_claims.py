@@ -40,13 +40,15 @@ def main(argv=None):
     ap.add_argument("--ppc-draws", type=int, default=100)
     ap.add_argument("--out", default=str(ROOT / "results"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "claims-calibration.md"))
+    ap.add_argument("--variants", default="derived,paper", help="comma-separated variants to fit")
     ap.add_argument("--reuse", action="store_true")
     ap.add_argument("--force", action="store_true")
     args = ap.parse_args(argv)
     claims = load_claims(args.claims)
     out = Path(args.out)
     fits, checks = {}, {}
-    for variant in ("derived", "paper"):
+    variants = [v for v in args.variants.split(",") if v]
+    for variant in variants:
         path = out / f"claims-{variant}.nc"
         if path.exists() and args.reuse:
             idata = az.from_netcdf(str(path))
@@ -59,7 +61,8 @@ def main(argv=None):
         checks[variant] = fate_check(idata, claims, n_draws=args.ppc_draws)
         print(variant, "modal fate agrees at", sum(r["agrees"] for r in checks[variant]), "/", len(checks[variant]))
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 3.6), sharey=True)
+    fig, axes = plt.subplots(1, len(checks), figsize=(5.5 * len(checks), 3.6), sharey=True, squeeze=False)
+    axes = axes[0]
     colours = {"surface": "tab:blue", "equilibrium": "tab:green", "bottom": "tab:red", "moving": "tab:gray"}
     for ax, (variant, rows) in zip(axes, checks.items()):
         f = [r["f"] for r in rows]
@@ -87,6 +90,9 @@ def main(argv=None):
         "The fate check draws posterior parameters and runs the trajectory solver at the fit's smooth width.",
         "",
     ]
+    missing = [v for v in ("derived", "paper") if v not in fits]
+    if missing:
+        lines += [f"Not fitted here (`--variants`): {', '.join(f'`{v}`' for v in missing)}.", ""]
     for variant, idata in fits.items():
         rows = checks[variant]
         agree = sum(r["agrees"] for r in rows)

@@ -56,12 +56,13 @@ def dem_estimates(ao_path: Path):
     return C, se, rows, sum(len(t["depth"]) for t in tables)
 
 
-def predictive_check(idata, ts_one: TrajectorySet, base: Params, n_draws: int = 100):
-    """RMSE of the posterior predictive median and 90 % band coverage (noise included) for runs not fitted."""
+def predictive_check(idata, ts: TrajectorySet, base: Params, n_draws: int = 100):
+    """Per run of `ts`: RMSE of the posterior predictive median and the share of observations
+    inside the 90 % predictive band (noise included). Returns a list of (rmse, coverage)."""
     draws = posterior_draws(idata, n_draws)
     sig_all = idata.posterior["sigma_model"].stack(sample=("chain", "draw")).values
     sig = sig_all[np.linspace(0, sig_all.size - 1, len(draws["C"])).astype(int)]  # the draws' own indices
-    batch = make_batch(ts_one, base)
+    batch = make_batch(ts, base)
     variant, smooth = idata.posterior.attrs["variant"], float(idata.posterior.attrs["smooth"])
     pred = np.asarray(jax.lax.map(lambda th: predict_runs(th, batch, base, variant, smooth), draws))
     rng = np.random.default_rng(0)
@@ -71,9 +72,9 @@ def predictive_check(idata, ts_one: TrajectorySet, base: Params, n_draws: int = 
     obs = np.asarray(batch.h)
     med = np.median(pred, 0)
     lo, hi = np.quantile(noisy, [0.05, 0.95], axis=0)
-    rmse = float(np.sqrt(np.mean((med - obs)[m] ** 2)))
-    cover = float(np.mean(((obs >= lo) & (obs <= hi))[m]))
-    return rmse, cover
+    inside = (obs >= lo) & (obs <= hi)
+    return [(float(np.sqrt(np.mean((med[k] - obs[k])[m[k]] ** 2))), float(np.mean(inside[k][m[k]])))
+            for k in range(len(ts.runs))]  # fmt: skip
 
 
 def main(argv=None):
@@ -85,6 +86,7 @@ def main(argv=None):
     ap.add_argument("--draws", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--loro", action="store_true", help="leave-one-run-out check (one fit per run)")
+    ap.add_argument("--loro-runs", default="", help="comma-separated run ids to leave out (default: every run)")
     ap.add_argument("--loro-chains", type=int, default=2)
     ap.add_argument("--loro-warmup", type=int, default=200)
     ap.add_argument("--loro-draws", type=int, default=200)
@@ -105,7 +107,7 @@ def main(argv=None):
             (args.loro_chains, args.loro_warmup, args.loro_draws) if loro else (args.chains, args.warmup, args.draws)
         )
         settings = FitSettings(variant=variant, chains=chains, warmup=warmup, draws=draws, seed=args.seed,
-                               progress=False)  # fmt: skip
+                               map_starts=8 if loro else FitSettings.map_starts, progress=False)  # fmt: skip
         idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data])
         save_idata(idata, path, force=args.force)
         print("fitted", name, flush=True)
@@ -130,6 +132,17 @@ def main(argv=None):
                   f"Posterior C = {np.median(C):.0f} N/m [{np.quantile(C, 0.03):.0f}, {np.quantile(C, 0.97):.0f}]; "
                   f"v_c(0.3 m) = {v3[0]:.3g} m/s [{v3[1]:.3g}, {v3[2]:.3g}].", "",
                   f"![posterior predictive bands, {variant}](figures/dem-bands-{variant}.png)", ""]  # fmt: skip
+    checks = {v: predictive_check(idata, ts, base) for v, idata in fits.items()}
+    lines += ["## In-sample fit per run", "",
+              "RMSE of the posterior predictive median and the share of observations inside the 90 % predictive "
+              "band (noise included), each variant fitted to all runs.", "",
+              "| run | " + " | ".join(f"RMSE `{v}` (m) | inside 90 % `{v}`" for v in fits) + " |",
+              "|---|" + "---|---|" * len(fits)]  # fmt: skip
+    for k, r in enumerate(ts.runs):
+        lines.append(
+            f"| {r.run_id} | " + " | ".join(f"{checks[v][k][0]:.4f} | {checks[v][k][1]:.2f}" for v in fits) + " |"
+        )
+    lines += [""]
     lines += ["## DEM-measured resistance beside the posterior", "",
               f"From the 1 kHz contact force ({n_strokes} strokes, `sinkrise.dem.analysis`): "
               f"C = {C_dem:.0f} ± {C_se:.0f} N/m (peak force per stroke / depth over the strokes below v_c).", "",
@@ -143,19 +156,34 @@ def main(argv=None):
                      + " | ".join(f"{q[0]:.3g} [{q[1]:.3g}, {q[2]:.3g}]" for q in post) + " |")  # fmt: skip
     lines += ["", "## `paper` vs `derived` (PSIS-LOO, one run = one observation)", "", table, ""]
     if args.loro:
-        lines += ["## Leave one run out (`derived`)", "",
-                  f"Each fit: {args.loro_chains} chains × ({args.loro_warmup} warmup + {args.loro_draws} draws) on the "
-                  "other runs (shorter than the main fits: one fit per run); its R-hat and divergences are listed.",
+        chosen = [x for x in args.loro_runs.split(",") if x] or [r.run_id for r in ts.runs]
+        unknown = sorted(set(chosen) - {r.run_id for r in ts.runs})
+        if unknown:
+            raise SystemExit(f"--loro-runs: unknown run ids {unknown}")
+        note = []
+        if len(chosen) < len(ts.runs):
+            note = [f"Left out in turn: {len(chosen)} of the {len(ts.runs)} runs (`--loro-runs`); the others were "
+                      "not run for lack of CPU time.", ""]  # fmt: skip
+        lines += ["## Leave one run out (`derived`)", "", *note,
+                  "Each fit uses the other runs, with shorter settings than the main fits (one fit per run; "
+                  "listed per fit with its R-hat and divergences).",
                   "",
-                  "| left-out run | RMSE of predictive median (m) | share inside 90 % band | max R-hat | divergences |",
-                  "|---|---|---|---|---|"]  # fmt: skip
+                  "| left-out run | RMSE of predictive median (m) | share inside 90 % band | MAP starts, chains × (warmup + draws) "
+                  "| max R-hat | divergences |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
         for k, r in enumerate(ts.runs):
+            if r.run_id not in chosen:
+                continue
             others = [x for j, x in enumerate(ts.runs) if j != k]
             idata_k = fit(others, "derived", f"dem-derived-without-{r.run_id}", loro=True)
-            rmse, cover = predictive_check(idata_k, TrajectorySet([r], ts.attrs).validate(), base)
+            ((rmse, cover),) = predictive_check(idata_k, TrajectorySet([r], ts.attrs).validate(), base)
             _, _, summ = diagnostics(idata_k)
             div = int(np.asarray(idata_k.sample_stats["diverging"]).sum())
-            lines.append(f"| {r.run_id} | {rmse:.4f} | {cover:.2f} | {float(summ['r_hat'].max()):.3f} | {div} |")
+            st = json.loads(idata_k.posterior.attrs["sampler"])
+            how = f"{st['map_starts']}, {st['chains']} × ({st['warmup']} + {st['draws']})"
+            lines.append(
+                f"| {r.run_id} | {rmse:.4f} | {cover:.2f} | {how} | {float(summ['r_hat'].max()):.3f} | {div} |"
+            )
             print("left out", r.run_id, rmse, cover, flush=True)
         lines.append("")
     lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,

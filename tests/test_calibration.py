@@ -181,7 +181,7 @@ def test_sbc_replicates_tiny():
     MAP, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a prior draw."""
     from sinkrise.calibration._sbc import sbc
 
-    settings = FitSettings(chains=1, warmup=30, draws=30, map_starts=2, map_steps=20, progress=False)
+    settings = FitSettings(chains=1, warmup=30, draws=30, map_starts=2, map_steps=20, dense_mass=False, progress=False)
     res = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0)
     for k in (*FIT_PARAMS, "sigma_model"):
         r = res["ranks"][k]
@@ -238,6 +238,8 @@ def test_solver_errors_become_nan_inside_fits_only():
     def checked(x):
         return eqx.error_if(x, x > 1.0, "x too large")
 
+    with pytest.raises(Exception, match="x too large"):  # traced outside first: equinox caches it
+        jax.jit(lambda x: checked(x) * 2.0)(jnp.asarray(2.0)).block_until_ready()
     with solver_errors_as_nan():
         inside = jax.jit(checked)(jnp.asarray(2.0))
     assert np.isnan(float(inside))

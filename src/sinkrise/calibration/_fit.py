@@ -147,9 +147,9 @@ def solver_errors_as_nan():
     returns NaN instead of raising. Used around the fits: a leapfrog step or Adam step into a
     region where one trajectory's solve breaks down must become a rejected point (NaN potential
     = a divergence for NUTS, a skipped step for the MAP fit), not a crash of the whole fit.
-    Programs traced outside it keep equinox's default (raise). equinox caches its compiled check
-    per signature, so JAX's caches are cleared on entry and exit (the fits compile their own
-    programs anyway; anything else recompiles once afterwards)."""
+    Programs traced outside it keep equinox's default (raise). equinox caches its jitted check
+    per signature, so that cache is cleared on entry and exit (all of JAX's caches where equinox
+    no longer exposes it)."""
     try:
         import equinox._errors as eqx_errors
     except ImportError:  # pragma: no cover - equinox internals moved; keep the default
@@ -159,13 +159,15 @@ def solver_errors_as_nan():
     if old is None:  # pragma: no cover
         yield
         return
-    jax.clear_caches()
+    cached = getattr(getattr(eqx_errors, "branched_error_if_impl_jit", None), "_cached", None)
+    clear = cached.clear_cache if hasattr(cached, "clear_cache") else jax.clear_caches
+    clear()
     eqx_errors.EQX_ON_ERROR = "nan"
     try:
         yield
     finally:
         eqx_errors.EQX_ON_ERROR = old
-        jax.clear_caches()
+        clear()
 
 
 def run_nuts(model_fn, model_args, settings: FitSettings, key):
