@@ -87,7 +87,9 @@ def main(argv=None):
         f"A = {fates['A']} m, h0 = {fates['h0']} m, t1 = {fates['t1']} s for f = 1…20 Hz (surface below 9 Hz,",
         "equilibrium 9–14 Hz, bottom above 14 Hz; soft classification with a 5 % misreading floor),",
         "v_c(0.3 m) = 3.1 ± 0.1 m/s, v_c(0.7 m) = 4.2 ± 0.5 m/s and C = 1770 ± 10 N/m.",
-        "The fate check draws posterior parameters and runs the trajectory solver at the fit's smooth width.",
+        "The fate check draws posterior parameters and runs the trajectory solver at the fit's smooth width;",
+        "a run still moving inside the bed at t1 is read as agreeing with an equilibrium claim, as the",
+        "likelihood scores it (it cannot tell a slow approach from an equilibrium), and as disagreeing otherwise.",
         "",
     ]
     missing = [v for v in ("derived", "paper") if v not in fits]
