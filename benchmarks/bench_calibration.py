@@ -22,6 +22,7 @@ as chains; the emcee integrated autocorrelation time is printed beside it).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 import time
 
@@ -121,6 +122,16 @@ def main():
     slow_sr = min(ess_sr, key=ess_sr.get)
     div = int(np.asarray(idata.sample_stats["diverging"]).sum())
     rhat_sr = float(max(az.rhat(idata, var_names=VAR_NAMES)[k] for k in VAR_NAMES))
+    # a second fit in the same process (another noise draw of the same 5 runs, another seed): the
+    # compiled programs are reused, as in a calibration campaign, SBC or leave-one-run-out
+    idata2 = calibrate(make_synthetic(seed=1), dataclasses.replace(settings, seed=args.seed + 1), base)
+    at2 = idata2.posterior.attrs
+    t_fit2 = at2["wall_time_map_s"] + at2["wall_time_nuts_s"]
+    ess2 = az.ess(idata2, var_names=VAR_NAMES)
+    ess2 = {k: float(ess2[k]) for k in VAR_NAMES}
+    slow2 = min(ess2, key=ess2.get)
+    rhat2 = float(max(az.rhat(idata2, var_names=VAR_NAMES)[k] for k in VAR_NAMES))
+    div2 = int(np.asarray(idata2.sample_stats["diverging"]).sum())
     import json
 
     map_values = json.loads(at["map_values"])
@@ -165,9 +176,20 @@ def main():
     print("  bulk ESS (second half, walkers as chains): " + ", ".join(f"{k} {v:.0f}" for k, v in ess_ref.items()))
     print("  emcee autocorrelation time (steps): " + ", ".join(f"{k} {t:.0f}" for k, t in zip(VAR_NAMES, tau)))
     print(f"  slowest {slow_ref}: ESS {ess_ref[slow_ref]:.0f}, ESS/s {ess_ref[slow_ref] / t_ref:.4f}")
+    n_kept = nwalk * (args.ref_steps - args.ref_steps // 2)
+    ess_tau = n_kept / float(np.max(tau))
+    print(f"  from emcee's own autocorrelation time (walkers x kept steps / max tau): ESS {ess_tau:.0f}, "
+          f"ESS/s {ess_tau / t_ref:.4f}")  # fmt: skip
+    print(f"sinkrise second fit (programs reused): MAP + Laplace {at2['wall_time_map_s']:.1f} s, NUTS "
+          f"{at2['wall_time_nuts_s']:.1f} s; slowest {slow2}: ESS {ess2[slow2]:.0f}, ESS/s {ess2[slow2] / t_fit2:.3f}; "
+          f"divergences {div2}; max R-hat {rhat2:.3f}")  # fmt: skip
     print(f"max |depth difference| between the two likelihoods' solvers at the MAP: {dh:.2e} m")
-    ratio = (ess_sr[slow_sr] / t_fit) / (ess_ref[slow_ref] / t_ref)
-    print(f"RATIO ESS/s sinkrise / reference: {ratio:.1f}x  (target >= 10x)")
+    ref_arviz, ref_tau = ess_ref[slow_ref] / t_ref, ess_tau / t_ref
+    first, second = ess_sr[slow_sr] / t_fit, ess2[slow2] / t_fit2
+    print(f"RATIO ESS/s sinkrise / reference (arviz ESS of emcee): first fit {first / ref_arviz:.1f}x, "
+          f"second fit {second / ref_arviz:.1f}x  (target >= 10x)")  # fmt: skip
+    print(f"RATIO ESS/s sinkrise / reference (emcee tau ESS):      first fit {first / ref_tau:.1f}x, "
+          f"second fit {second / ref_tau:.1f}x  (target >= 10x)")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -108,7 +108,9 @@ def main(argv=None):
         )
         settings = FitSettings(variant=variant, chains=chains, warmup=warmup, draws=draws, seed=args.seed,
                                map_starts=8 if loro else FitSettings.map_starts, progress=False)  # fmt: skip
-        idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data])
+        # every fit padded to the longest run: leave-one-run-out fits share compiled programs
+        idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data],
+                          pad_to=max(len(r.t) for r in ts.runs))  # fmt: skip
         save_idata(idata, path, force=args.force)
         print("fitted", name, flush=True)
         return idata

@@ -31,6 +31,10 @@ def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
         np.testing.assert_allclose(pred[k, m], r.h, atol=5 * 0.002 + 1e-3)  # truth within noise
     # the sinking run is cut at the bottom: padded entries repeat the last observation time
     assert not np.asarray(batch.mask[1]).all() and float(batch.t[1, -1]) == synthetic.runs[1].t[-1]
+    wide = make_batch(synthetic, base, pad_to=15)  # a common width for fits of different subsets
+    assert wide.h.shape == (2, 15) and int(wide.mask.sum()) == int(batch.mask.sum())
+    with pytest.raises(ValueError, match="pad_to"):
+        make_batch(synthetic, base, pad_to=3)
 
 
 def test_log_likelihood_is_one_value_per_run(synthetic):
@@ -73,14 +77,20 @@ def test_points_outside_the_support_are_rejected_not_raised():
     logp = jax.jit(jax.value_and_grad(lambda v: log_density(claims_model, (claims, base, "derived", 0.02), {}, v)[0]))
     value, grad = logp(good)
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
-    for site, bad in (("C", np.inf), ("log_C_kin", np.inf), ("beta", 0.0), ("alpha", np.nan)):
-        assert not np.isfinite(float(logp({**good, site: jnp.asarray(bad)})[0])), site
+    # C = inf; beta = inf; C_sink = 0 and beta = inf; beta = 1.03 (finite, outside (0, 1)); NaN
+    beta_above_one = float(good["log_C_kin"]) + np.log(1.03 / TRUTH["beta"])
+    for site, bad in (("C", np.inf), ("log_C_kin", np.inf), ("log_C_work", -np.inf), ("log_C_kin", beta_above_one),
+                      ("alpha", np.nan)):  # fmt: skip
+        value, grad = logp({**good, site: jnp.asarray(bad)})
+        assert not np.isfinite(float(value)), site
+        if np.isfinite(bad):  # a finite point outside the support: the gradient stays finite too
+            assert all(np.isfinite(float(g)) for g in grad.values()), site
 
 
 @pytest.mark.parametrize("direct_C", [False, True])
 def test_sampling_coordinates_keep_the_documented_priors(direct_C):
-    """`sample_theta` samples (log C sin 2 alpha, log C_sink beta) for NUTS (or C itself and
-    log C_sink beta, `direct_C`); the prior it implies on the physical parameters must still be the
+    """`sample_theta` samples (log C sin 2 alpha, log C_sink C, log C_sink beta) for NUTS (or C
+    itself in place of the first, `direct_C`); the prior it implies on the physical parameters must still be the
     documented one. NUTS on the prior alone, then a Kolmogorov-Smirnov test of every marginal
     against `priors()`."""
     from numpyro.infer import MCMC, NUTS
@@ -117,11 +127,27 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
     assert main(["ppc", str(bad), "--out", str(tmp_path / "ppc")]) == 2
 
 
-@pytest.mark.slow
-def test_parameter_recovery(tmp_path):
-    """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no divergences."""
+RECOVERY_SETTINGS = ["--chains", "4", "--warmup", "300", "--draws", "500", "--seed", "0"]
+
+
+@pytest.fixture(scope="module")
+def recovery_fit(tmp_path_factory):
+    """One CLI fit shared by the recovery and end-to-end tests: the 5 synthetic runs of
+    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 4 chains x (300 + 500)."""
+    tmp = tmp_path_factory.mktemp("recovery")
     ts = make_synthetic(seed=0)
-    idata = calibrate(ts, FitSettings(chains=4, warmup=500, draws=500, seed=0, progress=False))
+    src = data.save(ts, tmp / "syn.nc")
+    post = tmp / "post.nc"
+    args = ["calibrate", str(src), *RECOVERY_SETTINGS, "--quiet", "--out", str(post)]
+    assert main(args) == 0
+    return ts, args, post
+
+
+def test_parameter_recovery(recovery_fit):
+    """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no
+    divergences (fixed keys)."""
+    ts, _, post = recovery_fit
+    idata = az.from_netcdf(str(post))
     passed, text, summary = diagnostics(idata)
     hdi = az.hdi(idata, hdi_prob=0.94)
     for k in FIT_PARAMS:
@@ -129,7 +155,21 @@ def test_parameter_recovery(tmp_path):
         assert lo <= TRUTH[k] <= hi, (k, lo, TRUTH[k], hi, text)
     assert float(summary["r_hat"].max()) < 1.01, text
     assert int(np.asarray(idata.sample_stats["diverging"]).sum()) == 0, text
-    assert idata.log_likelihood["h"].shape[-1] == len(ts)
+    assert passed, text
+
+
+@pytest.mark.slow
+def test_parameter_recovery_two_runs_other_seed(tmp_path):
+    """Recovery from a poorer design (one rising and one sinking run, 11 points each, another noise
+    seed), longer chains: truths inside the 94 % HDI, R-hat < 1.01."""
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
+    idata = calibrate(ts, FitSettings(chains=4, warmup=1000, draws=1000, seed=0, progress=False))
+    passed, text, summary = diagnostics(idata)
+    hdi = az.hdi(idata, hdi_prob=0.94)
+    for k in FIT_PARAMS:
+        lo, hi = (float(x) for x in hdi[k].values)
+        assert lo <= TRUTH[k] <= hi, (k, lo, TRUTH[k], hi, text)
+    assert float(summary["r_hat"].max()) < 1.01, text
 
 
 def test_paper_claims_likelihood(tmp_path):
@@ -177,38 +217,55 @@ def test_rank_uniformity_statistic():
 
 
 def test_sbc_replicates_tiny():
-    """Two SBC replicates at tiny size run the whole recipe (prior draw, simulation from the model,
-    MAP, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a prior draw."""
+    """Three SBC replicates at tiny size run the whole recipe (prior draw, simulation from the
+    model, MAP, Laplace, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a
+    prior draw; and replicates after the first compile nothing: the fitting programs take the data
+    as arguments, so one compilation serves every replicate."""
+    from jax import monitoring
+
     from sinkrise.calibration._sbc import sbc
 
-    settings = FitSettings(chains=1, warmup=30, draws=30, map_starts=2, map_steps=20, dense_mass=False, progress=False)
-    res = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0)
+    compiles = []
+
+    def listener(event, duration, **kwargs):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(duration)
+
+    after = []
+    monitoring.register_event_duration_secs_listener(listener)
+    try:
+        settings = FitSettings(chains=2, warmup=20, draws=20, map_starts=2, map_steps=20, progress=False)
+        res = sbc(3, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0,
+                  progress=lambda i, r: after.append(len(compiles)))  # fmt: skip
+    finally:
+        monitoring.unregister_event_duration_listener(listener)
+    assert after[0] > 0 and after[1] == after[2] == after[0], after  # later replicates compiled nothing
     for k in (*FIT_PARAMS, "sigma_model"):
         r = res["ranks"][k]
-        assert r.shape == (2,) and np.all((r >= 0) & (r <= 9))
+        assert r.shape == (3,) and np.all((r >= 0) & (r <= 9))
     assert np.all((res["truths"]["alpha"] > np.pi / 6) & (res["truths"]["alpha"] < np.pi / 4))
     assert res["truths"]["C"][0] != res["truths"]["C"][1]
 
 
-def test_calibrate_and_ppc_end_to_end(tmp_path, synthetic):
-    """CLI end to end at tiny size: `calibrate` writes a posterior (all groups, per-run
-    log-likelihood labelled by run, provenance) and its report, refuses to overwrite it, and `ppc`
-    turns it into the A-f maps and run bands, whose fate probabilities are probabilities."""
+def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
+    """CLI end to end: `calibrate` wrote a posterior (all groups, per-run log-likelihood labelled by
+    run, provenance) and its report, refuses to overwrite it, and `ppc` turns it into the A-f maps
+    and run bands, whose fate probabilities are probabilities."""
     import xarray as xr
 
-    src = data.save(synthetic, tmp_path / "syn.nc")
-    post = tmp_path / "post.nc"
-    args = ["calibrate", str(src), "--chains", "1", "--warmup", "20", "--draws", "20", "--quiet", "--out", str(post)]
-    assert main(args) == 0
+    ts, args, post = recovery_fit
     idata = az.from_netcdf(str(post))
     for group in ("posterior", "sample_stats", "log_likelihood", "posterior_predictive", "observed_data"):
         assert group in idata.groups(), group
-    ids = [r.run_id for r in synthetic.runs]
+    ids = [r.run_id for r in ts.runs]
     assert list(idata.log_likelihood.data_vars) == ["h"]  # trajectories only: what LOO should see
     assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
+    assert idata.log_likelihood["h"].shape == (4, 500, len(ts))
+    np.testing.assert_allclose(idata.observed_data["h"].values[0, : len(ts.runs[0].t)], ts.runs[0].h)
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
-    assert (tmp_path / "post.txt").read_text().startswith(("DIAGNOSTICS PASSED", "WARNING: DIAGNOSTICS FAILED"))
-    assert main(args) == 2  # never overwritten
+    assert post.with_suffix(".txt").read_text().startswith(("DIAGNOSTICS PASSED", "WARNING: DIAGNOSTICS FAILED"))
+    before = post.read_bytes()
+    assert main(args) == 2 and post.read_bytes() == before  # never overwritten
     out = tmp_path / "ppc"
     assert main(["ppc", str(post), "--out", str(out), "--na", "2", "--nf", "3", "--draws", "4", "--t1", "5"]) == 0
     ds = xr.open_dataset(out / "ppc-plane.nc", engine="h5netcdf")

@@ -110,14 +110,12 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
     """Fit the model to a paper's claims (`claims_model`) with the recipe of `calibrate` (multi-
     start MAP, Laplace mass matrix, NUTS); returns InferenceData with posterior, sample_stats and
     the provenance attributes that `ppc_plane` reads (no trajectories, so `runs_meta` is empty)."""
-    import arviz as az
-
     from ._fit import fit_provenance, run_nuts
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
     mcmc, fit, timing = run_nuts(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
-    idata = az.from_numpyro(mcmc, log_likelihood=False)
+    idata = mcmc.to_inference_data(log_likelihood=False)
     prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
     prov |= {"claims": json.dumps(claims), "runs_meta": "[]"}
     for group in idata.groups():

@@ -16,20 +16,19 @@ import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from jax.flatten_util import ravel_pytree
-from numpyro.infer import MCMC, NUTS, Predictive, init_to_median, init_to_value
-from numpyro.infer.util import initialize_model
 
 from .. import __version__
 from .._params import Params
 from ..data import TrajectorySet
+from . import _programs as programs
 from ._model import FIT_PARAMS, make_batch, model
 
 __all__ = [
     "MapResult",
     "map_fit",
     "laplace_covariance",
+    "NutsFit",
     "run_nuts",
     "FitSettings",
     "calibrate",
@@ -58,57 +57,84 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     """Maximum a posteriori of `model_fn(*model_args)` by Adam on the unconstrained parameters,
     from `n_starts` starts (the prior median and points uniform within +-`radius` of it in every
     unconstrained coordinate), run in parallel; the posterior can be multimodal, so the best end
-    point wins."""
-    init = initialize_model(key, model_fn, model_args=model_args, init_strategy=init_to_median())
-    potential = init.potential_fn
-    # starts: the prior median and uniform perturbations of it in unconstrained space (one model
-    # initialisation only: each `initialize_model` call runs the model eagerly)
-    z_med = init.param_info.z
+    point wins. The compiled optimiser is shared by every fit of the same shape (`_programs`)."""
+    z_med = programs.prior_median_z(model_fn, model_args, key)
     flat, unravel = ravel_pytree(z_med)
     u = jax.random.uniform(key, (n_starts, flat.size), minval=-radius, maxval=radius).at[0].set(0.0)
     z0 = jax.vmap(unravel)(flat + u)
-    opt = optax.adam(learning_rate)
-
-    def run(x0):
-        def step(carry, _):
-            x, state = carry
-            loss, g = jax.value_and_grad(potential)(x)
-            # a non-finite gradient (a rare corner of parameter space) skips the update
-            leaves = jax.tree_util.tree_leaves(g)
-            ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves])) & jnp.isfinite(loss)
-            updates, new_state = opt.update(g, state, x)
-            new_x = optax.apply_updates(x, updates)
-            x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_x, x)
-            return (x, new_state), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
-
-        (x, _), losses = jax.lax.scan(step, (x0, opt.init(x0)), None, length=steps)
-        return x, losses, potential(x)
-
-    xs, losses, final = jax.jit(jax.vmap(run))(z0)
-    final = jnp.where(jnp.isfinite(final), final, jnp.inf)
+    xs, losses, final = programs.adam_map(model_fn, model_args, z0, steps, learning_rate)
     best = int(jnp.argmin(final))
     z = jax.tree_util.tree_map(lambda x: x[best], xs)
-    values = init.postprocess_fn(z)
-    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), potential)
+    values = jax.tree_util.tree_map(lambda x: x[0], programs.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()}))
+
+    def potential_fn(zz):
+        return programs.potential_and_grad(model_fn, model_args, {k: jnp.asarray(v)[None] for k, v in zz.items()})[0][0]
+
+    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), potential_fn)
 
 
-def laplace_covariance(potential_fn, z: dict, eps: float = 1e-3):
+def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3):
     """Inverse Hessian of the potential at `z` (unconstrained, ravelled in sorted-site order), from
-    central differences of its autodiff gradient (the solver's adjoint supports reverse mode only;
-    `eps` is large against the adaptive solver's gradient noise, small against posterior widths).
-    Eigenvalues are floored at 1e-3 of the largest, so a nearly flat or slightly non-convex
-    direction gets a wide but finite scale. Returns None when the Hessian is not finite (then NUTS
-    starts from the identity)."""
+    central differences of its autodiff gradient at the 2 d points z +- eps e_i, evaluated in one
+    batch (the solver's adjoint supports reverse mode only; `eps` is large against the adaptive
+    solver's gradient noise, small against posterior widths). Eigenvalues are floored at 1e-3 of
+    the largest, so a nearly flat or slightly non-convex direction gets a wide but finite scale.
+    Returns None when the Hessian is not finite (then NUTS starts from the identity)."""
     flat, unravel = ravel_pytree(z)
-    grad = jax.jit(jax.grad(lambda x: potential_fn(unravel(x))))
-    cols = [(grad(flat.at[i].add(eps)) - grad(flat.at[i].add(-eps))) / (2 * eps) for i in range(flat.size)]
-    H = np.asarray(jnp.stack(cols))
+    d = flat.size
+    steps = jnp.concatenate([jnp.eye(d), -jnp.eye(d)]) * eps
+    points = jax.vmap(unravel)(flat + steps)
+    _, grads = programs.potential_and_grad(model_fn, model_args, points)
+    g = np.asarray(jax.vmap(lambda gi: ravel_pytree(gi)[0])(grads))
+    H = (g[:d] - g[d:]) / (2 * eps)
     H = 0.5 * (H + H.T)
     if not np.all(np.isfinite(H)):
         return None
     lam, vec = np.linalg.eigh(H)
     lam = np.maximum(lam, 1e-3 * lam.max())
     return (vec / lam) @ vec.T
+
+
+class NutsFit:
+    """A finished NUTS fit: the chains (`programs.Chains`), their constrained samples (every
+    latent and deterministic site, leading axes (chain, draw)) and the model they sampled.
+    `get_samples` / `get_extra_fields` read like numpyro's `MCMC`."""
+
+    def __init__(self, chains: programs.Chains, model_fn, model_args):
+        self.chains, self.model_fn, self.model_args = chains, model_fn, model_args
+        n_chains, n_draws = chains.diverging.shape
+        flat = {k: np.asarray(v).reshape(n_chains * n_draws, *v.shape[2:]) for k, v in chains.z.items()}
+        values = programs.constrain(model_fn, model_args, flat)
+        self.samples = {k: np.asarray(v).reshape(n_chains, n_draws, *v.shape[1:]) for k, v in values.items()}
+
+    def get_samples(self, group_by_chain: bool = False) -> dict:
+        if group_by_chain:
+            return dict(self.samples)
+        return {k: v.reshape(-1, *v.shape[2:]) for k, v in self.samples.items()}
+
+    def get_extra_fields(self, group_by_chain: bool = False) -> dict:
+        c = self.chains
+        out = {"diverging": c.diverging, "num_steps": c.num_steps, "accept_prob": c.accept_prob,
+               "step_size": c.step_size, "potential_energy": c.potential_energy}  # fmt: skip
+        return out if group_by_chain else {k: v.reshape(-1) for k, v in out.items()}
+
+    def to_inference_data(self, log_likelihood=True, observed: dict | None = None, coords=None,
+                          dims=None) -> az.InferenceData:  # fmt: skip
+        """posterior, sample_stats (diverging, n_steps, tree_depth, acceptance_rate, step_size,
+        lp), `observed` data, and the pointwise log_likelihood of every observed site
+        (`log_likelihood=True`), of the named sites only (a sequence of names), or none (False)."""
+        c = self.chains
+        stats = {"diverging": c.diverging, "n_steps": c.num_steps, "tree_depth": c.tree_depth,
+                 "acceptance_rate": c.accept_prob, "step_size": c.step_size, "lp": -c.potential_energy}  # fmt: skip
+        ll = None
+        if log_likelihood:
+            n_chains, n_draws = c.diverging.shape
+            flat = self.get_samples()
+            raw = programs.log_likelihood(self.model_fn, self.model_args, flat)
+            names = raw if log_likelihood is True else log_likelihood
+            ll = {k: np.asarray(raw[k]).reshape(n_chains, n_draws, *raw[k].shape[1:]) for k in names}
+        return az.from_dict(posterior=self.samples, sample_stats=stats, log_likelihood=ll, observed_data=observed,
+                            coords=coords, dims=dims)  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)
@@ -173,7 +199,8 @@ def solver_errors_as_nan():
 def run_nuts(model_fn, model_args, settings: FitSettings, key):
     """The fitting recipe shared by `calibrate` and the claims fit: multi-start MAP, a Laplace
     covariance at the MAP as the initial (dense) inverse mass matrix, then NUTS with
-    `settings.chains` vectorised chains started at the MAP. Returns (mcmc, MapResult, timings).
+    `settings.chains` vectorised chains started at the MAP. Returns (NutsFit, MapResult, timings).
+    The compiled programs are shared by every fit of the same model, static arguments and shapes.
     Solver breakdowns at extreme parameters are rejections, not errors (`solver_errors_as_nan`)."""
     with solver_errors_as_nan():
         return _run_nuts(model_fn, model_args, settings, key)
@@ -183,22 +210,18 @@ def _run_nuts(model_fn, model_args, settings: FitSettings, key):
     k_map, k_mcmc = jax.random.split(key)
     t0 = time.perf_counter()
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
-    cov = laplace_covariance(fit.potential_fn, fit.z) if settings.dense_mass else None
+    cov = laplace_covariance(model_fn, model_args, fit.z) if settings.dense_mass else None
     t_map = time.perf_counter() - t0
-    sites = {k: v for k, v in fit.values.items() if k in fit.z}
-    kernel = NUTS(
-        model_fn, init_strategy=init_to_value(values=sites), target_accept_prob=settings.target_accept,
-        max_tree_depth=settings.max_tree_depth, dense_mass=settings.dense_mass,
-        inverse_mass_matrix=None if cov is None else {tuple(sorted(fit.z)): jnp.asarray(cov)},
-    )  # fmt: skip
-    mcmc = MCMC(
-        kernel, num_warmup=settings.warmup, num_samples=settings.draws, num_chains=settings.chains,
-        chain_method="vectorized", progress_bar=settings.progress,
-    )  # fmt: skip
+    z_init = {k: jnp.broadcast_to(v, (settings.chains, *jnp.shape(v))) for k, v in fit.z.items()}
     t0 = time.perf_counter()
-    mcmc.run(k_mcmc, *model_args, extra_fields=("diverging", "num_steps"))
+    chains = programs.nuts_chains(
+        model_fn, model_args, z_init, cov, k_mcmc, warmup=settings.warmup, draws=settings.draws,
+        target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
+        dense_mass=settings.dense_mass, progress=settings.progress,
+    )  # fmt: skip
+    result = NutsFit(chains, model_fn, model_args)
     timing = {"map": t_map, "nuts": time.perf_counter() - t0, "mass_init": "identity" if cov is None else "laplace"}
-    return mcmc, fit, timing
+    return result, fit, timing
 
 
 def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=()) -> dict:
@@ -220,11 +243,13 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
 
 
 def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: Params | None = None,
-              data_files=()) -> az.InferenceData:  # fmt: skip
+              data_files=(), pad_to: int | None = None) -> az.InferenceData:  # fmt: skip
     """MAP then NUTS on `data`; returns InferenceData with posterior, sample_stats, log_likelihood
-    (one value per run), posterior_predictive, observed_data and provenance attributes."""
+    (one value per run), posterior_predictive, observed_data and provenance attributes. Fits of
+    datasets with the same number of runs and observations per run (`pad_to`, see `make_batch`)
+    reuse one another's compiled programs."""
     base = Params.paper() if base is None else base
-    batch = make_batch(data, base)
+    batch = make_batch(data, base, pad_to)
     key = jax.random.PRNGKey(settings.seed)
     k_fit, k_pp = jax.random.split(key)
     args = (batch, base, settings.variant, settings.smooth)
@@ -233,11 +258,11 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     n = len(samples["C"])
     take = np.linspace(0, n - 1, min(settings.ppc_draws, n)).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    pp = Predictive(model, posterior_samples=thinned)(k_pp, *args, False)
+    pp = programs.predictive(model, (*args, False), thinned, k_pp)
     run_ids = [r.run_id for r in data.runs]
-    idata = az.from_numpyro(mcmc, log_likelihood=True, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
-    # the prior factor of the sampling coordinates is not data: LOO sees the trajectories only
-    idata.log_likelihood = idata.log_likelihood[["h"]]
+    # the prior and support factors are not data: LOO sees the trajectories only
+    idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)}, coords={"run": run_ids},
+                                   dims={"h": ["run", "obs"]})  # fmt: skip
     idata.add_groups(
         posterior_predictive={"h": np.asarray(pp["h"])[None]}, coords={"run": run_ids}, dims={"h": ["run", "obs"]}
     )

@@ -22,14 +22,20 @@ Trajectories that reach the surface or bottom are held there by the EoM solver, 
 depths stop at the boundary, so no unphysical continuation is fitted.
 
 Sampling coordinates. The trajectories see C and alpha almost only through the rise stiffness
-C_rise = C sin 2 alpha (Eqs. RiseHA, RiseHBC), and C_sink and beta mostly through the kinetic
-sinking coefficient C_kin = C_sink beta (Eq. Hsink); in (C, alpha, C_sink, beta) the posterior is
-a pair of thin curved ridges (Laplace correlations -1.000 and -0.998 on 5 synthetic runs) that
-NUTS crosses slowly. `sample_theta` therefore samples log C_rise, alpha, log C_kin and beta and
-returns C and C_sink as deterministic sites. The map (log C, log C_sink) -> (log C_rise, log C_kin)
-at fixed (alpha, beta) is a shift with unit Jacobian, so a `factor` carrying the documented priors
-of C and C_sink (as densities of log C, log C_sink) makes this a change of coordinates only: the
-posterior over the physical parameters is exactly the one defined by the priors above.
+C_rise = C sin 2 alpha (Eqs. RiseHA, RiseHBC), and C_sink, C and beta through the two terms of the
+sinking depth (Eq. Hsink: Delta h_sink = C_sink [beta m v^2 / 2 - C h A (...)] / h), that is
+through C_kin = C_sink beta and C_work = C_sink C. With C_rise, C_kin and C_work fixed, alpha can
+still move (C ~ 1 / sin 2 alpha, C_sink ~ sin 2 alpha, beta ~ 1 / sin 2 alpha): alpha is identified
+by its prior only, and in (C, alpha, C_sink, beta) the posterior is a set of thin curved ridges
+(Laplace correlations -1.000 and -0.998 on 5 synthetic runs; in (log C_rise, logit alpha, log
+C_kin, beta) beta still bends with alpha, and NUTS reached a bulk ESS of 75 in 1200 draws).
+`sample_theta` therefore samples alpha, log C_rise, log C_work and log C_kin, in which the
+posterior draws of that fit show no correlation of alpha with anything (|r| <= 0.04), and returns
+C, C_sink and beta as deterministic sites. The map (log C, log C_sink, log beta) -> (log C_rise,
+log C_work, log C_kin) at fixed alpha is triangular with unit diagonal (unit Jacobian), so a
+`factor` carrying the documented priors of C, C_sink and beta (as densities of their logarithms)
+makes this a change of coordinates only: the posterior over the physical parameters is exactly the
+one defined by the priors above. beta >= 1 is outside the support and rejected.
 """
 
 from __future__ import annotations
@@ -60,9 +66,11 @@ __all__ = [
 ]
 
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
-# Proposal scales of the sampling coordinates (any proper density works: it is divided out again).
+# Base densities of the sampling coordinates (any proper density works: it is divided out again);
+# their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
-_LOG_C_KIN = (math.log(0.5e-4), 1.2)
+_LOG_C_WORK = (math.log(1e-4 * 1770.0), 1.2)
+_LOG_C_KIN = (math.log(0.3e-4), 1.2)
 
 
 def priors() -> dict:
@@ -93,10 +101,16 @@ class Batch(NamedTuple):
     mask: jax.Array
 
 
-def make_batch(ts: TrajectorySet, base: Params | None = None) -> Batch:
-    """Pad the runs of `ts` to one array batch. Missing H takes `base.H`; missing sigma is 0."""
+def make_batch(ts: TrajectorySet, base: Params | None = None, pad_to: int | None = None) -> Batch:
+    """Pad the runs of `ts` to one array batch of `pad_to` observations per run (default: the
+    longest run's; a common `pad_to` lets fits of different subsets share compiled programs).
+    Missing H takes `base.H`; missing sigma is 0."""
     base = Params.paper() if base is None else base
     n = max(len(r.t) for r in ts.runs)
+    if pad_to is not None:
+        if pad_to < n:
+            raise ValueError(f"`pad_to` must be at least the longest run's {n} observations, got {pad_to}")
+        n = int(pad_to)
 
     def pad(x, fill):
         x = np.asarray(x, float)
@@ -142,30 +156,36 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
 
 def sample_theta(direct_C: bool = False) -> dict:
     """Sample the calibrated parameters under `priors()` in the sampling coordinates of the module
-    docstring; returns a dict keyed by FIT_PARAMS (C and C_sink are deterministic sites).
+    docstring; returns a dict keyed by FIT_PARAMS (C, C_sink and beta are deterministic sites).
 
     `direct_C=True` samples C itself (site `C`) instead of log C_rise: for data that constrain C
     directly (a stated value of C, as in the paper's claims), where fixing C turns (log C_rise,
-    alpha) into a curved ridge. C_sink is still reached through log C_kin."""
+    alpha) into a curved ridge. C_sink and beta are still reached through log C_work, log C_kin."""
     pri = priors()
     alpha = numpyro.sample("alpha", pri["alpha"])
-    beta = numpyro.sample("beta", pri["beta"])
     v_inf = numpyro.sample("v_inf", pri["v_inf"])
     vc_length = numpyro.sample("vc_length", pri["vc_length"])
-    q_kin = dist.Normal(*_LOG_C_KIN)
-    log_c_kin = numpyro.sample("log_C_kin", q_kin)
-    log_c_sink = log_c_kin - jnp.log(beta)
-    C_sink = numpyro.deterministic("C_sink", jnp.exp(log_c_sink))
-    # target density of log C_sink (and log C) divided by the proposal densities sampled above
-    log_w = pri["C_sink"].log_prob(C_sink) + log_c_sink - q_kin.log_prob(log_c_kin)
+    log_w = 0.0  # log target density of (log C, log C_sink, log beta) minus log base densities
     if direct_C:
         C = numpyro.sample("C", pri["C"])
+        log_c = jnp.log(C)
     else:
         q_rise = dist.Normal(*_LOG_C_RISE)
         log_c_rise = numpyro.sample("log_C_rise", q_rise)
         log_c = log_c_rise - jnp.log(jnp.sin(2.0 * alpha))
         C = numpyro.deterministic("C", jnp.exp(log_c))
-        log_w = log_w + pri["C"].log_prob(C) + log_c - q_rise.log_prob(log_c_rise)
+        log_w = pri["C"].log_prob(C) + log_c - q_rise.log_prob(log_c_rise)
+    q_work, q_kin = dist.Normal(*_LOG_C_WORK), dist.Normal(*_LOG_C_KIN)
+    log_c_work = numpyro.sample("log_C_work", q_work)
+    log_c_kin = numpyro.sample("log_C_kin", q_kin)
+    log_c_sink = log_c_work - log_c
+    log_beta = log_c_kin - log_c_sink
+    C_sink = numpyro.deterministic("C_sink", jnp.exp(log_c_sink))
+    beta = numpyro.deterministic("beta", jnp.exp(log_beta))
+    in_beta = beta < 1.0  # beta's support (0, 1); outside, a finite stand-in (double-where)
+    log_p_beta = jnp.where(in_beta, pri["beta"].log_prob(jnp.where(in_beta, beta, 0.5)), -jnp.inf)
+    log_w = log_w + pri["C_sink"].log_prob(C_sink) + log_c_sink - q_work.log_prob(log_c_work)
+    log_w = log_w + log_p_beta + log_beta - q_kin.log_prob(log_c_kin)
     numpyro.factor("prior_C_C_sink", log_w)
     theta = {"C": C, "v_inf": v_inf, "vc_length": vc_length, "C_sink": C_sink, "alpha": alpha, "beta": beta}
     return _guard(theta)
@@ -191,9 +211,10 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
     """The sample-site values of `sample_theta(direct_C)` for physical parameters `theta` (keyed
     by FIT_PARAMS, plus any other site such as `sigma_model`, passed through): for substituting
     known parameters into the model."""
-    out = {k: v for k, v in theta.items() if k != "C_sink" and (direct_C or k != "C")}
+    out = {k: v for k, v in theta.items() if k not in ("C_sink", "beta") and (direct_C or k != "C")}
     if not direct_C:
         out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * theta["alpha"]))
+    out["log_C_work"] = jnp.log(theta["C_sink"] * theta["C"])
     out["log_C_kin"] = jnp.log(theta["C_sink"] * theta["beta"])
     return out
 

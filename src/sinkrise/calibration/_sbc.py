@@ -6,10 +6,13 @@ holding depths at a boundary exactly as the likelihood does), fits it with `run_
 of `calibrate`), and records the rank of each true value among `n_rank` posterior draws thinned
 evenly from all chains. If the recipe samples the true posterior, every parameter's ranks are
 uniform on {0, ..., n_rank}; `rank_uniformity` tests that with a chi-square test on equal bins.
+Every replicate has the same design, so all of them run the programs compiled for the first
+(`_programs`): after it, a replicate costs its sampling time only.
 """
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -34,6 +37,13 @@ def design_batch(runs, t_obs, base: Params) -> Batch:
                  mask=jnp.ones((n, m), bool))  # fmt: skip
 
 
+@eqx.filter_jit
+def _simulate(theta, batch, base, variant, smooth):
+    """`predict_runs`, compiled once for every replicate (an eager call would rebuild the solver's
+    closures and recompile it each time)."""
+    return predict_runs(theta, batch, base, variant, smooth)
+
+
 def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19, seed: int = 0,
         base: Params | None = None, progress=None) -> dict:  # fmt: skip
     """Run `n_replicates` SBC replicates with sampler `settings`. Returns {"ranks": {name: int
@@ -50,8 +60,8 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
         ks = jax.random.split(k_theta, len(VAR_NAMES))
         theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, ks)}
-        h = predict_runs({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
-                         settings.smooth)  # fmt: skip
+        h = _simulate({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
+                      settings.smooth)  # fmt: skip
         h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
         batch = template._replace(h=h)
         mcmc, _, timing = run_nuts(model, (batch, base, settings.variant, settings.smooth), settings, k_fit)

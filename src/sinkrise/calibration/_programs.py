@@ -1,0 +1,283 @@
+"""Compiled fitting programs that one compilation serves for every fit of the same shape.
+
+A numpyro model closed over its data is a new program for every dataset: each fit compiled the
+MAP optimiser, the Laplace gradient and the NUTS kernel afresh (about 1-2 min of a 2-core CPU, more
+than the sampling itself in a short fit). Here the model's arguments are split with
+`equinox.partition`: arrays (the data batch) are traced arguments, everything else (the fixed
+parameters, the variant name, the smooth width, a claims dictionary) is static and part of the
+cache key. So simulation-based-calibration replicates, leave-one-run-out fits and repeated
+`calibrate` calls on datasets of the same shape compile once per process. The fits call these
+programs inside `solver_errors_as_nan`, so the compiled programs turn solver breakdowns into NaN
+(a rejected point) wherever they are reused.
+
+- `potential_and_grad` - the potential energy (negative log joint in the unconstrained space) and
+  its gradient at a batch of points.
+- `adam_map` - Adam from several starts, vectorised.
+- `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
+  size and mass matrix) with vectorised chains, run in chunks with a progress bar.
+- `constrain` and `log_likelihood` - constrained values with deterministic sites, and the
+  pointwise log likelihood of every observed site, for a batch of unconstrained draws.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from numpyro import handlers
+from numpyro.distributions import biject_to
+from numpyro.infer import Predictive
+from numpyro.infer.hmc import hmc
+from numpyro.infer.util import constrain_fn, initialize_model, potential_energy
+from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
+
+__all__ = ["prior_median_z", "potential_and_grad", "adam_map", "predictive", "NutsSpec", "Chains", "nuts_chains", "constrain", "log_likelihood"]
+
+
+def _split(model_args):
+    return eqx.partition(model_args, eqx.is_array)
+
+
+def _static_key(static):
+    leaves, treedef = jax.tree_util.tree_flatten(static)
+    return treedef, tuple(leaves)
+
+
+def _potential(model_fn, dynamic, static):
+    args = eqx.combine(dynamic, static)
+    return lambda z: potential_energy(model_fn, args, {}, z)
+
+
+_LATENT_SITES: dict = {}
+
+
+def _latent_sites(model_fn, dynamic, static) -> dict:
+    """{name: distribution} of every latent sample site, from an abstract trace of the model
+    (`jax.eval_shape`: no solve runs, nothing compiles); cached per model, static arguments and
+    shapes."""
+    shapes = jax.tree_util.tree_map(lambda x: (x.shape, x.dtype), dynamic)
+    key = (model_fn, _static_key(static), _static_key(shapes))
+    if key not in _LATENT_SITES:
+        sites = {}
+
+        def trace(dyn):
+            tr = handlers.trace(handlers.seed(model_fn, rng_seed=0)).get_trace(*eqx.combine(dyn, static))
+            sites.update({k: v["fn"] for k, v in tr.items() if v["type"] == "sample" and not v["is_observed"]})
+            return 0.0
+
+        jax.eval_shape(trace, dynamic)
+        _LATENT_SITES[key] = sites
+    return _LATENT_SITES[key]
+
+
+def prior_median_z(model_fn, model_args, key) -> dict:
+    """The unconstrained prior median of every latent site (numpyro's `init_to_median`: the median
+    of 15 prior draws, mapped to the unconstrained space). Priors whose parameters depend on
+    traced data fall back to numpyro's `initialize_model`, which runs the model eagerly."""
+    dynamic, static = _split(model_args)
+    try:
+        sites = _latent_sites(model_fn, dynamic, static)
+        z = {}
+        for name, fn in sites.items():
+            value = jnp.median(fn.sample(key, (15,)), axis=0)
+            z[name] = biject_to(fn.support).inv(value)
+        return z
+    except jax.errors.UnexpectedTracerError:  # pragma: no cover - data-dependent priors
+        from numpyro.infer import init_to_median
+
+        return initialize_model(key, model_fn, model_args=model_args, init_strategy=init_to_median()).param_info.z
+
+
+@eqx.filter_jit
+def _potential_and_grad(model_fn, dynamic, static, zs):
+    return jax.vmap(jax.value_and_grad(_potential(model_fn, dynamic, static)))(zs)
+
+
+def potential_and_grad(model_fn, model_args, zs: dict):
+    """Potential energy and its gradient at each of the points `zs` (unconstrained site values
+    with a leading batch axis)."""
+    dynamic, static = _split(model_args)
+    return _potential_and_grad(model_fn, dynamic, static, zs)
+
+
+@eqx.filter_jit
+def _adam_map(model_fn, dynamic, static, z0, steps, learning_rate):
+    potential = _potential(model_fn, dynamic, static)
+    opt = optax.adam(learning_rate)
+
+    def run(x0):
+        def step(carry, _):
+            x, state = carry
+            loss, g = jax.value_and_grad(potential)(x)
+            # a non-finite gradient (a rare corner of parameter space) skips the update
+            leaves = jax.tree_util.tree_leaves(g)
+            ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves])) & jnp.isfinite(loss)
+            updates, new_state = opt.update(g, state, x)
+            new_x = optax.apply_updates(x, updates)
+            x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_x, x)
+            return (x, new_state), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
+
+        (x, _), losses = jax.lax.scan(step, (x0, opt.init(x0)), None, length=steps)
+        final = potential(x)
+        return x, losses, jnp.where(jnp.isfinite(final), final, jnp.inf)
+
+    return jax.vmap(run)(z0)
+
+
+def adam_map(model_fn, model_args, z0: dict, steps: int, learning_rate: float):
+    """Adam on the potential from each start in `z0` (leading axis = start). Returns (end points,
+    potential per step (starts, steps), final potential per start; inf where not finite)."""
+    dynamic, static = _split(model_args)
+    return _adam_map(model_fn, dynamic, static, z0, int(steps), float(learning_rate))
+
+
+class NutsSpec(NamedTuple):
+    """What the compiled NUTS programs depend on besides the shapes of their inputs."""
+
+    num_warmup: int
+    target_accept: float
+    max_tree_depth: int
+    dense_mass: bool
+    chunk: int
+
+
+class Chains(NamedTuple):
+    """NUTS output, leading axes (chain, draw): `z` (unconstrained sites), `diverging`,
+    `num_steps` (leapfrog steps per draw), `accept_prob`, `step_size`, `potential_energy`, `tree_depth`."""
+
+    z: dict
+    diverging: np.ndarray
+    num_steps: np.ndarray
+    accept_prob: np.ndarray
+    step_size: np.ndarray
+    potential_energy: np.ndarray
+
+    @property
+    def tree_depth(self) -> np.ndarray:
+        return np.floor(np.log2(np.maximum(self.num_steps, 1))).astype(int) + 1
+
+
+_NUTS_PROGRAMS: dict = {}
+
+
+def _nuts_programs(model_fn, static, spec: NutsSpec):
+    """(init, chunk) for this model, static arguments and settings, built once: numpyro's kernel
+    keeps its warm-up settings in closures set when `init` is traced, so both programs come from
+    one `hmc()` call and are cached together."""
+    key = (model_fn, _static_key(static), spec)
+    if key not in _NUTS_PROGRAMS:
+        init_kernel, sample_kernel = hmc(potential_fn_gen=lambda dyn: _potential(model_fn, dyn, static), algo="NUTS")
+
+        def init(z0, inverse_mass, keys, dynamic):
+            dense = [tuple(sorted(z0))] if spec.dense_mass else []
+            imm = {tuple(sorted(z0)): inverse_mass} if spec.dense_mass else None
+
+            def one(z, k):
+                return init_kernel(z, spec.num_warmup, inverse_mass_matrix=imm, dense_mass=dense,
+                                   target_accept_prob=spec.target_accept, max_tree_depth=spec.max_tree_depth,
+                                   model_args=(dynamic,), rng_key=k)  # fmt: skip
+
+            return jax.vmap(one)(z0, keys)
+
+        def chunk(state, dynamic):
+            def body(s, _):
+                s = jax.vmap(lambda x: sample_kernel(x, model_args=(dynamic,)))(s)
+                return s, (s.z, s.diverging, s.num_steps, s.accept_prob, s.adapt_state.step_size, s.potential_energy)
+
+            return jax.lax.scan(body, state, None, length=spec.chunk)
+
+        _NUTS_PROGRAMS[key] = (jax.jit(init), jax.jit(chunk))
+    return _NUTS_PROGRAMS[key]
+
+
+def chunk_length(warmup: int, draws: int, most: int = 50) -> int:
+    """The largest divisor of gcd(warmup, draws) not above `most`: iterations per compiled chunk
+    (so one program covers warm-up and sampling, and the progress bar moves every chunk)."""
+    g = math.gcd(int(warmup), int(draws)) or max(int(warmup), int(draws), 1)
+    return max(d for d in range(1, min(g, most) + 1) if g % d == 0)
+
+
+def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup: int, draws: int,
+                target_accept: float = 0.9, max_tree_depth: int = 8, dense_mass: bool = True,
+                progress: bool = True, desc: str = "NUTS") -> Chains:  # fmt: skip
+    """NUTS with vectorised chains from `z_init` (unconstrained, leading axis = chain), warm-up
+    adaptation starting from `inverse_mass` (dense: a (d, d) matrix over the sites' sorted,
+    ravelled coordinates; ignored when `dense_mass` is False). Returns the `draws` post-warm-up
+    iterations of every chain."""
+    dynamic, static = _split(model_args)
+    spec = NutsSpec(int(warmup), float(target_accept), int(max_tree_depth), bool(dense_mass),
+                    chunk_length(warmup, draws))  # fmt: skip
+    init, chunk = _nuts_programs(model_fn, static, spec)
+    n_chains = jax.tree_util.tree_leaves(z_init)[0].shape[0]
+    d = sum(int(np.prod(v.shape[1:])) for v in jax.tree_util.tree_leaves(z_init))
+    inverse_mass = jnp.eye(d) if inverse_mass is None else jnp.asarray(inverse_mass)
+    state = init(z_init, inverse_mass, jax.random.split(key, n_chains), dynamic)
+    n_chunks = (warmup + draws) // spec.chunk
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=warmup + draws, desc=f"{desc} warmup", unit="it")
+    kept = []
+    for c in range(n_chunks):
+        state, out = chunk(state, dynamic)
+        if (c + 1) * spec.chunk > warmup:
+            kept.append(out)
+        if bar is not None:
+            if (c + 1) * spec.chunk >= warmup:
+                bar.set_description(f"{desc} sample")
+            steps = np.asarray(out[2])
+            bar.set_postfix(steps=f"{steps.mean():.0f}", step_size=f"{float(np.mean(out[4][-1])):.2e}",
+                            accept=f"{float(np.mean(out[3])):.2f}")  # fmt: skip
+            bar.update(spec.chunk)
+    if bar is not None:
+        bar.close()
+    # concatenate over chunks (axis 0 = iteration), drop warm-up, then (iteration, chain) -> (chain, draw)
+    cat = jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *kept)
+    n_first = len(kept) * spec.chunk - draws
+    cat = jax.tree_util.tree_map(lambda x: np.swapaxes(x[n_first:], 0, 1), cat)
+    z, div, steps, acc, ss, pe = cat
+    return Chains(z, div, steps, acc, ss, pe)
+
+
+@eqx.filter_jit
+def _constrain(model_fn, dynamic, static, zs):
+    args = eqx.combine(dynamic, static)
+    return jax.vmap(lambda z: constrain_fn(model_fn, args, {}, z, return_deterministic=True))(zs)
+
+
+def constrain(model_fn, model_args, zs: dict) -> dict:
+    """Constrained values of every latent and deterministic site for the unconstrained points `zs`
+    (leading batch axis)."""
+    dynamic, static = _split(model_args)
+    return _constrain(model_fn, dynamic, static, zs)
+
+
+@eqx.filter_jit
+def _predictive(model_fn, dynamic, static, samples, key):
+    return Predictive(model_fn, posterior_samples=samples)(key, *eqx.combine(dynamic, static))
+
+
+def predictive(model_fn, model_args, samples: dict, key) -> dict:
+    """Draws of every site of `model_fn(*model_args)` given `samples` (constrained latent values,
+    leading batch axis): the posterior predictive when `model_args` ask the model not to observe."""
+    dynamic, static = _split(model_args)
+    return _predictive(model_fn, dynamic, static, samples, key)
+
+
+@eqx.filter_jit
+def _log_likelihood(model_fn, dynamic, static, samples):
+    args = eqx.combine(dynamic, static)
+    return _numpyro_log_likelihood(model_fn, samples, *args)
+
+
+def log_likelihood(model_fn, model_args, samples: dict) -> dict:
+    """Log likelihood of every observed site at each of `samples` (constrained values, leading
+    batch axis), shape (batch, *site batch shape)."""
+    dynamic, static = _split(model_args)
+    return _log_likelihood(model_fn, dynamic, static, samples)
