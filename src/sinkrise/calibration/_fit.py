@@ -65,7 +65,9 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     xs, losses, final = programs.adam_map(model_fn, model_args, z0, steps, learning_rate)
     best = int(jnp.argmin(final))
     z = jax.tree_util.tree_map(lambda x: x[best], xs)
-    values = jax.tree_util.tree_map(lambda x: x[0], programs.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()}))
+    values = jax.tree_util.tree_map(
+        lambda x: x[0], programs.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()})
+    )
 
     def potential_fn(zz):
         return programs.potential_and_grad(model_fn, model_args, {k: jnp.asarray(v)[None] for k, v in zz.items()})[0][0]

@@ -36,7 +36,17 @@ from numpyro.infer.hmc import hmc
 from numpyro.infer.util import constrain_fn, initialize_model, potential_energy
 from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
 
-__all__ = ["prior_median_z", "potential_and_grad", "adam_map", "predictive", "NutsSpec", "Chains", "nuts_chains", "constrain", "log_likelihood"]
+__all__ = [
+    "prior_median_z",
+    "potential_and_grad",
+    "adam_map",
+    "predictive",
+    "NutsSpec",
+    "Chains",
+    "nuts_chains",
+    "constrain",
+    "log_likelihood",
+]
 
 
 def _split(model_args):
