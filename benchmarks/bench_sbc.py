@@ -1,6 +1,6 @@
 """Simulation-based calibration of the fitting recipe, N >= 100 replicates.
 
-    python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 150 --draws 150] [--out sbc.npz]
+    python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 150 --draws 150] [--out sbc.npz] [--resume]
 
 Design (small, so that 100 replicates fit in a few CPU hours): three runs, A = 0.1 m at f = 3 and
 12 Hz from h0 = 0.5 m and A = 0.15 m at 6 Hz, observed every second for 10 s, `derived` variant,
@@ -11,7 +11,9 @@ and the bin counts; saves ranks and truths to --out.
 from __future__ import annotations
 
 import argparse
+import os
 import time
+from pathlib import Path
 
 import jax
 import numpy as np
@@ -35,17 +37,44 @@ def main():
     ap.add_argument("--n-rank", type=int, default=19)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="sbc.npz")
+    ap.add_argument("--resume", action="store_true", help="continue the replicates saved in --out")
     args = ap.parse_args()
     settings = FitSettings(chains=args.chains, warmup=args.warmup, draws=args.draws, map_starts=args.map_starts,
                            map_steps=200, progress=False)  # fmt: skip
     t0 = time.perf_counter()
 
-    def progress(i, r):
-        print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {r}", flush=True)
+    def progress(i, record):
+        print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {record['ranks']}, "
+              f"divergences {record['divergences']}", flush=True)  # fmt: skip
 
-    res = sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=progress)
-    np.savez(args.out, **{f"rank_{k}": v for k, v in res["ranks"].items()},
-             **{f"truth_{k}": v for k, v in res["truths"].items()}, divergences=res["divergences"])  # fmt: skip
+    # the ranks so far are saved after every replicate; --resume continues the same sequence
+    done = {"ranks": {}, "truths": {}, "divergences": np.zeros(0, int)}
+    if Path(args.out).exists() and not args.resume:
+        raise SystemExit(f"refusing to overwrite {args.out}: pass --resume to continue it, or another --out")
+    if args.resume and Path(args.out).exists():
+        with np.load(args.out) as f:
+            done["ranks"] = {k[5:]: f[k] for k in f.files if k.startswith("rank_")}
+            done["truths"] = {k[6:]: f[k] for k in f.files if k.startswith("truth_")}
+            done["divergences"] = f["divergences"]
+    start = len(done["divergences"])
+    acc = {"ranks": {k: list(v) for k, v in done["ranks"].items()},
+           "truths": {k: list(v) for k, v in done["truths"].items()}, "divergences": list(done["divergences"])}  # fmt: skip
+
+    def save(i, record):
+        for k, v in record["ranks"].items():
+            acc["ranks"].setdefault(k, []).append(v)
+            acc["truths"].setdefault(k, []).append(record["truths"][k])
+        acc["divergences"].append(record["divergences"])
+        tmp = Path(args.out).with_suffix(".tmp.npz")
+        np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
+                 **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()},
+                 divergences=np.asarray(acc["divergences"]))  # fmt: skip
+        os.replace(tmp, args.out)
+        progress(i, record)
+
+    sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=save, start=start)
+    res = {"ranks": {k: np.asarray(v) for k, v in acc["ranks"].items()},
+           "divergences": np.asarray(acc["divergences"])}  # fmt: skip
     print(f"# SBC: {args.n} replicates, {args.chains} chains x ({args.warmup} + {args.draws}), L = {args.n_rank}; "
           f"wall {time.perf_counter() - t0:.0f} s; replicates with divergences: {(res['divergences'] > 0).sum()}")  # fmt: skip
     for k, ranks in res["ranks"].items():

@@ -45,10 +45,12 @@ def _simulate(theta, batch, base, variant, smooth):
 
 
 def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19, seed: int = 0,
-        base: Params | None = None, progress=None) -> dict:  # fmt: skip
-    """Run `n_replicates` SBC replicates with sampler `settings`. Returns {"ranks": {name: int
-    array (n_replicates,)}, "truths": {name: array}, "n_rank", "divergences" and "wall_s" per
-    replicate}. `progress(i, ranks_i)` is called after each replicate."""
+        base: Params | None = None, progress=None, start: int = 0) -> dict:  # fmt: skip
+    """Run replicates `start`, ..., `n_replicates - 1` of the SBC sequence of `seed` with sampler
+    `settings` (replicate i is the same whatever `start`: a long run can be done in pieces).
+    Returns {"ranks": {name: int array}, "truths": {name: array}, "n_rank", "divergences" and
+    "wall_s" per replicate run}. `progress(i, record)` is called after each replicate, with record =
+    {"ranks": {name: rank}, "truths": {name: value}, "divergences": int, "wall_s": float}."""
     base = Params.paper() if base is None else base
     template = design_batch(runs, t_obs, base)
     pri = priors()
@@ -58,6 +60,8 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
     divergences, walls = [], []
     for i in range(n_replicates):
         key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
+        if i < start:
+            continue
         ks = jax.random.split(k_theta, len(VAR_NAMES))
         theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, ks)}
         h = _simulate({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
@@ -75,7 +79,8 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         divergences.append(int(np.asarray(mcmc.get_extra_fields()["diverging"]).sum()))
         walls.append(timing["map"] + timing["nuts"])
         if progress is not None:
-            progress(i, {k: ranks[k][-1] for k in VAR_NAMES})
+            progress(i, {"ranks": {k: ranks[k][-1] for k in VAR_NAMES}, "truths": {k: truths[k][-1] for k in VAR_NAMES},
+                         "divergences": divergences[-1], "wall_s": walls[-1]})  # fmt: skip
     return {
         "ranks": {k: np.asarray(v) for k, v in ranks.items()},
         "truths": {k: np.asarray(v) for k, v in truths.items()},
