@@ -143,17 +143,23 @@ def recovery_fit(tmp_path_factory):
     return ts, args, post
 
 
-def test_parameter_recovery(recovery_fit):
-    """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no
-    divergences (fixed keys)."""
-    ts, _, post = recovery_fit
-    idata = az.from_netcdf(str(post))
+def assert_truth_recovered(idata):
+    """Every true value inside the 94 % HDI and R-hat < 1.01; returns (diagnostics passed, report)."""
     passed, text, summary = diagnostics(idata)
     hdi = az.hdi(idata, hdi_prob=0.94)
     for k in FIT_PARAMS:
         lo, hi = (float(x) for x in hdi[k].values)
         assert lo <= TRUTH[k] <= hi, (k, lo, TRUTH[k], hi, text)
     assert float(summary["r_hat"].max()) < 1.01, text
+    return passed, text
+
+
+def test_parameter_recovery(recovery_fit):
+    """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no
+    divergences (fixed keys)."""
+    ts, _, post = recovery_fit
+    idata = az.from_netcdf(str(post))
+    passed, text = assert_truth_recovered(idata)
     assert int(np.asarray(idata.sample_stats["diverging"]).sum()) == 0, text
     assert passed, text
 
@@ -164,12 +170,7 @@ def test_parameter_recovery_two_runs_other_seed(tmp_path):
     seed), longer chains: truths inside the 94 % HDI, R-hat < 1.01."""
     ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
     idata = calibrate(ts, FitSettings(chains=4, warmup=1000, draws=1000, seed=0, progress=False))
-    passed, text, summary = diagnostics(idata)
-    hdi = az.hdi(idata, hdi_prob=0.94)
-    for k in FIT_PARAMS:
-        lo, hi = (float(x) for x in hdi[k].values)
-        assert lo <= TRUTH[k] <= hi, (k, lo, TRUTH[k], hi, text)
-    assert float(summary["r_hat"].max()) < 1.01, text
+    assert_truth_recovered(idata)
 
 
 def test_paper_claims_likelihood(tmp_path):
