@@ -42,14 +42,12 @@ VAR_NAMES = [*FIT_PARAMS, "sigma_model"]
 
 class MapResult(NamedTuple):
     """A MAP fit: `values` (every site, constrained), `z` (the winning unconstrained point),
-    `losses` (its potential per Adam step), `start_losses` (final potential of every start),
-    `potential_fn` (of the unconstrained parameters)."""
+    `losses` (its potential per Adam step), `start_losses` (final potential of every start)."""
 
     values: dict
     z: dict
     losses: np.ndarray
     start_losses: np.ndarray
-    potential_fn: object
 
 
 def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 0.05, n_starts: int = 8,
@@ -69,10 +67,7 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
         lambda x: x[0], programs.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()})
     )
 
-    def potential_fn(zz):
-        return programs.potential_and_grad(model_fn, model_args, {k: jnp.asarray(v)[None] for k, v in zz.items()})[0][0]
-
-    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), potential_fn)
+    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final))
 
 
 def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3):
