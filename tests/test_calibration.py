@@ -77,9 +77,13 @@ def test_points_outside_the_support_are_rejected_not_raised():
     logp = jax.jit(jax.value_and_grad(lambda v: log_density(claims_model, (claims, base, "derived", 0.02), {}, v)[0]))
     value, grad = logp(good)
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
-    # C = inf; beta = inf; C_sink = 0 and beta = inf; beta = 1.03 (finite, outside (0, 1)); NaN
-    beta_above_one = float(good["log_C_kin"]) + np.log(1.03 / TRUTH["beta"])
-    for site, bad in (("C", np.inf), ("log_C_kin", np.inf), ("log_C_work", -np.inf), ("log_C_kin", beta_above_one),
+    # beta close to 1 is inside the support (u_kin = logit beta + log C_sink has no wall there)
+    near_one = sr.calibration.sampling_values({**TRUTH, "beta": 0.999}, direct_C=True)
+    value, grad = logp(near_one)
+    assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
+    # C = inf; beta = 1 (u_kin = inf); C_sink = 0; beta rounding to 1 (finite u_kin); NaN
+    beta_rounds_to_one = float(good["u_kin"]) + 60.0
+    for site, bad in (("C", np.inf), ("u_kin", np.inf), ("log_C_work", -np.inf), ("u_kin", beta_rounds_to_one),
                       ("alpha", np.nan)):  # fmt: skip
         value, grad = logp({**good, site: jnp.asarray(bad)})
         assert not np.isfinite(float(value)), site
@@ -87,10 +91,40 @@ def test_points_outside_the_support_are_rejected_not_raised():
             assert all(np.isfinite(float(g)) for g in grad.values()), site
 
 
+def test_trajectory_model_bounds_are_smooth_or_rejected():
+    """In the trajectory model's coordinates (log C sin 2 alpha, log C_sink C, log C_sink beta,
+    w_alpha) beta near 1 and alpha at either end of its range are reached smoothly (finite log
+    density and gradient, the mapping round-trips), while C_sink beta C sin 2 alpha >= C_sink C
+    (no alpha gives beta < 1) is rejected with a finite gradient."""
+    from numpyro.infer.util import log_density
+
+    ts = make_synthetic(runs=[(0.1, 12.0, 0.5)], n_obs=4, seed=0)
+    batch = make_batch(ts)
+    base = sr.Params.paper()
+    logp = jax.jit(jax.value_and_grad(lambda v: log_density(model, (batch, base, "derived", 0.02), {}, v)[0]))
+    for point in ({"beta": 0.999}, {"alpha": np.pi / 6 + 1e-6}, {"alpha": np.pi / 4 - 1e-6},
+                  {"beta": 0.95, "alpha": 0.7}):  # fmt: skip
+        theta = dict(TRUTH, sigma_model=0.002) | point
+        z = sr.calibration.sampling_values(theta)
+        value, grad = logp(z)
+        assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values()), point
+        back = handlers.substitute(handlers.seed(sr.calibration.sample_theta, 0), data=z)()
+        for k, v in theta.items():
+            if k in back:
+                np.testing.assert_allclose(float(back[k]), v, rtol=1e-6, err_msg=k)
+    good = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
+    # kappa = beta sin 2 alpha raised past 1 through C_kin; and a NaN
+    for site, bad in (("log_C_kin", float(good["log_C_kin"]) + 2.0), ("w_alpha", np.nan)):
+        value, grad = logp({**good, site: jnp.asarray(bad)})
+        assert not np.isfinite(float(value)), site
+        if np.isfinite(bad):
+            assert all(np.isfinite(float(g)) for g in grad.values()), site
+
+
 @pytest.mark.parametrize("direct_C", [False, True])
 def test_sampling_coordinates_keep_the_documented_priors(direct_C):
-    """`sample_theta` samples (log C sin 2 alpha, log C_sink C, log C_sink beta) for NUTS (or C
-    itself in place of the first, `direct_C`); the prior it implies on the physical parameters must still be the
+    """`sample_theta` samples (log C sin 2 alpha, log C_sink C, logit beta + log C_sink) for NUTS
+    (or C itself in place of the first, `direct_C`); the prior it implies on the physical parameters must still be the
     documented one. NUTS on the prior alone, then a Kolmogorov-Smirnov test of every marginal
     against `priors()`."""
     from numpyro.infer import MCMC, NUTS

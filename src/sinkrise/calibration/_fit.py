@@ -28,6 +28,7 @@ __all__ = [
     "MapResult",
     "map_fit",
     "laplace_covariance",
+    "chain_starts",
     "NutsFit",
     "run_nuts",
     "FitSettings",
@@ -92,6 +93,25 @@ def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3):
     return (vec / lam) @ vec.T
 
 
+def chain_starts(z: dict, cov, key, n_chains: int, spread: float = 1.0, jitter: float = 0.1) -> dict:
+    """Dispersed starting points for `n_chains` chains (leading axis = chain): independent draws
+    from the Laplace approximation N(z, spread^2 cov) at the MAP point `z` (ravelled in
+    sorted-site order, as `laplace_covariance` returns it), or, without a covariance, `z` plus
+    uniform noise of +-`spread` `jitter` in every unconstrained coordinate; `spread = 0` starts
+    every chain at `z`. Starting every chain at the MAP would let R-hat
+    miss a chain that cannot leave its start; Laplace-dispersed starts cover the posterior's bulk
+    (NUTS falls back to `z` for a draw that lands where the potential is not finite)."""
+    flat, unravel = ravel_pytree(z)
+    d = flat.size
+    if cov is None:
+        step = jax.random.uniform(key, (n_chains, d), minval=-jitter, maxval=jitter) * spread
+    else:
+        lam, vec = np.linalg.eigh(np.asarray(cov))
+        root = vec * np.sqrt(np.maximum(lam, 0.0)) * spread
+        step = jax.random.normal(key, (n_chains, d)) @ jnp.asarray(root).T
+    return jax.vmap(unravel)(flat + step)
+
+
 class NutsFit:
     """A finished NUTS fit: the chains (`programs.Chains`), their constrained samples (every
     latent and deterministic site, leading axes (chain, draw)) and the model they sampled.
@@ -149,6 +169,7 @@ class FitSettings:
     map_steps: int = 250
     map_starts: int = 16
     dense_mass: bool = True
+    init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
     ppc_draws: int = 100
     progress: bool = True
 
@@ -196,7 +217,8 @@ def solver_errors_as_nan():
 def run_nuts(model_fn, model_args, settings: FitSettings, key):
     """The fitting recipe shared by `calibrate` and the claims fit: multi-start MAP, a Laplace
     covariance at the MAP as the initial (dense) inverse mass matrix, then NUTS with
-    `settings.chains` vectorised chains started at the MAP. Returns (NutsFit, MapResult, timings).
+    `settings.chains` vectorised chains started from independent draws of that Laplace
+    approximation (`chain_starts`). Returns (NutsFit, MapResult, timings).
     The compiled programs are shared by every fit of the same model, static arguments and shapes.
     Solver breakdowns at extreme parameters are rejections, not errors (`solver_errors_as_nan`)."""
     with solver_errors_as_nan():
@@ -209,12 +231,12 @@ def _run_nuts(model_fn, model_args, settings: FitSettings, key):
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
     cov = laplace_covariance(model_fn, model_args, fit.z) if settings.dense_mass else None
     t_map = time.perf_counter() - t0
-    z_init = {k: jnp.broadcast_to(v, (settings.chains, *jnp.shape(v))) for k, v in fit.z.items()}
+    z_init = chain_starts(fit.z, cov, jax.random.fold_in(k_mcmc, 1), settings.chains, settings.init_spread)
     t0 = time.perf_counter()
     chains = programs.nuts_chains(
         model_fn, model_args, z_init, cov, k_mcmc, warmup=settings.warmup, draws=settings.draws,
         target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
-        dense_mass=settings.dense_mass, progress=settings.progress,
+        dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z,
     )  # fmt: skip
     result = NutsFit(chains, model_fn, model_args)
     timing = {"map": t_map, "nuts": time.perf_counter() - t0, "mass_init": "identity" if cov is None else "laplace"}

@@ -29,13 +29,24 @@ still move (C ~ 1 / sin 2 alpha, C_sink ~ sin 2 alpha, beta ~ 1 / sin 2 alpha): 
 by its prior only, and in (C, alpha, C_sink, beta) the posterior is a set of thin curved ridges
 (Laplace correlations -1.000 and -0.998 on 5 synthetic runs; in (log C_rise, logit alpha, log
 C_kin, beta) beta still bends with alpha, and NUTS reached a bulk ESS of 75 in 1200 draws).
-`sample_theta` therefore samples alpha, log C_rise, log C_work and log C_kin, in which the
-posterior draws of that fit show no correlation of alpha with anything (|r| <= 0.04), and returns
-C, C_sink and beta as deterministic sites. The map (log C, log C_sink, log beta) -> (log C_rise,
-log C_work, log C_kin) at fixed alpha is triangular with unit diagonal (unit Jacobian), so a
-`factor` carrying the documented priors of C, C_sink and beta (as densities of their logarithms)
-makes this a change of coordinates only: the posterior over the physical parameters is exactly the
-one defined by the priors above. beta >= 1 is outside the support and rejected.
+`sample_theta` therefore samples the three identified combinations log C_rise, log C_work,
+log C_kin and a coordinate w_alpha for alpha given them. Their values fix
+kappa = C_kin C_rise / C_work = beta sin 2 alpha, so beta < 1 holds exactly for
+sin 2 alpha > kappa: alpha's range is (alpha_lo, pi/4] with alpha_lo = max(pi/6, asin(kappa) / 2), and
+
+    alpha = alpha_lo + (pi/4 - alpha_lo) sigmoid(w_alpha)    (kappa >= 1: no alpha, rejected).
+
+C, C_sink, alpha and beta are deterministic sites. The map from (log C, log C_sink, log beta,
+alpha) to (log C_rise, log C_work, log C_kin, w_alpha) is block-triangular with Jacobian
+determinant 1 / (d alpha / d w_alpha), so a `factor` carrying the documented priors (as densities
+of log C, log C_sink, log beta and alpha) times d alpha / d w_alpha makes this a change of
+coordinates only: the posterior over the physical parameters is exactly the one defined by the
+priors above (tested against `priors()` with a KS test). History: sampling alpha itself with log
+C_kin put a rejection wall at beta = 1 in alpha's direction, and simulation-based calibration
+showed truths with beta near 1 outside the posterior draws (beta and C_sink ranks piled at the
+ends); sampling logit beta + log C_sink removed the wall but tied alpha to C_kin again (ESS of
+alpha 320 of 2000 draws, R-hat 1.02 on the 5 synthetic runs). Here the bound moves with the
+identified combinations, and the density falls smoothly to zero at it.
 """
 
 from __future__ import annotations
@@ -71,6 +82,8 @@ FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
 _LOG_C_WORK = (math.log(1e-4 * 1770.0), 1.2)
 _LOG_C_KIN = (math.log(0.3e-4), 1.2)
+_W_ALPHA = (0.0, 1.6)
+_U_KIN = (math.log(0.3 / 0.7) + math.log(1e-4), 1.5)
 
 
 def priors() -> dict:
@@ -156,36 +169,57 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
 
 def sample_theta(direct_C: bool = False) -> dict:
     """Sample the calibrated parameters under `priors()` in the sampling coordinates of the module
-    docstring; returns a dict keyed by FIT_PARAMS (C, C_sink and beta are deterministic sites).
+    docstring; returns a dict keyed by FIT_PARAMS (C, C_sink, alpha and beta are deterministic).
 
-    `direct_C=True` samples C itself (site `C`) instead of log C_rise: for data that constrain C
-    directly (a stated value of C, as in the paper's claims), where fixing C turns (log C_rise,
-    alpha) into a curved ridge. C_sink and beta are still reached through log C_work, log C_kin."""
+    `direct_C=True` samples C itself (site `C`) and alpha (site `alpha`) instead of log C_rise and
+    w_alpha: for data that constrain C directly (a stated value of C, as in the paper's claims),
+    where fixing C turns (log C_rise, alpha) into a curved ridge. Then beta = C_kin C / C_work does
+    not depend on alpha, and C_sink and beta are reached through log C_work and u_kin = logit beta
+    + log C_sink (a smooth bound at beta = 1)."""
     pri = priors()
-    alpha = numpyro.sample("alpha", pri["alpha"])
     v_inf = numpyro.sample("v_inf", pri["v_inf"])
     vc_length = numpyro.sample("vc_length", pri["vc_length"])
-    log_w = 0.0  # log target density of (log C, log C_sink, log beta) minus log base densities
+    q_work = dist.Normal(*_LOG_C_WORK)
+    log_c_work = numpyro.sample("log_C_work", q_work)
     if direct_C:
+        alpha = numpyro.sample("alpha", pri["alpha"])
         C = numpyro.sample("C", pri["C"])
         log_c = jnp.log(C)
+        q_kin = dist.Normal(*_U_KIN)
+        u_kin = numpyro.sample("u_kin", q_kin)
+        log_c_sink = log_c_work - log_c
+        logit_beta = u_kin - log_c_sink
+        # density of logit beta = p_beta(beta) beta (1 - beta), in logs without cancellation
+        log_beta, log_1m_beta = -jax.nn.softplus(-logit_beta), -jax.nn.softplus(logit_beta)
+        beta = jax.nn.sigmoid(logit_beta)
+        valid = (beta > 0.0) & (beta < 1.0)  # false only where the sigmoid rounds to 0 or 1
+        log_w = log_1m_beta - q_kin.log_prob(u_kin)  # log target minus log base density
     else:
-        q_rise = dist.Normal(*_LOG_C_RISE)
+        q_rise, q_kin, q_alpha = dist.Normal(*_LOG_C_RISE), dist.Normal(*_LOG_C_KIN), dist.Normal(*_W_ALPHA)
         log_c_rise = numpyro.sample("log_C_rise", q_rise)
+        log_c_kin = numpyro.sample("log_C_kin", q_kin)
+        w = numpyro.sample("w_alpha", q_alpha)
+        # kappa = C_kin C_rise / C_work = beta sin 2 alpha: beta < 1 needs sin 2 alpha > kappa
+        kappa = jnp.exp(log_c_kin + log_c_rise - log_c_work)
+        valid = kappa < 1.0
+        alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(jnp.where(valid, kappa, 0.5)))  # double-where
+        span = math.pi / 4 - alpha_lo
+        alpha = numpyro.deterministic("alpha", alpha_lo + span * jax.nn.sigmoid(w))
         log_c = log_c_rise - jnp.log(jnp.sin(2.0 * alpha))
         C = numpyro.deterministic("C", jnp.exp(log_c))
+        log_c_sink = log_c_work - log_c
+        log_beta = log_c_kin - log_c_sink
+        beta = jnp.exp(log_beta)
+        valid &= beta < 1.0  # up to rounding, true by construction
+        # d alpha / d w (the Jacobian of the whole map) and alpha's uniform density
+        log_jac = jnp.log(span) - jax.nn.softplus(-w) - jax.nn.softplus(w)
         log_w = pri["C"].log_prob(C) + log_c - q_rise.log_prob(log_c_rise)
-    q_work, q_kin = dist.Normal(*_LOG_C_WORK), dist.Normal(*_LOG_C_KIN)
-    log_c_work = numpyro.sample("log_C_work", q_work)
-    log_c_kin = numpyro.sample("log_C_kin", q_kin)
-    log_c_sink = log_c_work - log_c
-    log_beta = log_c_kin - log_c_sink
+        log_w = log_w + log_jac - math.log(math.pi / 12) - q_kin.log_prob(log_c_kin) - q_alpha.log_prob(w)
     C_sink = numpyro.deterministic("C_sink", jnp.exp(log_c_sink))
-    beta = numpyro.deterministic("beta", jnp.exp(log_beta))
-    in_beta = beta < 1.0  # beta's support (0, 1); outside, a finite stand-in (double-where)
-    log_p_beta = jnp.where(in_beta, pri["beta"].log_prob(jnp.where(in_beta, beta, 0.5)), -jnp.inf)
+    beta = numpyro.deterministic("beta", beta)
+    log_p_beta = jnp.where(valid, pri["beta"].log_prob(jnp.where(valid, beta, 0.5)), -jnp.inf)  # double-where
     log_w = log_w + pri["C_sink"].log_prob(C_sink) + log_c_sink - q_work.log_prob(log_c_work)
-    log_w = log_w + log_p_beta + log_beta - q_kin.log_prob(log_c_kin)
+    log_w = log_w + log_p_beta + log_beta
     numpyro.factor("prior_C_C_sink", log_w)
     theta = {"C": C, "v_inf": v_inf, "vc_length": vc_length, "C_sink": C_sink, "alpha": alpha, "beta": beta}
     return _guard(theta)
@@ -211,11 +245,18 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
     """The sample-site values of `sample_theta(direct_C)` for physical parameters `theta` (keyed
     by FIT_PARAMS, plus any other site such as `sigma_model`, passed through): for substituting
     known parameters into the model."""
-    out = {k: v for k, v in theta.items() if k not in ("C_sink", "beta") and (direct_C or k != "C")}
-    if not direct_C:
-        out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * theta["alpha"]))
+    out = {k: v for k, v in theta.items() if k not in FIT_PARAMS or k in ("v_inf", "vc_length")}
     out["log_C_work"] = jnp.log(theta["C_sink"] * theta["C"])
+    if direct_C:
+        out["alpha"], out["C"] = theta["alpha"], theta["C"]
+        out["u_kin"] = jnp.log(theta["beta"] / (1.0 - theta["beta"])) + jnp.log(theta["C_sink"])
+        return out
+    alpha = jnp.asarray(theta["alpha"])
+    out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * alpha))
     out["log_C_kin"] = jnp.log(theta["C_sink"] * theta["beta"])
+    alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(theta["beta"] * jnp.sin(2.0 * alpha)))
+    x = (alpha - alpha_lo) / (math.pi / 4 - alpha_lo)
+    out["w_alpha"] = jnp.log(x / (1.0 - x))
     return out
 
 

@@ -214,11 +214,12 @@ def chunk_length(warmup: int, draws: int, most: int = 50) -> int:
 
 def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup: int, draws: int,
                 target_accept: float = 0.9, max_tree_depth: int = 8, dense_mass: bool = True,
-                progress: bool = True, desc: str = "NUTS") -> Chains:  # fmt: skip
+                progress: bool = True, desc: str = "NUTS", z_fallback: dict | None = None) -> Chains:  # fmt: skip
     """NUTS with vectorised chains from `z_init` (unconstrained, leading axis = chain), warm-up
     adaptation starting from `inverse_mass` (dense: a (d, d) matrix over the sites' sorted,
-    ravelled coordinates; ignored when `dense_mass` is False). Returns the `draws` post-warm-up
-    iterations of every chain."""
+    ravelled coordinates; ignored when `dense_mass` is False). A chain whose start has a
+    non-finite potential or gradient starts from `z_fallback` (one point, no chain axis) instead,
+    when given. Returns the `draws` post-warm-up iterations of every chain."""
     dynamic, static = _split(model_args)
     spec = NutsSpec(int(warmup), float(target_accept), int(max_tree_depth), bool(dense_mass),
                     chunk_length(warmup, draws))  # fmt: skip
@@ -226,7 +227,16 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
     n_chains = jax.tree_util.tree_leaves(z_init)[0].shape[0]
     d = sum(int(np.prod(v.shape[1:])) for v in jax.tree_util.tree_leaves(z_init))
     inverse_mass = jnp.eye(d) if inverse_mass is None else jnp.asarray(inverse_mass)
-    state = init(z_init, inverse_mass, jax.random.split(key, n_chains), dynamic)
+    keys = jax.random.split(key, n_chains)
+    state = init(z_init, inverse_mass, keys, dynamic)
+    if z_fallback is not None:
+        grads_ok = [
+            jnp.all(jnp.isfinite(g.reshape(n_chains, -1)), axis=1) for g in jax.tree_util.tree_leaves(state.z_grad)
+        ]
+        ok = jnp.isfinite(state.potential_energy) & jnp.all(jnp.stack(grads_ok), axis=0)
+        if not bool(jnp.all(ok)):
+            z_init = {k: jnp.where(ok.reshape(-1, *([1] * (v.ndim - 1))), v, z_fallback[k]) for k, v in z_init.items()}
+            state = init(z_init, inverse_mass, keys, dynamic)
     n_chunks = (warmup + draws) // spec.chunk
     bar = None
     if progress:
