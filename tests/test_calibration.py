@@ -92,10 +92,10 @@ def test_points_outside_the_support_are_rejected_not_raised():
 
 
 def test_trajectory_model_bounds_are_smooth_or_rejected():
-    """In the trajectory model's coordinates (log C sin 2 alpha, log C_sink C, log C_sink beta,
-    w_alpha) beta near 1 and alpha at either end of its range are reached smoothly (finite log
-    density and gradient, the mapping round-trips), while C_sink beta C sin 2 alpha >= C_sink C
-    (no alpha gives beta < 1) is rejected with a finite gradient."""
+    """In the trajectory model's coordinates (log C sin 2 alpha, log C_sink C, logit beta sin 2
+    alpha, w_alpha) beta near 1 and alpha at either end of its range are reached smoothly (finite
+    log density and gradient, the mapping round-trips), while beta sin 2 alpha rounding to 1 (no
+    alpha gives beta < 1) is rejected with a finite gradient."""
     from numpyro.infer.util import log_density
 
     ts = make_synthetic(runs=[(0.1, 12.0, 0.5)], n_obs=4, seed=0)
@@ -113,8 +113,8 @@ def test_trajectory_model_bounds_are_smooth_or_rejected():
             if k in back:
                 np.testing.assert_allclose(float(back[k]), v, rtol=1e-6, err_msg=k)
     good = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
-    # kappa = beta sin 2 alpha raised past 1 through C_kin; and a NaN
-    for site, bad in (("log_C_kin", float(good["log_C_kin"]) + 2.0), ("w_alpha", np.nan)):
+    # kappa = beta sin 2 alpha rounding to 1 (finite logit kappa); and a NaN
+    for site, bad in (("logit_kappa", 60.0), ("w_alpha", np.nan)):
         value, grad = logp({**good, site: jnp.asarray(bad)})
         assert not np.isfinite(float(value)), site
         if np.isfinite(bad):

@@ -29,24 +29,27 @@ still move (C ~ 1 / sin 2 alpha, C_sink ~ sin 2 alpha, beta ~ 1 / sin 2 alpha): 
 by its prior only, and in (C, alpha, C_sink, beta) the posterior is a set of thin curved ridges
 (Laplace correlations -1.000 and -0.998 on 5 synthetic runs; in (log C_rise, logit alpha, log
 C_kin, beta) beta still bends with alpha, and NUTS reached a bulk ESS of 75 in 1200 draws).
-`sample_theta` therefore samples the three identified combinations log C_rise, log C_work,
-log C_kin and a coordinate w_alpha for alpha given them. Their values fix
-kappa = C_kin C_rise / C_work = beta sin 2 alpha, so beta < 1 holds exactly for
-sin 2 alpha > kappa: alpha's range is (alpha_lo, pi/4] with alpha_lo = max(pi/6, asin(kappa) / 2), and
+`sample_theta` therefore samples log C_rise, log C_work, logit kappa with
 
-    alpha = alpha_lo + (pi/4 - alpha_lo) sigmoid(w_alpha)    (kappa >= 1: no alpha, rejected).
+    kappa = C_kin C_rise / C_work = beta sin 2 alpha    (in (0, 1), since beta < 1 and alpha <= pi/4),
+
+which for small kappa is log C_kin up to a constant and carries the bound beta < 1 smoothly, and a
+coordinate w_alpha for alpha given them: beta < 1 holds exactly for sin 2 alpha > kappa, so alpha's
+range is (alpha_lo, pi/4] with alpha_lo = max(pi/6, asin(kappa) / 2), and
+
+    alpha = alpha_lo + (pi/4 - alpha_lo) sigmoid(w_alpha).
 
 C, C_sink, alpha and beta are deterministic sites. The map from (log C, log C_sink, log beta,
-alpha) to (log C_rise, log C_work, log C_kin, w_alpha) is block-triangular with Jacobian
-determinant 1 / (d alpha / d w_alpha), so a `factor` carrying the documented priors (as densities
-of log C, log C_sink, log beta and alpha) times d alpha / d w_alpha makes this a change of
+alpha) to (log C_rise, log C_work, logit kappa, w_alpha) is block-triangular with Jacobian
+determinant 1 / [(1 - kappa) d alpha / d w_alpha], so a `factor` carrying the documented priors
+(as densities of log C, log C_sink, log beta and alpha) times that factor makes this a change of
 coordinates only: the posterior over the physical parameters is exactly the one defined by the
-priors above (tested against `priors()` with a KS test). History: sampling alpha itself with log
-C_kin put a rejection wall at beta = 1 in alpha's direction, and simulation-based calibration
-showed truths with beta near 1 outside the posterior draws (beta and C_sink ranks piled at the
-ends); sampling logit beta + log C_sink removed the wall but tied alpha to C_kin again (ESS of
-alpha 320 of 2000 draws, R-hat 1.02 on the 5 synthetic runs). Here the bound moves with the
-identified combinations, and the density falls smoothly to zero at it.
+priors above (tested against `priors()` with a KS test). There is no wall anywhere in these
+coordinates. History: sampling alpha itself with log C_kin put a rejection wall at beta = 1 in
+alpha's direction, and simulation-based calibration showed truths with beta near 1 outside the
+posterior draws (beta and C_sink ranks piled at the ends); sampling logit beta + log C_sink
+removed the wall but tied alpha to C_kin again (ESS of alpha 320 of 2000 draws, R-hat 1.02 on the
+5 synthetic runs); w_alpha with log C_kin left a wall at kappa = 1 in the identified coordinates.
 """
 
 from __future__ import annotations
@@ -81,7 +84,7 @@ FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 # their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
 _LOG_C_WORK = (math.log(1e-4 * 1770.0), 1.2)
-_LOG_C_KIN = (math.log(0.3e-4), 1.2)
+_LOGIT_KAPPA = (math.log(0.29 / 0.71), 1.5)  # kappa = beta sin 2 alpha = 0.3 sin 1.3
 _W_ALPHA = (0.0, 1.6)
 _U_KIN = (math.log(0.3 / 0.7) + math.log(1e-4), 1.5)
 
@@ -195,13 +198,14 @@ def sample_theta(direct_C: bool = False) -> dict:
         valid = (beta > 0.0) & (beta < 1.0)  # false only where the sigmoid rounds to 0 or 1
         log_w = log_1m_beta - q_kin.log_prob(u_kin)  # log target minus log base density
     else:
-        q_rise, q_kin, q_alpha = dist.Normal(*_LOG_C_RISE), dist.Normal(*_LOG_C_KIN), dist.Normal(*_W_ALPHA)
+        q_rise, q_kappa, q_alpha = dist.Normal(*_LOG_C_RISE), dist.Normal(*_LOGIT_KAPPA), dist.Normal(*_W_ALPHA)
         log_c_rise = numpyro.sample("log_C_rise", q_rise)
-        log_c_kin = numpyro.sample("log_C_kin", q_kin)
+        t = numpyro.sample("logit_kappa", q_kappa)
         w = numpyro.sample("w_alpha", q_alpha)
-        # kappa = C_kin C_rise / C_work = beta sin 2 alpha: beta < 1 needs sin 2 alpha > kappa
-        kappa = jnp.exp(log_c_kin + log_c_rise - log_c_work)
-        valid = kappa < 1.0
+        # kappa = C_kin C_rise / C_work = beta sin 2 alpha in (0, 1): beta < 1 needs sin 2 alpha > kappa
+        kappa = jax.nn.sigmoid(t)
+        log_c_kin = -jax.nn.softplus(-t) + log_c_work - log_c_rise
+        valid = kappa < 1.0  # false only where the sigmoid rounds to 1
         alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(jnp.where(valid, kappa, 0.5)))  # double-where
         span = math.pi / 4 - alpha_lo
         alpha = numpyro.deterministic("alpha", alpha_lo + span * jax.nn.sigmoid(w))
@@ -211,10 +215,10 @@ def sample_theta(direct_C: bool = False) -> dict:
         log_beta = log_c_kin - log_c_sink
         beta = jnp.exp(log_beta)
         valid &= beta < 1.0  # up to rounding, true by construction
-        # d alpha / d w (the Jacobian of the whole map) and alpha's uniform density
-        log_jac = jnp.log(span) - jax.nn.softplus(-w) - jax.nn.softplus(w)
+        # Jacobian: d alpha / d w times d log C_kin / d logit kappa = 1 - kappa; alpha's uniform density
+        log_jac = jnp.log(span) - jax.nn.softplus(-w) - jax.nn.softplus(w) - jax.nn.softplus(t)
         log_w = pri["C"].log_prob(C) + log_c - q_rise.log_prob(log_c_rise)
-        log_w = log_w + log_jac - math.log(math.pi / 12) - q_kin.log_prob(log_c_kin) - q_alpha.log_prob(w)
+        log_w = log_w + log_jac - math.log(math.pi / 12) - q_kappa.log_prob(t) - q_alpha.log_prob(w)
     C_sink = numpyro.deterministic("C_sink", jnp.exp(log_c_sink))
     beta = numpyro.deterministic("beta", beta)
     log_p_beta = jnp.where(valid, pri["beta"].log_prob(jnp.where(valid, beta, 0.5)), -jnp.inf)  # double-where
@@ -253,8 +257,9 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
         return out
     alpha = jnp.asarray(theta["alpha"])
     out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * alpha))
-    out["log_C_kin"] = jnp.log(theta["C_sink"] * theta["beta"])
-    alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(theta["beta"] * jnp.sin(2.0 * alpha)))
+    kappa = theta["beta"] * jnp.sin(2.0 * alpha)
+    out["logit_kappa"] = jnp.log(kappa / (1.0 - kappa))
+    alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(kappa))
     x = (alpha - alpha_lo) / (math.pi / 4 - alpha_lo)
     out["w_alpha"] = jnp.log(x / (1.0 - x))
     return out
