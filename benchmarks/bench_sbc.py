@@ -45,10 +45,10 @@ def main():
 
     def progress(i, record):
         print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {record['ranks']}, "
-              f"divergences {record['divergences']}", flush=True)  # fmt: skip
+              f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}", flush=True)  # fmt: skip
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence
-    done = {"ranks": {}, "truths": {}, "divergences": np.zeros(0, int)}
+    done = {"ranks": {}, "truths": {}, "divergences": np.zeros(0, int), "ess_min": np.zeros(0)}
     if Path(args.out).exists() and not args.resume:
         raise SystemExit(f"refusing to overwrite {args.out}: pass --resume to continue it, or another --out")
     if args.resume and Path(args.out).exists():
@@ -56,19 +56,21 @@ def main():
             done["ranks"] = {k[5:]: f[k] for k in f.files if k.startswith("rank_")}
             done["truths"] = {k[6:]: f[k] for k in f.files if k.startswith("truth_")}
             done["divergences"] = f["divergences"]
+            done["ess_min"] = f["ess_min"] if "ess_min" in f.files else np.full(len(f["divergences"]), np.nan)
     start = len(done["divergences"])
     acc = {"ranks": {k: list(v) for k, v in done["ranks"].items()},
-           "truths": {k: list(v) for k, v in done["truths"].items()}, "divergences": list(done["divergences"])}  # fmt: skip
+           "truths": {k: list(v) for k, v in done["truths"].items()}, "divergences": list(done["divergences"]), "ess_min": list(done["ess_min"])}  # fmt: skip
 
     def save(i, record):
         for k, v in record["ranks"].items():
             acc["ranks"].setdefault(k, []).append(v)
             acc["truths"].setdefault(k, []).append(record["truths"][k])
         acc["divergences"].append(record["divergences"])
+        acc["ess_min"].append(record["ess_min"])
         tmp = Path(args.out).with_suffix(".tmp.npz")
         np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
                  **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()},
-                 divergences=np.asarray(acc["divergences"]))  # fmt: skip
+                 divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]))  # fmt: skip
         os.replace(tmp, args.out)
         progress(i, record)
 

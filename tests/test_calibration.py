@@ -280,6 +280,7 @@ def test_sbc_replicates_tiny():
         assert r.shape == (3,) and np.all((r >= 0) & (r <= 9))
     assert np.all((res["truths"]["alpha"] > np.pi / 6) & (res["truths"]["alpha"] < np.pi / 4))
     assert res["truths"]["C"][0] != res["truths"]["C"][1]
+    assert res["ess_min"].shape == (3,) and np.all(res["ess_min"] > 0)  # recorded beside the ranks
     # a run in pieces: replicate 2 alone (start=2) is the same replicate
     last = sbc(3, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0, start=2)
     assert last["truths"]["C"].shape == (1,) and last["truths"]["C"][0] == res["truths"]["C"][2]

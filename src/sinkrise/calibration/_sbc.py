@@ -12,6 +12,7 @@ Every replicate has the same design, so all of them run the programs compiled fo
 
 from __future__ import annotations
 
+import arviz as az
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -48,16 +49,17 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         base: Params | None = None, progress=None, start: int = 0) -> dict:  # fmt: skip
     """Run replicates `start`, ..., `n_replicates - 1` of the SBC sequence of `seed` with sampler
     `settings` (replicate i is the same whatever `start`: a long run can be done in pieces).
-    Returns {"ranks": {name: int array}, "truths": {name: array}, "n_rank", "divergences" and
-    "wall_s" per replicate run}. `progress(i, record)` is called after each replicate, with record =
-    {"ranks": {name: rank}, "truths": {name: value}, "divergences": int, "wall_s": float}."""
+    Returns {"ranks": {name: int array}, "truths": {name: array}, "n_rank", "divergences", "wall_s"
+    and "ess_min" (smallest bulk ESS over the parameters) per replicate run}. `progress(i, record)`
+    is called after each replicate, with record = {"ranks": {name: rank}, "truths": {name: value},
+    "divergences": int, "wall_s": float, "ess_min": float}."""
     base = Params.paper() if base is None else base
     template = design_batch(runs, t_obs, base)
     pri = priors()
     key = jax.random.PRNGKey(seed)
     ranks = {k: [] for k in VAR_NAMES}
     truths = {k: [] for k in VAR_NAMES}
-    divergences, walls = [], []
+    divergences, walls, ess_min = [], [], []
     for i in range(n_replicates):
         key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
         if i < start:
@@ -78,15 +80,21 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
             truths[k].append(float(theta[k]))
         divergences.append(int(np.asarray(mcmc.get_extra_fields()["diverging"]).sum()))
         walls.append(timing["map"] + timing["nuts"])
+        # ranks are uniform only for (nearly) independent draws: n_rank draws from fewer effective
+        # ones pile ranks at the ends, so the smallest bulk ESS is recorded beside them
+        grouped = mcmc.get_samples(group_by_chain=True)
+        ess = az.ess({k: np.asarray(grouped[k]) for k in VAR_NAMES})
+        ess_min.append(float(min(float(ess[k]) for k in VAR_NAMES)))
         if progress is not None:
             progress(i, {"ranks": {k: ranks[k][-1] for k in VAR_NAMES}, "truths": {k: truths[k][-1] for k in VAR_NAMES},
-                         "divergences": divergences[-1], "wall_s": walls[-1]})  # fmt: skip
+                         "divergences": divergences[-1], "wall_s": walls[-1], "ess_min": ess_min[-1]})  # fmt: skip
     return {
         "ranks": {k: np.asarray(v) for k, v in ranks.items()},
         "truths": {k: np.asarray(v) for k, v in truths.items()},
         "n_rank": n_rank,
         "divergences": np.asarray(divergences),
         "wall_s": np.asarray(walls),
+        "ess_min": np.asarray(ess_min),
     }
 
 
