@@ -98,9 +98,9 @@ def chain_starts(z: dict, cov, key, n_chains: int, spread: float = 1.0, jitter: 
     from the Laplace approximation N(z, spread^2 cov) at the MAP point `z` (ravelled in
     sorted-site order, as `laplace_covariance` returns it), or, without a covariance, `z` plus
     uniform noise of +-`spread` `jitter` in every unconstrained coordinate; `spread = 0` starts
-    every chain at `z`. Starting every chain at the MAP would let R-hat
-    miss a chain that cannot leave its start; Laplace-dispersed starts cover the posterior's bulk
-    (NUTS falls back to `z` for a draw that lands where the potential is not finite)."""
+    every chain at `z`. Starting every chain at the MAP would let R-hat miss a chain that cannot
+    leave its start; Laplace-dispersed starts cover the posterior's bulk (NUTS falls back to `z`
+    for a draw that lands where the potential is not finite)."""
     flat, unravel = ravel_pytree(z)
     d = flat.size
     if cov is None:
