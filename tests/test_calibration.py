@@ -342,3 +342,19 @@ def test_solver_errors_become_nan_inside_fits_only():
     assert np.isnan(float(inside))
     with pytest.raises(Exception, match="x too large"):
         jax.jit(lambda x: checked(x) + 0.0)(jnp.asarray(2.0)).block_until_ready()
+
+
+def test_chain_starts_are_laplace_draws():
+    """Chains start from draws of N(z, spread^2 cov) in the ravelled sorted-site order, and all at
+    z for spread 0 (no model needed)."""
+    from sinkrise.calibration._fit import chain_starts
+
+    z = {"a": jnp.asarray(1.0), "b": jnp.asarray([0.0, -2.0])}
+    cov = np.array([[1.0, 0.5, 0.0], [0.5, 2.0, 0.0], [0.0, 0.0, 0.25]])
+    starts = chain_starts(z, cov, jax.random.PRNGKey(0), 20000)
+    assert starts["a"].shape == (20000,) and starts["b"].shape == (20000, 2)
+    flat = np.column_stack([np.asarray(starts["a"]), np.asarray(starts["b"])])
+    np.testing.assert_allclose(flat.mean(axis=0), [1.0, 0.0, -2.0], atol=0.05)
+    np.testing.assert_allclose(np.cov(flat.T), cov, atol=0.06)
+    same = chain_starts(z, cov, jax.random.PRNGKey(0), 3, spread=0.0)
+    assert np.all(np.asarray(same["b"]) == np.asarray(z["b"]))
