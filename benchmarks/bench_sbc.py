@@ -48,18 +48,16 @@ def main():
               f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}", flush=True)  # fmt: skip
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence
-    done = {"ranks": {}, "truths": {}, "divergences": np.zeros(0, int), "ess_min": np.zeros(0)}
+    acc = {"ranks": {}, "truths": {}, "divergences": [], "ess_min": []}
     if Path(args.out).exists() and not args.resume:
         raise SystemExit(f"refusing to overwrite {args.out}: pass --resume to continue it, or another --out")
     if args.resume and Path(args.out).exists():
         with np.load(args.out) as f:
-            done["ranks"] = {k[5:]: f[k] for k in f.files if k.startswith("rank_")}
-            done["truths"] = {k[6:]: f[k] for k in f.files if k.startswith("truth_")}
-            done["divergences"] = f["divergences"]
-            done["ess_min"] = f["ess_min"] if "ess_min" in f.files else np.full(len(f["divergences"]), np.nan)
-    start = len(done["divergences"])
-    acc = {"ranks": {k: list(v) for k, v in done["ranks"].items()},
-           "truths": {k: list(v) for k, v in done["truths"].items()}, "divergences": list(done["divergences"]), "ess_min": list(done["ess_min"])}  # fmt: skip
+            acc["ranks"] = {k[5:]: list(f[k]) for k in f.files if k.startswith("rank_")}
+            acc["truths"] = {k[6:]: list(f[k]) for k in f.files if k.startswith("truth_")}
+            acc["divergences"] = list(f["divergences"])
+            acc["ess_min"] = list(f["ess_min"]) if "ess_min" in f.files else [np.nan] * len(f["divergences"])
+    start = len(acc["divergences"])
 
     def save(i, record):
         for k, v in record["ranks"].items():

@@ -170,6 +170,11 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
     return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
 
 
+def _alpha_lo(kappa):
+    """Lower end of alpha's range given kappa = beta sin 2 alpha (beta < 1 needs sin 2 alpha > kappa)."""
+    return jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(kappa))
+
+
 def sample_theta(direct_C: bool = False) -> dict:
     """Sample the calibrated parameters under `priors()` in the sampling coordinates of the module
     docstring; returns a dict keyed by FIT_PARAMS (C, C_sink, alpha and beta are deterministic).
@@ -206,7 +211,7 @@ def sample_theta(direct_C: bool = False) -> dict:
         kappa = jax.nn.sigmoid(t)
         log_c_kin = -jax.nn.softplus(-t) + log_c_work - log_c_rise
         valid = kappa < 1.0  # false only where the sigmoid rounds to 1
-        alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(jnp.where(valid, kappa, 0.5)))  # double-where
+        alpha_lo = _alpha_lo(jnp.where(valid, kappa, 0.5))  # double-where
         span = math.pi / 4 - alpha_lo
         alpha = numpyro.deterministic("alpha", alpha_lo + span * jax.nn.sigmoid(w))
         log_c = log_c_rise - jnp.log(jnp.sin(2.0 * alpha))
@@ -259,7 +264,7 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
     out["log_C_rise"] = jnp.log(theta["C"] * jnp.sin(2.0 * alpha))
     kappa = theta["beta"] * jnp.sin(2.0 * alpha)
     out["logit_kappa"] = jnp.log(kappa / (1.0 - kappa))
-    alpha_lo = jnp.maximum(math.pi / 6, 0.5 * jnp.arcsin(kappa))
+    alpha_lo = _alpha_lo(kappa)
     x = (alpha - alpha_lo) / (math.pi / 4 - alpha_lo)
     out["w_alpha"] = jnp.log(x / (1.0 - x))
     return out
