@@ -1,11 +1,13 @@
 """Simulation-based calibration of the fitting recipe, N >= 100 replicates.
 
-    python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 150 --draws 150] [--out sbc.npz] [--resume]
+    python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 250 --draws 200] [--out sbc.npz] [--resume]
 
 Design (small, so that 100 replicates fit in a few CPU hours): three runs, A = 0.1 m at f = 3 and
 12 Hz from h0 = 0.5 m and A = 0.15 m at 6 Hz, observed every second for 10 s, `derived` variant,
-smooth switch 0.02. Prints, per parameter, the chi-square p-value of rank uniformity on 5 bins,
-and the bin counts; saves ranks and truths to --out.
+smooth switch 0.02. Warm-up 250: numpyro's last slow window then holds 100 draws for the dense
+mass matrix (at 150 it held 25, and the smallest bulk ESS per replicate had a median of 36 of 300
+draws, below L = 19 in 11 of 28 replicates). Prints, per parameter, the chi-square p-value of
+rank uniformity on 5 bins, and the bin counts; saves ranks and truths to --out.
 """
 
 from __future__ import annotations
@@ -31,8 +33,8 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100)
     ap.add_argument("--chains", type=int, default=2)
-    ap.add_argument("--warmup", type=int, default=150)
-    ap.add_argument("--draws", type=int, default=150)
+    ap.add_argument("--warmup", type=int, default=250)
+    ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--map-starts", type=int, default=8)
     ap.add_argument("--n-rank", type=int, default=19)
     ap.add_argument("--seed", type=int, default=0)
