@@ -188,6 +188,7 @@ def assert_truth_recovered(idata):
     return passed, text
 
 
+@pytest.mark.xdist_group("recovery")
 def test_parameter_recovery(recovery_fit):
     """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no
     divergences (fixed keys)."""
@@ -287,6 +288,7 @@ def test_sbc_replicates_tiny():
     assert all(last["ranks"][k][0] == res["ranks"][k][2] for k in FIT_PARAMS)
 
 
+@pytest.mark.xdist_group("recovery")
 def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     """CLI end to end: `calibrate` wrote a posterior (all groups, per-run log-likelihood labelled by
     run, provenance) and its report, refuses to overwrite it, and `ppc` turns it into the A-f maps
