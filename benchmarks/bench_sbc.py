@@ -1,13 +1,18 @@
 """Simulation-based calibration of the fitting recipe, N >= 100 replicates.
 
     python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 250 --draws 200] [--out sbc.npz] [--resume]
+    python benchmarks/bench_sbc.py --first 80 --out sbc-tail.npz   # replicates 80..99, in parallel
+    python benchmarks/bench_sbc.py --merge sbc.npz sbc-tail.npz [--out all.npz]
 
 Design (small, so that 100 replicates fit in a few CPU hours): three runs, A = 0.1 m at f = 3 and
 12 Hz from h0 = 0.5 m and A = 0.15 m at 6 Hz, observed every second for 10 s, `derived` variant,
 smooth switch 0.02. Warm-up 250: numpyro's last slow window then holds 100 draws for the dense
 mass matrix (at 150 it held 25, and the smallest bulk ESS per replicate had a median of 36 of 300
 draws, below L = 19 in 11 of 28 replicates). Prints, per parameter, the chi-square p-value of
-rank uniformity on 5 bins, and the bin counts; saves ranks and truths to --out.
+rank uniformity on 5 bins, and the bin counts; saves ranks and truths to --out. Replicate i is the same in every process
+(`sbc(start=...)`), so the sequence can be split: `--first K` runs replicates K, K+1, ... into
+its own file (the tests are single-threaded: one process per core), and `--merge` checks that
+files are consecutive pieces of one sequence and reports them together.
 """
 
 from __future__ import annotations
@@ -29,6 +34,54 @@ RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]
 T_OBS = np.linspace(0.0, 10.0, 11)
 
 
+def load(path) -> dict:
+    """A saved SBC file as {"first", "ranks", "truths", "divergences", "ess_min"} (lists)."""
+    with np.load(path) as f:
+        return {
+            "first": int(f["first"]) if "first" in f.files else 0,
+            "ranks": {k[5:]: list(f[k]) for k in f.files if k.startswith("rank_")},
+            "truths": {k[6:]: list(f[k]) for k in f.files if k.startswith("truth_")},
+            "divergences": list(f["divergences"]),
+            "ess_min": list(f["ess_min"]) if "ess_min" in f.files else [np.nan] * len(f["divergences"]),
+        }
+
+
+def save(acc: dict, out) -> None:
+    """Write `acc` to `out` atomically (through a temporary file)."""
+    tmp = Path(out).with_suffix(".tmp.npz")
+    np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
+             **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()}, first=acc["first"],
+             divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]))  # fmt: skip
+    os.replace(tmp, out)
+
+
+def merge(paths) -> dict:
+    """Concatenate SBC files that are consecutive pieces of one replicate sequence."""
+    pieces = sorted(((load(p), p) for p in paths), key=lambda a: a[0]["first"])
+    acc = pieces[0][0]
+    for piece, path in pieces[1:]:
+        end = acc["first"] + len(acc["divergences"])
+        if piece["first"] != end or set(piece["ranks"]) != set(acc["ranks"]):
+            raise SystemExit(
+                f"{path}: starts at replicate {piece['first']}, expected {end} (pieces must be consecutive)"
+            )
+        for k in acc["ranks"]:
+            acc["ranks"][k] += piece["ranks"][k]
+            acc["truths"][k] += piece["truths"][k]
+        acc["divergences"] += piece["divergences"]
+        acc["ess_min"] += piece["ess_min"]
+    return acc
+
+
+def report(acc: dict, n_rank: int, header: str) -> None:
+    div = np.asarray(acc["divergences"])
+    print(f"# SBC: replicates {acc['first']}..{acc['first'] + len(div) - 1}, L = {n_rank}; {header}"
+          f"replicates with divergences: {(div > 0).sum()}")  # fmt: skip
+    for k, ranks in acc["ranks"].items():
+        p, counts = rank_uniformity(np.asarray(ranks), n_rank)
+        print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=100)
@@ -38,50 +91,45 @@ def main():
     ap.add_argument("--map-starts", type=int, default=8)
     ap.add_argument("--n-rank", type=int, default=19)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="sbc.npz")
+    ap.add_argument("--out", help="ranks file (sampling: default sbc.npz; --merge: optional merged copy)")
     ap.add_argument("--resume", action="store_true", help="continue the replicates saved in --out")
+    ap.add_argument("--first", type=int, default=0, help="first replicate of the sequence that --out holds")
+    ap.add_argument("--merge", nargs="+", metavar="NPZ", help="report consecutive pieces together (no sampling)")
     args = ap.parse_args()
+    if args.merge:
+        acc = merge(args.merge)
+        if args.out:
+            if Path(args.out).exists():
+                raise SystemExit(f"refusing to overwrite {args.out}")
+            save(acc, args.out)
+        report(acc, args.n_rank, "")
+        return
+    args.out = args.out or "sbc.npz"
     settings = FitSettings(chains=args.chains, warmup=args.warmup, draws=args.draws, map_starts=args.map_starts,
                            map_steps=200, progress=False)  # fmt: skip
     t0 = time.perf_counter()
 
-    def progress(i, record):
-        print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {record['ranks']}, "
-              f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}", flush=True)  # fmt: skip
-
     # the ranks so far are saved after every replicate; --resume continues the same sequence
-    acc = {"ranks": {}, "truths": {}, "divergences": [], "ess_min": []}
+    acc = {"first": args.first, "ranks": {}, "truths": {}, "divergences": [], "ess_min": []}
     if Path(args.out).exists() and not args.resume:
         raise SystemExit(f"refusing to overwrite {args.out}: pass --resume to continue it, or another --out")
     if args.resume and Path(args.out).exists():
-        with np.load(args.out) as f:
-            acc["ranks"] = {k[5:]: list(f[k]) for k in f.files if k.startswith("rank_")}
-            acc["truths"] = {k[6:]: list(f[k]) for k in f.files if k.startswith("truth_")}
-            acc["divergences"] = list(f["divergences"])
-            acc["ess_min"] = list(f["ess_min"]) if "ess_min" in f.files else [np.nan] * len(f["divergences"])
-    start = len(acc["divergences"])
+        acc = load(args.out)
+    start = acc["first"] + len(acc["divergences"])
 
-    def save(i, record):
+    def progress(i, record):
         for k, v in record["ranks"].items():
             acc["ranks"].setdefault(k, []).append(v)
             acc["truths"].setdefault(k, []).append(record["truths"][k])
         acc["divergences"].append(record["divergences"])
         acc["ess_min"].append(record["ess_min"])
-        tmp = Path(args.out).with_suffix(".tmp.npz")
-        np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
-                 **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()},
-                 divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]))  # fmt: skip
-        os.replace(tmp, args.out)
-        progress(i, record)
+        save(acc, args.out)
+        print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {record['ranks']}, "
+              f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}", flush=True)  # fmt: skip
 
-    sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=save, start=start)
-    res = {"ranks": {k: np.asarray(v) for k, v in acc["ranks"].items()},
-           "divergences": np.asarray(acc["divergences"])}  # fmt: skip
-    print(f"# SBC: {args.n} replicates, {args.chains} chains x ({args.warmup} + {args.draws}), L = {args.n_rank}; "
-          f"wall {time.perf_counter() - t0:.0f} s; replicates with divergences: {(res['divergences'] > 0).sum()}")  # fmt: skip
-    for k, ranks in res["ranks"].items():
-        p, counts = rank_uniformity(ranks, args.n_rank)
-        print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}")
+    sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=progress, start=start)
+    report(acc, args.n_rank, f"{args.chains} chains x ({args.warmup} + {args.draws}); "
+           f"wall {time.perf_counter() - t0:.0f} s; ")  # fmt: skip
 
 
 if __name__ == "__main__":
