@@ -9,8 +9,10 @@ Design (small, so that 100 replicates fit in a few CPU hours): three runs, A = 0
 smooth switch 0.02. Warm-up 250: numpyro's last slow window then holds 100 draws for the dense
 mass matrix (at 150 it held 25, and the smallest bulk ESS per replicate had a median of 36 of 300
 draws, below L = 19 in 11 of 28 replicates). Prints, per parameter, the chi-square p-value of
-rank uniformity on 5 bins, and the bin counts; saves ranks and truths to --out. Replicate i is the same in every process
-(`sbc(start=...)`), so the sequence can be split: `--first K` runs replicates K, K+1, ... into
+rank uniformity on 5 bins with the bin counts, and the share of ranks at 0 or L (uniform:
+2 / (L + 1); a one-sided binomial p: too many means overconfident posteriors), over all replicates
+and over those whose smallest bulk ESS reached L; saves ranks and truths to --out. Replicate i is
+the same in every process (`sbc(start=...)`), so the sequence can be split: `--first K` runs replicates K, K+1, ... into
 its own file (the tests are single-threaded: one process per core), and `--merge` checks that
 files are consecutive pieces of one sequence and reports them together.
 """
@@ -24,6 +26,7 @@ from pathlib import Path
 
 import jax
 import numpy as np
+from scipy import stats
 
 jax.config.update("jax_enable_x64", True)
 
@@ -77,9 +80,17 @@ def report(acc: dict, n_rank: int, header: str) -> None:
     div = np.asarray(acc["divergences"])
     print(f"# SBC: replicates {acc['first']}..{acc['first'] + len(div) - 1}, L = {n_rank}; {header}"
           f"replicates with divergences: {(div > 0).sum()}")  # fmt: skip
+    mixed = np.asarray(acc["ess_min"]) >= n_rank  # NaN (not recorded) counts as not reached
+    print(f"# smallest bulk ESS >= L in {mixed.sum()} of {len(div)} replicates")
     for k, ranks in acc["ranks"].items():
-        p, counts = rank_uniformity(np.asarray(ranks), n_rank)
-        print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}")
+        ranks = np.asarray(ranks)
+        p, counts = rank_uniformity(ranks, n_rank)
+        ends = (ranks == 0) | (ranks == n_rank)
+        p_end = stats.binomtest(int(ends.sum()), len(ends), 2 / (n_rank + 1), alternative="greater").pvalue
+        p_mixed = stats.binomtest(int(ends[mixed].sum()), max(int(mixed.sum()), 1), 2 / (n_rank + 1),
+                                  alternative="greater").pvalue  # fmt: skip
+        print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}  at 0 or L: {ends.sum()}/{len(ends)} "
+              f"(p {p_end:.3f}; ESS >= L: {ends[mixed].sum()}/{mixed.sum()}, p {p_mixed:.3f})")  # fmt: skip
 
 
 def main():
