@@ -31,7 +31,7 @@ from sinkrise._trajectory import trajectory  # noqa: E402
 from sinkrise.calibration import FitSettings  # noqa: E402
 from sinkrise.calibration import _programs as programs  # noqa: E402
 from sinkrise.calibration._fit import VAR_NAMES, run_nuts, solver_errors_as_nan  # noqa: E402
-from sinkrise.calibration._model import model, params_from, priors  # noqa: E402
+from sinkrise.calibration._model import SOLVER, model, params_from, priors  # noqa: E402
 from sinkrise.calibration._sbc import _simulate, design_batch  # noqa: E402
 
 S = FitSettings(chains=int(os.environ.get("CH", 2)), warmup=int(os.environ.get("WU", 250)), draws=200, map_starts=8,
@@ -42,8 +42,7 @@ BASE = Params.paper()
 
 def solve(th, A, f, h0):
     p = params_from(th, BASE)
-    return p, trajectory(A, f, h0, p, S.variant, S.smooth, save_times=jnp.asarray(T_OBS), n_grid=48, rtol=1e-6,
-                         atol=1e-8, max_steps=512)  # fmt: skip
+    return p, trajectory(A, f, h0, p, S.variant, S.smooth, save_times=jnp.asarray(T_OBS), **SOLVER)
 
 
 @jax.jit

@@ -156,15 +156,18 @@ def params_from(theta: dict, base: Params) -> Params:
     )  # fmt: skip
 
 
-def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int = 48):
+# the likelihood's solver settings (`trajectory` keywords), shared with the diagnostics that re-solve its runs
+SOLVER = {"rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48}
+
+
+def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int = SOLVER["n_grid"]):
     """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs)."""
     p = params_from(theta, base)
 
     def one(A, f, h0, R, rho_m, H, t):
         pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
                     beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
-        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, n_grid=n_grid, rtol=1e-6, atol=1e-8,
-                        max_steps=512)  # fmt: skip
+        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, **dict(SOLVER, n_grid=n_grid))
         return tr.h
 
     return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
