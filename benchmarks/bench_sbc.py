@@ -38,7 +38,8 @@ T_OBS = np.linspace(0.0, 10.0, 11)
 
 
 def load(path) -> dict:
-    """A saved SBC file as {"first", "ranks", "truths", "divergences", "ess_min"} (lists)."""
+    """A saved SBC file as {"first", "ranks", "truths", "divergences", "ess_min", "missed_modes"} (lists;
+    fields a file predates are NaN)."""
     with np.load(path) as f:
         return {
             "first": int(f["first"]) if "first" in f.files else 0,
@@ -46,6 +47,7 @@ def load(path) -> dict:
             "truths": {k[6:]: list(f[k]) for k in f.files if k.startswith("truth_")},
             "divergences": list(f["divergences"]),
             "ess_min": list(f["ess_min"]) if "ess_min" in f.files else [np.nan] * len(f["divergences"]),
+            "missed_modes": list(f["missed_modes"]) if "missed_modes" in f.files else [np.nan] * len(f["divergences"]),
         }
 
 
@@ -54,7 +56,8 @@ def save(acc: dict, out) -> None:
     tmp = Path(out).with_suffix(".tmp.npz")
     np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
              **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()}, first=acc["first"],
-             divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]))  # fmt: skip
+             divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]),
+             missed_modes=np.asarray(acc["missed_modes"], float))  # fmt: skip
     os.replace(tmp, out)
 
 
@@ -73,6 +76,7 @@ def merge(paths) -> dict:
             acc["truths"][k] += piece["truths"][k]
         acc["divergences"] += piece["divergences"]
         acc["ess_min"] += piece["ess_min"]
+        acc["missed_modes"] += piece["missed_modes"]
     return acc
 
 
@@ -82,6 +86,10 @@ def report(acc: dict, n_rank: int, header: str) -> None:
           f"replicates with divergences: {(div > 0).sum()}")  # fmt: skip
     mixed = np.asarray(acc["ess_min"]) >= n_rank  # NaN (not recorded) counts as not reached
     print(f"# smallest bulk ESS >= L in {mixed.sum()} of {len(div)} replicates")
+    missed = np.asarray(acc["missed_modes"], float)
+    flagged = missed > 0  # NaN (not recorded) counts as not flagged
+    if np.isfinite(missed).any():
+        print(f"# flagged multimodal (MAP optima outside the draws) in {flagged.sum()} of {np.isfinite(missed).sum()}")
     for k, ranks in acc["ranks"].items():
         ranks = np.asarray(ranks)
         p, counts = rank_uniformity(ranks, n_rank)
@@ -89,8 +97,10 @@ def report(acc: dict, n_rank: int, header: str) -> None:
         p_end = stats.binomtest(int(ends.sum()), len(ends), 2 / (n_rank + 1), alternative="greater").pvalue
         p_mixed = stats.binomtest(int(ends[mixed].sum()), max(int(mixed.sum()), 1), 2 / (n_rank + 1),
                                   alternative="greater").pvalue  # fmt: skip
+        clear = np.isfinite(missed) & ~flagged
+        tail = f"; recorded and not flagged: {ends[clear].sum()}/{clear.sum()}" if np.isfinite(missed).any() else ""
         print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}  at 0 or L: {ends.sum()}/{len(ends)} "
-              f"(p {p_end:.3f}; ESS >= L: {ends[mixed].sum()}/{mixed.sum()}, p {p_mixed:.3f})")  # fmt: skip
+              f"(p {p_end:.3f}; ESS >= L: {ends[mixed].sum()}/{mixed.sum()}, p {p_mixed:.3f}{tail})")  # fmt: skip
 
 
 def main():
@@ -117,11 +127,11 @@ def main():
         return
     args.out = args.out or "sbc.npz"
     settings = FitSettings(chains=args.chains, warmup=args.warmup, draws=args.draws, map_starts=args.map_starts,
-                           map_steps=200, progress=False)  # fmt: skip
+                           progress=False)  # fmt: skip
     t0 = time.perf_counter()
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence
-    acc = {"first": args.first, "ranks": {}, "truths": {}, "divergences": [], "ess_min": []}
+    acc = {"first": args.first, "ranks": {}, "truths": {}, "divergences": [], "ess_min": [], "missed_modes": []}
     if Path(args.out).exists() and not args.resume:
         raise SystemExit(f"refusing to overwrite {args.out}: pass --resume to continue it, or another --out")
     if args.resume and Path(args.out).exists():
@@ -134,9 +144,11 @@ def main():
             acc["truths"].setdefault(k, []).append(record["truths"][k])
         acc["divergences"].append(record["divergences"])
         acc["ess_min"].append(record["ess_min"])
+        acc["missed_modes"].append(record["missed_modes"])
         save(acc, args.out)
         print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {record['ranks']}, "
-              f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}", flush=True)  # fmt: skip
+              f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}, "
+              f"missed modes {record['missed_modes']}", flush=True)  # fmt: skip
 
     sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=progress, start=start)
     report(acc, args.n_rank, f"{args.chains} chains x ({args.warmup} + {args.draws}); "

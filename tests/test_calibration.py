@@ -286,6 +286,7 @@ def test_sbc_replicates_tiny():
     assert np.all((res["truths"]["alpha"] > np.pi / 6) & (res["truths"]["alpha"] < np.pi / 4))
     assert res["truths"]["C"][0] != res["truths"]["C"][1]
     assert res["ess_min"].shape == (3,) and np.all(res["ess_min"] > 0)  # recorded beside the ranks
+    assert res["missed_modes"].shape == (3,) and np.all(res["missed_modes"] >= 0)
     # a run in pieces: replicate 2 alone (start=2) is the same replicate
     last = sbc(3, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0, start=2)
     assert last["truths"]["C"].shape == (1,) and last["truths"]["C"][0] == res["truths"]["C"][2]
@@ -364,3 +365,66 @@ def test_chain_starts_are_laplace_draws():
     np.testing.assert_allclose(np.cov(flat.T), cov, atol=0.06)
     same = chain_starts(z, cov, jax.random.PRNGKey(0), 3, spread=0.0)
     assert np.all(np.asarray(same["b"]) == np.asarray(z["b"]))
+
+
+def _two_wells(width):
+    """A toy posterior: x ~ Normal(0, 3) with a shallow well at the prior median and a deeper one
+    of sd `width` at x = 6 (a global mode outside +-1 of the median)."""
+    import numpyro
+
+    x = numpyro.sample("x", dist.Normal(0.0, 3.0))
+    numpyro.factor("wells", jnp.logaddexp(-0.5 * x**2, 40.0 - 0.5 * ((x - 6.0) / width) ** 2))
+
+
+def test_map_fit_screens_prior_draws_for_the_global_mode():
+    from sinkrise.calibration import map_fit
+
+    args = (jnp.asarray(0.5),)
+    fit = map_fit(_two_wells, args, jax.random.PRNGKey(0), steps=400, n_starts=4, n_screen=64)
+    assert abs(float(fit.values["x"]) - 6.0 * 4.0 / (4.0 + 1.0 / 9.0)) < 0.01  # the deep mode, pulled by the prior
+    assert len(fit.start_losses) == 4
+    # the prior median alone stays in the shallow well: the screen is what finds the deep one
+    alone = map_fit(_two_wells, args, jax.random.PRNGKey(0), steps=400, n_starts=1)
+    assert abs(float(alone.values["x"])) < 0.05
+
+
+def _twin_peaks(width):
+    import numpyro
+
+    x = numpyro.sample("x", dist.Normal(0.0, 3.0))
+    numpyro.factor("peaks", jnp.logaddexp(-0.5 * ((x - 4.0) / width) ** 2, -0.5 * ((x + 4.0) / width) ** 2))
+
+
+def test_optima_outside_the_draws_are_reported():
+    """Chains stuck in one of two equal modes: the MAP end point in the other is reported (and makes
+    `diagnostics` fail); end points inside the sampled mode are not."""
+    from sinkrise.calibration import _programs as programs
+    from sinkrise.calibration._fit import MapResult, optima_outside_draws
+
+    args = (jnp.asarray(0.3),)
+    ends = {"x": jnp.asarray([4.0, 3.95, -4.0])}
+    pot = np.asarray(programs.potential(_twin_peaks, args, ends))
+    fit = MapResult({}, {"x": ends["x"][0]}, np.zeros(1), pot, ends)
+    chains = programs.nuts_chains(_twin_peaks, args, {"x": jnp.asarray([4.0, 4.1])}, np.eye(1) * 0.09,
+                                  jax.random.PRNGKey(0), warmup=100, draws=200, progress=False)  # fmt: skip
+    assert np.all(np.asarray(chains.z["x"]) > 0)  # the barrier (about 180) is never crossed
+    missed = optima_outside_draws(fit, chains)
+    assert [m["start"] for m in missed] == [2]
+    assert missed[0]["distance"] > missed[0]["draws_max_distance"]
+    one_mode = fit._replace(ends={"x": ends["x"][:2]}, start_losses=pot[:2])
+    assert optima_outside_draws(one_mode, chains) == []
+
+
+def test_diagnostics_fail_loudly_on_a_missed_mode():
+    import json
+
+    rng = np.random.default_rng(0)
+    idata = az.from_dict(posterior={"C": rng.normal(1770, 10, (4, 500))},
+                         sample_stats={"diverging": np.zeros((4, 500), bool)})  # fmt: skip
+    passed, text, _ = diagnostics(idata)
+    assert passed, text
+    missed = [{"start": 3, "potential": -130.0, "distance": 14.4, "draws_max_distance": 6.1,
+               "draws_median_potential": -124.3}]  # fmt: skip
+    idata.posterior.attrs["map_optima_outside_draws"] = json.dumps(missed)
+    passed, text, _ = diagnostics(idata)
+    assert not passed and "posterior multimodal" in text and "14.4 > 6.1" in text, text

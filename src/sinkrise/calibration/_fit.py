@@ -1,5 +1,10 @@
 """Fitting: a MAP point estimate with optax (used to initialise NUTS), then NUTS with several
-chains, packaged as an arviz InferenceData with diagnostics and provenance."""
+chains, packaged as an arviz InferenceData with diagnostics and provenance.
+
+Sparse designs can give multimodal posteriors (benchmarks/README.md, SBC). The MAP fit therefore
+starts from the best of many prior draws, and after sampling every MAP end point that is more
+probable than half the draws yet outside all of them is recorded (`optima_outside_draws`,
+provenance `map_optima_outside_draws`) and fails `diagnostics`: the chains then missed a mode."""
 
 from __future__ import annotations
 
@@ -43,32 +48,47 @@ VAR_NAMES = [*FIT_PARAMS, "sigma_model"]
 
 class MapResult(NamedTuple):
     """A MAP fit: `values` (every site, constrained), `z` (the winning unconstrained point),
-    `losses` (its potential per Adam step), `start_losses` (final potential of every start)."""
+    `losses` (its potential per Adam step), `start_losses` (final potential of every start),
+    `ends` (every start's end point, unconstrained, leading axis = start)."""
 
     values: dict
     z: dict
     losses: np.ndarray
     start_losses: np.ndarray
+    ends: dict | None = None
 
 
 def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 0.05, n_starts: int = 8,
-            radius: float = 1.0) -> MapResult:  # fmt: skip
+            n_screen: int = 256) -> MapResult:  # fmt: skip
     """Maximum a posteriori of `model_fn(*model_args)` by Adam on the unconstrained parameters,
-    from `n_starts` starts (the prior median and points uniform within +-`radius` of it in every
-    unconstrained coordinate), run in parallel; the posterior can be multimodal, so the best end
-    point wins. The compiled optimiser is shared by every fit of the same shape (`_programs`)."""
-    z_med = programs.prior_median_z(model_fn, model_args, key)
-    flat, unravel = ravel_pytree(z_med)
-    u = jax.random.uniform(key, (n_starts, flat.size), minval=-radius, maxval=radius).at[0].set(0.0)
-    z0 = jax.vmap(unravel)(flat + u)
-    xs, losses, final = programs.adam_map(model_fn, model_args, z0, steps, learning_rate)
+    from `n_starts` starts run in parallel: the prior median and the `n_starts - 1` best (lowest
+    potential) of `n_screen` independent prior draws. The best end point wins.
+
+    The posterior can be multimodal, and on sparse designs the global mode can lie far from the
+    prior median (simulation-based calibration on 3 runs: in about half the replicates whose
+    C_sink and beta ranks fell at the ends, Adam from the true parameters reached a potential 6 to
+    133 lower than the MAP from starts within +-1 of the prior median). Screening prior draws by
+    their potential costs one batched evaluation, about `n_screen / n_starts` Adam steps, and
+    found lower optima in all nine of those (benchmarks/README.md, SBC v5). It does not make the
+    chains visit every mode: `optima_outside_draws` reports the ones they miss. The compiled
+    programs are shared by every fit of the same shape (`_programs`)."""
+    k_med, k_draw = jax.random.split(key)
+    z_med = programs.prior_median_z(model_fn, model_args, k_med)
+    starts = jax.tree_util.tree_map(lambda v: v[None], z_med)
+    if n_starts > 1:
+        draws = programs.prior_draws_z(model_fn, model_args, k_draw, max(int(n_screen), n_starts - 1))
+        pe = np.asarray(programs.potential(model_fn, model_args, draws))
+        best = np.argsort(np.where(np.isfinite(pe), pe, np.inf), kind="stable")[: n_starts - 1]
+        picked = jax.tree_util.tree_map(lambda v: v[best], draws)
+        starts = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), starts, picked)
+    xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
     best = int(jnp.argmin(final))
     z = jax.tree_util.tree_map(lambda x: x[best], xs)
     values = jax.tree_util.tree_map(
         lambda x: x[0], programs.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()})
     )
 
-    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final))
+    return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), dict(xs))
 
 
 def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3):
@@ -110,6 +130,33 @@ def chain_starts(z: dict, cov, key, n_chains: int, spread: float = 1.0, jitter: 
         root = vec * np.sqrt(np.maximum(lam, 0.0)) * spread
         step = jax.random.normal(key, (n_chains, d)) @ jnp.asarray(root).T
     return jax.vmap(unravel)(flat + step)
+
+
+def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
+    """The MAP fit's end points that the chains did not reach: potential below the median
+    potential of the draws, and a Mahalanobis distance from the draws' mean (in the draws'
+    covariance, unconstrained coordinates) beyond that of every draw. A unimodal posterior has no
+    such point (a point more probable than half the draws lies inside their bulk), so each one is
+    a mode the chains missed, and the pooled draws are then not the posterior. Found in
+    simulation-based calibration on 3 runs: replicate 3 has two optima of potential -127.4 and
+    -125.9 (draws' median -124.3) past a barrier of about 145 on the straight line between them;
+    the chains stayed at one, and the other lies 14 such distances from the draws' mean (every
+    draw within 6.1). Returns [{"start", "potential", "distance", "draws_max_distance",
+    "draws_median_potential"}]."""
+    if fit.ends is None:
+        return []
+    n_chains, n_draws = chains.diverging.shape
+    flat = lambda tree: jax.vmap(lambda t: ravel_pytree(t)[0])(tree)  # noqa: E731
+    X = np.asarray(flat({k: np.asarray(v).reshape(n_chains * n_draws, *v.shape[2:]) for k, v in chains.z.items()}))
+    ends = np.asarray(flat(fit.ends))
+    mu, cov = X.mean(axis=0), np.cov(X.T) + 1e-12 * np.eye(X.shape[1])
+    dist2 = lambda Y: np.einsum("ij,ij->i", Y - mu, np.linalg.solve(cov, (Y - mu).T).T)  # noqa: E731
+    d_draws, d_ends = np.sqrt(dist2(X).max()), np.sqrt(dist2(ends))
+    u_med = float(np.median(np.asarray(chains.potential_energy)))
+    pot = np.asarray(fit.start_losses)
+    return [{"start": int(i), "potential": float(pot[i]), "distance": float(d_ends[i]),
+             "draws_max_distance": float(d_draws), "draws_median_potential": u_med}
+            for i in range(len(pot)) if np.isfinite(pot[i]) and pot[i] < u_med and d_ends[i] > d_draws]  # fmt: skip
 
 
 class NutsFit:
@@ -166,7 +213,7 @@ class FitSettings:
     seed: int = 0
     target_accept: float = 0.9
     max_tree_depth: int = 8
-    map_steps: int = 250
+    map_steps: int = 400
     map_starts: int = 16
     dense_mass: bool = True
     init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
@@ -239,7 +286,8 @@ def _run_nuts(model_fn, model_args, settings: FitSettings, key):
         dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z,
     )  # fmt: skip
     result = NutsFit(chains, model_fn, model_args)
-    timing = {"map": t_map, "nuts": time.perf_counter() - t0, "mass_init": "identity" if cov is None else "laplace"}
+    timing = {"map": t_map, "nuts": time.perf_counter() - t0, "mass_init": "identity" if cov is None else "laplace",
+              "optima_outside_draws": optima_outside_draws(fit, chains)}  # fmt: skip
     return result, fit, timing
 
 
@@ -257,6 +305,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "mass_matrix_init": timing["mass_init"],
         "wall_time_map_s": timing["map"],
         "wall_time_nuts_s": timing["nuts"],
+        "map_optima_outside_draws": json.dumps(timing.get("optima_outside_draws", [])),
         "base_params": json.dumps({k: float(getattr(base, k)) for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}),
     }
 
@@ -321,6 +370,15 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
         problems.append(f"tail ESS down to {summary['ess_tail'].min():.0f} (< {ess_min:g})")
     if div:
         problems.append(f"{div} divergent transitions")
+    missed = json.loads(idata.posterior.attrs.get("map_optima_outside_draws", "[]"))
+    if missed:
+        pots = ", ".join(f"{m['potential']:.1f}" for m in missed)
+        far = max(m["distance"] for m in missed)
+        problems.append(
+            f"posterior multimodal: {len(missed)} MAP optima (potential {pots}, below the draws' median "
+            f"{missed[0]['draws_median_potential']:.1f}) lie outside every draw (Mahalanobis "
+            f"distance up to {far:.1f} > {missed[0]['draws_max_distance']:.1f}): the chains missed a mode"
+        )
     passed = not problems
     head = "DIAGNOSTICS PASSED" if passed else "WARNING: DIAGNOSTICS FAILED: " + "; ".join(problems)
     text = head + "\n" + summary[["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]].to_string()

@@ -38,6 +38,8 @@ from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
 
 __all__ = [
     "prior_median_z",
+    "prior_draws_z",
+    "potential",
     "potential_and_grad",
     "adam_map",
     "predictive",
@@ -103,6 +105,33 @@ def prior_median_z(model_fn, model_args, key) -> dict:
         return initialize_model(key, model_fn, model_args=model_args, init_strategy=init_to_median()).param_info.z
 
 
+def prior_draws_z(model_fn, model_args, key, n: int) -> dict:
+    """`n` independent draws of every latent site from its prior (the distribution the site is
+    sampled with), unconstrained, leading axis = draw."""
+    dynamic, static = _split(model_args)
+    try:
+        sites = _latent_sites(model_fn, dynamic, static)
+        keys = jax.random.split(key, len(sites))
+        return {name: biject_to(fn.support).inv(fn.sample(k, (n,))) for k, (name, fn) in zip(keys, sites.items())}
+    except jax.errors.UnexpectedTracerError:  # pragma: no cover - data-dependent priors
+        from numpyro.infer import init_to_sample
+
+        zs = [initialize_model(k, model_fn, model_args=model_args, init_strategy=init_to_sample()).param_info.z
+              for k in jax.random.split(key, n)]  # fmt: skip
+        return jax.tree_util.tree_map(lambda *v: jnp.stack(v), *zs)
+
+
+@eqx.filter_jit
+def _potential_batch(model_fn, dynamic, static, zs):
+    return jax.vmap(_potential(model_fn, dynamic, static))(zs)
+
+
+def potential(model_fn, model_args, zs: dict):
+    """Potential energy at each of the points `zs` (unconstrained, leading batch axis); no gradient."""
+    dynamic, static = _split(model_args)
+    return _potential_batch(model_fn, dynamic, static, zs)
+
+
 @eqx.filter_jit
 def _potential_and_grad(model_fn, dynamic, static, zs):
     return jax.vmap(jax.value_and_grad(_potential(model_fn, dynamic, static)))(zs)
@@ -118,7 +147,10 @@ def potential_and_grad(model_fn, model_args, zs: dict):
 @eqx.filter_jit
 def _adam_map(model_fn, dynamic, static, z0, steps, learning_rate):
     potential = _potential(model_fn, dynamic, static)
-    opt = optax.adam(learning_rate)
+    # cosine decay to 1 % of the rate: at a fixed rate Adam rattles across valleys narrower than its
+    # step (SBC replicates 10, 43, 88 on 3 runs, depth noise ~2e-4 m, 400 steps: final potential
+    # -181, -164, -188 and rising again along the way; decayed: -203, -189, -223)
+    opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.01))
 
     def run(x0):
         def step(carry, _):
@@ -140,7 +172,8 @@ def _adam_map(model_fn, dynamic, static, z0, steps, learning_rate):
 
 
 def adam_map(model_fn, model_args, z0: dict, steps: int, learning_rate: float):
-    """Adam on the potential from each start in `z0` (leading axis = start). Returns (end points,
+    """Adam on the potential from each start in `z0` (leading axis = start), the rate decaying from
+    `learning_rate` to 1 % of it along a cosine over the `steps`. Returns (end points,
     potential per step (starts, steps), final potential per start; inf where not finite)."""
     dynamic, static = _split(model_args)
     return _adam_map(model_fn, dynamic, static, z0, int(steps), float(learning_rate))

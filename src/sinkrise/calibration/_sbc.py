@@ -50,16 +50,17 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
     """Run replicates `start`, ..., `n_replicates - 1` of the SBC sequence of `seed` with sampler
     `settings` (replicate i is the same whatever `start`: a long run can be done in pieces).
     Returns {"ranks": {name: int array}, "truths": {name: array}, "n_rank", "divergences", "wall_s"
-    and "ess_min" (smallest bulk ESS over the parameters) per replicate run}. `progress(i, record)`
+    and "ess_min" (smallest bulk ESS over the parameters) and "missed_modes" (the number of MAP
+    optima outside the draws, `optima_outside_draws`) per replicate run}. `progress(i, record)`
     is called after each replicate, with record = {"ranks": {name: rank}, "truths": {name: value},
-    "divergences": int, "wall_s": float, "ess_min": float}."""
+    "divergences": int, "wall_s": float, "ess_min": float, "missed_modes": int}."""
     base = Params.paper() if base is None else base
     template = design_batch(runs, t_obs, base)
     pri = priors()
     key = jax.random.PRNGKey(seed)
     ranks = {k: [] for k in VAR_NAMES}
     truths = {k: [] for k in VAR_NAMES}
-    divergences, walls, ess_min = [], [], []
+    divergences, walls, ess_min, missed = [], [], [], []
     for i in range(n_replicates):
         key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
         if i < start:
@@ -85,9 +86,11 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         grouped = mcmc.get_samples(group_by_chain=True)
         ess = az.ess({k: np.asarray(grouped[k]) for k in VAR_NAMES})
         ess_min.append(float(min(float(ess[k]) for k in VAR_NAMES)))
+        missed.append(len(timing["optima_outside_draws"]))
         if progress is not None:
             progress(i, {"ranks": {k: ranks[k][-1] for k in VAR_NAMES}, "truths": {k: truths[k][-1] for k in VAR_NAMES},
-                         "divergences": divergences[-1], "wall_s": walls[-1], "ess_min": ess_min[-1]})  # fmt: skip
+                         "divergences": divergences[-1], "wall_s": walls[-1], "ess_min": ess_min[-1],
+                             "missed_modes": missed[-1]})  # fmt: skip
     return {
         "ranks": {k: np.asarray(v) for k, v in ranks.items()},
         "truths": {k: np.asarray(v) for k, v in truths.items()},
@@ -95,6 +98,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         "divergences": np.asarray(divergences),
         "wall_s": np.asarray(walls),
         "ess_min": np.asarray(ess_min),
+        "missed_modes": np.asarray(missed),
     }
 
 
