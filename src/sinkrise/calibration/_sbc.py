@@ -90,7 +90,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         if progress is not None:
             progress(i, {"ranks": {k: ranks[k][-1] for k in VAR_NAMES}, "truths": {k: truths[k][-1] for k in VAR_NAMES},
                          "divergences": divergences[-1], "wall_s": walls[-1], "ess_min": ess_min[-1],
-                             "missed_modes": missed[-1]})  # fmt: skip
+                         "missed_modes": missed[-1]})  # fmt: skip
     return {
         "ranks": {k: np.asarray(v) for k, v in ranks.items()},
         "truths": {k: np.asarray(v) for k, v in truths.items()},
