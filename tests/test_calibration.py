@@ -201,8 +201,9 @@ def test_parameter_recovery(recovery_fit):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="known miscalibration on sparse designs (benchmarks/README.md, SBC): at 4 x (1000 + 1000) "
-    "this fit has 31 divergences and C_sink's truth 1.5e-4 lies above its 94 % HDI [4.0e-5, 1.38e-4]"
+    reason="known miscalibration on sparse designs (benchmarks/README.md, SBC v4/v5: a multimodal posterior "
+    "along the C_sink ridge): at 4 x (1000 + 1000) this fit has 52 divergences, R-hat up to 1.027 and C_sink's "
+    "truth 1.5e-4 above its 94 % HDI [4.1e-5, 1.34e-4] (before the screened MAP: 31, HDI [4.0e-5, 1.38e-4])"
 )
 def test_parameter_recovery_two_runs_other_seed(tmp_path):
     """Recovery from a poorer design (one rising and one sinking run, 11 points each, another noise
