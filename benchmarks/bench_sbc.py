@@ -13,7 +13,7 @@ rank uniformity on 5 bins with the bin counts, and the share of ranks at 0 or L 
 2 / (L + 1); a one-sided binomial p: too many means overconfident posteriors), over all replicates
 and over those whose smallest bulk ESS reached L; saves ranks and truths to --out. Replicate i is
 the same in every process (`sbc(start=...)`), so the sequence can be split: `--first K` runs replicates K, K+1, ... into
-its own file (the tests are single-threaded: one process per core), and `--merge` checks that
+its own file (the fits are single-threaded: one process per core), and `--merge` checks that
 files are consecutive pieces of one sequence and reports them together.
 """
 
@@ -87,9 +87,10 @@ def report(acc: dict, n_rank: int, header: str) -> None:
     mixed = np.asarray(acc["ess_min"]) >= n_rank  # NaN (not recorded) counts as not reached
     print(f"# smallest bulk ESS >= L in {mixed.sum()} of {len(div)} replicates")
     missed = np.asarray(acc["missed_modes"], float)
-    flagged = missed > 0  # NaN (not recorded) counts as not flagged
-    if np.isfinite(missed).any():
-        print(f"# flagged multimodal (MAP optima outside the draws) in {flagged.sum()} of {np.isfinite(missed).sum()}")
+    recorded, flagged = np.isfinite(missed), missed > 0  # NaN (not recorded) counts as not flagged
+    clear = recorded & ~flagged
+    if recorded.any():
+        print(f"# flagged multimodal (MAP optima outside the draws) in {flagged.sum()} of {recorded.sum()}")
     for k, ranks in acc["ranks"].items():
         ranks = np.asarray(ranks)
         p, counts = rank_uniformity(ranks, n_rank)
@@ -97,8 +98,7 @@ def report(acc: dict, n_rank: int, header: str) -> None:
         p_end = stats.binomtest(int(ends.sum()), len(ends), 2 / (n_rank + 1), alternative="greater").pvalue
         p_mixed = stats.binomtest(int(ends[mixed].sum()), max(int(mixed.sum()), 1), 2 / (n_rank + 1),
                                   alternative="greater").pvalue  # fmt: skip
-        clear = np.isfinite(missed) & ~flagged
-        tail = f"; recorded and not flagged: {ends[clear].sum()}/{clear.sum()}" if np.isfinite(missed).any() else ""
+        tail = f"; recorded and not flagged: {ends[clear].sum()}/{clear.sum()}" if recorded.any() else ""
         print(f"{k:12s} chi-square p = {p:.3f}  bins {counts.tolist()}  at 0 or L: {ends.sum()}/{len(ends)} "
               f"(p {p_end:.3f}; ESS >= L: {ends[mixed].sum()}/{mixed.sum()}, p {p_mixed:.3f}{tail})")  # fmt: skip
 

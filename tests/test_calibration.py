@@ -397,8 +397,8 @@ def _twin_peaks(width):
 
 
 def test_optima_outside_the_draws_are_reported():
-    """Chains stuck in one of two equal modes: the MAP end point in the other is reported (and makes
-    `diagnostics` fail); end points inside the sampled mode are not."""
+    """Chains stuck in one of two equal modes: the MAP end point in the other is reported; end points
+    inside the sampled mode are not (that a report fails `diagnostics` is the next test)."""
     from sinkrise.calibration import _programs as programs
     from sinkrise.calibration._fit import MapResult, optima_outside_draws
 
