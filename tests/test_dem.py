@@ -91,6 +91,23 @@ def test_failed_run_shows_log_tail_and_writes_nothing(tmp_path, monkeypatch):
     assert not (tmp_path / "bed" / "bed.json").exists()
 
 
+def test_failed_run_with_undecodable_output_is_still_a_clear_error(tmp_path):
+    # LIGGGHTS 3.8.0 on CI printed stray non-UTF-8 bytes after its ERROR line; a stand-in
+    # executable does the same, so this runs whether or not LIGGGHTS is installed.
+    fake = tmp_path / "fake-liggghts"
+    fake.write_text(
+        "#!/bin/sh\n"
+        "for a; do case $prev in -log) log=$a;; esac; prev=$a; done\n"
+        "printf 'ERROR: Unknown command: bogus (./src/input.cpp:259)\\n' > \"$log\"\n"
+        "printf 'ERROR: Unknown command\\nE\\376\\341\\\\\\005\\n'\n"
+        "exit 1\n"
+    )
+    fake.chmod(0o755)
+    with pytest.raises(runner.DEMRunError, match="(?s)Unknown command.*log tail"):
+        runner.settle(dem.preset("smoke"), tmp_path / "bed", executable=str(fake))
+    assert not (tmp_path / "bed" / "bed.json").exists()
+
+
 @pytest.mark.skipif(not HAVE_LIGGGHTS, reason="LIGGGHTS not installed (.ci/run installs it)")
 def test_smoke_run_end_to_end(tmp_path):
     cfg = dem.preset("smoke")

@@ -19,7 +19,7 @@ def read_ao_file(path: str | os.PathLike) -> dict[str, np.ndarray]:
     complete line is malformed.
     """
     rows = []
-    with open(path) as fh:
+    with open(path, errors="replace") as fh:
         lines = fh.readlines()
     for i, line in enumerate(lines, start=1):
         line = line.strip()

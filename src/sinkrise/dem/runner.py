@@ -60,7 +60,7 @@ def find_liggghts(executable: str | None = None) -> str:
 
 def liggghts_version(executable: str) -> str:
     """The version string LIGGGHTS prints, e.g. `LIGGGHTS-PUBLIC 3.8.0`."""
-    out = subprocess.run([executable, "-h"], capture_output=True, text=True, timeout=60).stdout
+    out = subprocess.run([executable, "-h"], capture_output=True, text=True, errors="replace", timeout=60).stdout
     m = re.search(r"Version\s+([^,\)]+)", out)
     return m.group(1).strip() if m else "unknown"
 
@@ -81,7 +81,9 @@ def _launch(executable: str, deck: Path, log: Path, nprocs: int) -> float:
             raise LiggghtsNotFoundError("`mpirun` was not found; install openmpi-bin or run with nprocs=1")
         cmd = [mpirun, "--allow-run-as-root", "--oversubscribe", "-np", str(nprocs), *cmd]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, cwd=deck.parent, capture_output=True, text=True)
+    # LIGGGHTS 3.8.0 can print stray non-UTF-8 bytes after an error message (seen on CI), so the
+    # captured output is decoded with replacement rather than strictly.
+    proc = subprocess.run(cmd, cwd=deck.parent, capture_output=True, text=True, errors="replace")
     wall = time.perf_counter() - t0
     err = parse.log_error(log)
     if proc.returncode != 0 or err:
