@@ -3,6 +3,7 @@ stderr and never overwrites a result; --json output has the documented keys."""
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -68,6 +69,25 @@ def test_cli_bad_input_exit_2_one_line(args, needle):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and needle in lines[0], proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_cli_error_stays_one_line_on_arviz_daily_notice(tmp_path):
+    # arviz >= 0.23 warns on its first import of each day (stamp in the user cache); an empty
+    # cache makes that import the first of the day
+    env = dict(os.environ, XDG_CACHE_HOME=str(tmp_path / "cache"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "sinkrise.cli",
+        "calibrate",
+        str(tmp_path / "missing.csv"),
+        "--out",
+        str(tmp_path / "p.nc"),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "missing.csv" in lines[0], proc.stderr
 
 
 def test_cli_simulate_json_and_plot(tmp_path, capsys):

@@ -404,6 +404,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_arviz_import():
+    """Import arviz without its once-a-day FutureWarning (arviz >= 0.23: "ArviZ is undergoing a
+    major refactor ..."), which is addressed to library users and would otherwise be the CLI's
+    stderr on the first run of each day. Nothing else is filtered, and library imports keep it."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing a major refactor", category=FutureWarning)
+        import arviz  # noqa: F401
+
+
 def main(argv=None) -> int:
     from ._params import ParameterError
 
@@ -417,6 +428,7 @@ def main(argv=None) -> int:
         from ._simulate import enable_x64
 
         enable_x64()  # the CLI is an entry point: float64 for every solve
+        _quiet_arviz_import()
         return args.func(args)
     except (UserError, ParameterError, ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"sinkrise: error: {e}".replace("sinkrise: error: sinkrise", "sinkrise"), file=sys.stderr)
