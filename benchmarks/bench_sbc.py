@@ -3,6 +3,7 @@
     python benchmarks/bench_sbc.py [--n 100] [--chains 2 --warmup 250 --draws 200] [--out sbc.npz] [--resume]
     python benchmarks/bench_sbc.py --first 80 --out sbc-tail.npz   # replicates 80..99, in parallel
     python benchmarks/bench_sbc.py --merge sbc.npz sbc-tail.npz [--out all.npz]
+    python benchmarks/bench_sbc.py --sampler smc --chains 2 --draws 250 --out sbc-smc.npz   # tempered SMC
 
 Design (small, so that 100 replicates fit in a few CPU hours): three runs, A = 0.1 m at f = 3 and
 12 Hz from h0 = 0.5 m and A = 0.15 m at 6 Hz, observed every second for 10 s, `derived` variant,
@@ -110,6 +111,8 @@ def main():
     ap.add_argument("--warmup", type=int, default=250)
     ap.add_argument("--draws", type=int, default=200)
     ap.add_argument("--map-starts", type=int, default=8)
+    ap.add_argument("--sampler", default="nuts", choices=["nuts", "smc"],
+                    help="smc: --chains populations of --draws particles (no warm-up)")  # fmt: skip
     ap.add_argument("--n-rank", type=int, default=19)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", help="ranks file (sampling: default sbc.npz; --merge: optional merged copy)")
@@ -126,8 +129,8 @@ def main():
         report(acc, args.n_rank, "")
         return
     args.out = args.out or "sbc.npz"
-    settings = FitSettings(chains=args.chains, warmup=args.warmup, draws=args.draws, map_starts=args.map_starts,
-                           progress=False)  # fmt: skip
+    settings = FitSettings(sampler=args.sampler, chains=args.chains, warmup=args.warmup, draws=args.draws,
+                           map_starts=args.map_starts, progress=False)  # fmt: skip
     t0 = time.perf_counter()
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence
@@ -151,8 +154,9 @@ def main():
               f"missed modes {record['missed_modes']}", flush=True)  # fmt: skip
 
     sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=progress, start=start)
-    report(acc, args.n_rank, f"{args.chains} chains x ({args.warmup} + {args.draws}); "
-           f"wall {time.perf_counter() - t0:.0f} s; ")  # fmt: skip
+    shape = (f"SMC, {args.chains} populations x {args.draws} particles" if args.sampler == "smc"
+             else f"{args.chains} chains x ({args.warmup} + {args.draws})")  # fmt: skip
+    report(acc, args.n_rank, f"{shape}; wall {time.perf_counter() - t0:.0f} s; ")
 
 
 if __name__ == "__main__":

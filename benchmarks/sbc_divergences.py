@@ -30,7 +30,7 @@ from sinkrise._eom import depth_rate  # noqa: E402
 from sinkrise._trajectory import trajectory  # noqa: E402
 from sinkrise.calibration import FitSettings  # noqa: E402
 from sinkrise.calibration import _programs as programs  # noqa: E402
-from sinkrise.calibration._fit import VAR_NAMES, run_nuts, solver_errors_as_nan  # noqa: E402
+from sinkrise.calibration._fit import VAR_NAMES, run_sampler, solver_errors_as_nan  # noqa: E402
 from sinkrise.calibration._model import SOLVER, model, params_from, priors  # noqa: E402
 from sinkrise.calibration._sbc import _simulate, design_batch  # noqa: E402
 
@@ -62,7 +62,7 @@ def slope(th):
 
 def diagnose(i, theta, args, key):
     t0 = time.perf_counter()
-    fit, mp, _ = run_nuts(model, args, S, key)
+    fit, mp, _ = run_sampler(model, args, S, key)
     div = fit.chains.diverging.reshape(-1)
     print(f"replicate {i}: {time.perf_counter() - t0:.0f} s, divergences {div.sum()}, truth",
           {k: round(float(v), 5) for k, v in theta.items()})  # fmt: skip

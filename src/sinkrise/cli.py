@@ -190,8 +190,12 @@ def cmd_calibrate(args):
     if bool(args.data) == bool(args.claims):
         raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
-    settings = FitSettings(variant=args.variant, smooth=smooth, chains=args.chains, warmup=args.warmup,
-                           draws=args.draws, seed=args.seed, progress=not args.quiet)  # fmt: skip
+    if args.sampler not in ("nuts", "smc"):
+        raise UserError(f"`--sampler` must be one of nuts, smc; got {args.sampler!r}")
+    if args.sampler == "smc" and args.draws < 2:
+        raise UserError(f"`--draws` (SMC particles per population) must be an integer >= 2, got {args.draws}")
+    settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
+                           warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet)  # fmt: skip
     if args.claims:
         from .calibration._claims import calibrate_claims, fate_check, load_claims
 
@@ -346,6 +350,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--claims", help="fit to a paper's claims instead (e.g. data/paper_claims.json)")
     c.add_argument("--variant", default="derived")
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
+    c.add_argument("--sampler", default="nuts",
+                   help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
+                        "draws = particles per population, no warmup")  # fmt: skip
     c.add_argument("--chains", type=int, default=4)
     c.add_argument("--draws", type=int, default=500)
     c.add_argument("--warmup", type=int, default=500)

@@ -1,5 +1,6 @@
 """Fitting: a MAP point estimate with optax (used to initialise NUTS), then NUTS with several
-chains, packaged as an arviz InferenceData with diagnostics and provenance.
+chains (or, `FitSettings.sampler = "smc"`, tempered SMC, `_smc`), packaged as an arviz
+InferenceData with diagnostics and provenance.
 
 Sparse designs can give multimodal posteriors (benchmarks/README.md, SBC). The MAP fit therefore
 starts from the best of many prior draws, and after sampling every MAP end point that is more
@@ -35,7 +36,8 @@ __all__ = [
     "laplace_covariance",
     "chain_starts",
     "NutsFit",
-    "run_nuts",
+    "run_sampler",
+    "SAMPLERS",
     "FitSettings",
     "calibrate",
     "diagnostics",
@@ -164,8 +166,8 @@ class NutsFit:
     latent and deterministic site, leading axes (chain, draw)) and the model they sampled.
     `get_samples` / `get_extra_fields` read like numpyro's `MCMC`."""
 
-    def __init__(self, chains: programs.Chains, model_fn, model_args):
-        self.chains, self.model_fn, self.model_args = chains, model_fn, model_args
+    def __init__(self, chains: programs.Chains, model_fn, model_args, sampler: str = "nuts"):
+        self.chains, self.model_fn, self.model_args, self.sampler = chains, model_fn, model_args, sampler
         n_chains, n_draws = chains.diverging.shape
         flat = {k: np.asarray(v).reshape(n_chains * n_draws, *v.shape[2:]) for k, v in chains.z.items()}
         values = programs.constrain(model_fn, model_args, flat)
@@ -188,8 +190,12 @@ class NutsFit:
         lp), `observed` data, and the pointwise log_likelihood of every observed site
         (`log_likelihood=True`), of the named sites only (a sequence of names), or none (False)."""
         c = self.chains
-        stats = {"diverging": c.diverging, "n_steps": c.num_steps, "tree_depth": c.tree_depth,
-                 "acceptance_rate": c.accept_prob, "step_size": c.step_size, "lp": -c.potential_energy}  # fmt: skip
+        if self.sampler == "smc":  # no trajectories: the last stage's Metropolis acceptance and scale
+            stats = {"diverging": c.diverging, "acceptance_rate": c.accept_prob, "step_size": c.step_size,
+                     "lp": -c.potential_energy}  # fmt: skip
+        else:
+            stats = {"diverging": c.diverging, "n_steps": c.num_steps, "tree_depth": c.tree_depth,
+                     "acceptance_rate": c.accept_prob, "step_size": c.step_size, "lp": -c.potential_energy}  # fmt: skip
         ll = None
         if log_likelihood:
             n_chains, n_draws = c.diverging.shape
@@ -207,6 +213,7 @@ class FitSettings:
 
     variant: str = "derived"
     smooth: float | None = 0.02
+    sampler: str = "nuts"  # or "smc": tempered SMC (`_smc`), `chains` populations of `draws` particles
     chains: int = 4
     warmup: int = 500
     draws: int = 500
@@ -219,6 +226,19 @@ class FitSettings:
     init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
     ppc_draws: int = 100
     progress: bool = True
+    smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
+    smc_moves: float = 5.0  # SMC: accepted Metropolis moves per particle and stage, on average
+
+    def __post_init__(self):
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"`sampler` must be one of {', '.join(SAMPLERS)}; got {self.sampler!r}")
+        if not (0.0 < self.smc_ess < 1.0):
+            raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
+        if not (self.smc_moves > 0.0):
+            raise ValueError(f"`smc_moves` must be > 0, got {self.smc_moves}")
+
+
+SAMPLERS = ("nuts", "smc")
 
 
 def file_sha256(path) -> str:
@@ -261,33 +281,53 @@ def solver_errors_as_nan():
         clear()
 
 
-def run_nuts(model_fn, model_args, settings: FitSettings, key):
-    """The fitting recipe shared by `calibrate` and the claims fit: multi-start MAP, a Laplace
-    covariance at the MAP as the initial (dense) inverse mass matrix, then NUTS with
-    `settings.chains` vectorised chains started from independent draws of that Laplace
-    approximation (`chain_starts`). Returns (NutsFit, MapResult, timings).
+def run_sampler(model_fn, model_args, settings: FitSettings, key, data_sites=None):
+    """The fitting recipe shared by `calibrate`, the claims fit and the SBC: multi-start MAP, then
+    `settings.sampler`. NUTS: a Laplace covariance at the MAP as the initial (dense) inverse mass
+    matrix and `settings.chains` vectorised chains started from independent draws of that Laplace
+    approximation (`chain_starts`). SMC: tempered SMC from the prior (`_smc.smc_chains`,
+    `settings.chains` populations of `settings.draws` particles; `data_sites` name the
+    likelihood's sites, default every observed site that is not a factor); the MAP then serves
+    the multimodality check and the provenance only. Returns (NutsFit, MapResult, timings).
     The compiled programs are shared by every fit of the same model, static arguments and shapes.
     Solver breakdowns at extreme parameters are rejections, not errors (`solver_errors_as_nan`)."""
     with solver_errors_as_nan():
-        return _run_nuts(model_fn, model_args, settings, key)
+        return _run_sampler(model_fn, model_args, settings, key, data_sites)
 
 
-def _run_nuts(model_fn, model_args, settings: FitSettings, key):
+def _run_sampler(model_fn, model_args, settings: FitSettings, key, data_sites):
     k_map, k_mcmc = jax.random.split(key)
     t0 = time.perf_counter()
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
-    cov = laplace_covariance(model_fn, model_args, fit.z) if settings.dense_mass else None
+    nuts = settings.sampler == "nuts"
+    cov = laplace_covariance(model_fn, model_args, fit.z) if (settings.dense_mass and nuts) else None
     t_map = time.perf_counter() - t0
-    z_init = chain_starts(fit.z, cov, jax.random.fold_in(k_mcmc, 1), settings.chains, settings.init_spread)
     t0 = time.perf_counter()
-    chains = programs.nuts_chains(
-        model_fn, model_args, z_init, cov, k_mcmc, warmup=settings.warmup, draws=settings.draws,
-        target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
-        dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z,
-    )  # fmt: skip
-    result = NutsFit(chains, model_fn, model_args)
-    timing = {"map": t_map, "nuts": time.perf_counter() - t0, "mass_init": "identity" if cov is None else "laplace",
-              "optima_outside_draws": optima_outside_draws(fit, chains)}  # fmt: skip
+    extra = {}
+    if nuts:
+        z_init = chain_starts(fit.z, cov, jax.random.fold_in(k_mcmc, 1), settings.chains, settings.init_spread)
+        chains = programs.nuts_chains(
+            model_fn, model_args, z_init, cov, k_mcmc, warmup=settings.warmup, draws=settings.draws,
+            target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
+            dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z,
+        )  # fmt: skip
+    else:
+        from ._smc import smc_chains
+
+        res = smc_chains(model_fn, model_args, k_mcmc, chains=settings.chains, particles=settings.draws,
+                         ess_target=settings.smc_ess, moves=settings.smc_moves,
+                         max_steps=max(100, int(20 * settings.smc_moves)), data_sites=data_sites,
+                         progress=settings.progress)  # fmt: skip
+        chains = res.chains
+        extra = {"smc_betas": res.betas.tolist(), "smc_log_evidence": res.log_evidence.tolist(),
+                 "smc_steps": res.steps.tolist(), "smc_acceptance": res.acceptance.tolist()}  # fmt: skip
+    result = NutsFit(chains, model_fn, model_args, sampler=settings.sampler)
+    t_sample = time.perf_counter() - t0
+    timing = {"map": t_map, "sample": t_sample, "sampler": settings.sampler,
+              "mass_init": "laplace" if cov is not None else ("identity" if nuts else "none (smc)"),
+              "optima_outside_draws": optima_outside_draws(fit, chains), **extra}  # fmt: skip
+    if nuts:
+        timing["nuts"] = t_sample
     return result, fit, timing
 
 
@@ -304,7 +344,9 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "map_values": json.dumps({k: float(fit.values[k]) for k in VAR_NAMES if k in fit.values}),
         "mass_matrix_init": timing["mass_init"],
         "wall_time_map_s": timing["map"],
-        "wall_time_nuts_s": timing["nuts"],
+        "wall_time_sampling_s": timing["sample"],
+        **({"wall_time_nuts_s": timing["nuts"]} if "nuts" in timing else {}),
+        **{k: json.dumps(v) for k, v in timing.items() if k.startswith("smc_")},
         "map_optima_outside_draws": json.dumps(timing.get("optima_outside_draws", [])),
         "base_params": json.dumps({k: float(getattr(base, k)) for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}),
     }
@@ -321,7 +363,7 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     key = jax.random.PRNGKey(settings.seed)
     k_fit, k_pp = jax.random.split(key)
     args = (batch, base, settings.variant, settings.smooth)
-    mcmc, fit, timing = run_nuts(model, args, settings, k_fit)
+    mcmc, fit, timing = run_sampler(model, args, settings, k_fit)
     samples = mcmc.get_samples()
     n = len(samples["C"])
     take = np.linspace(0, n - 1, min(settings.ppc_draws, n)).astype(int)
@@ -377,8 +419,10 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
         problems.append(
             f"posterior multimodal: {len(missed)} MAP optima (potential {pots}, below the draws' median "
             f"{missed[0]['draws_median_potential']:.1f}) lie outside every draw (Mahalanobis "
-            f"distance up to {far:.1f} > {missed[0]['draws_max_distance']:.1f}): the chains missed a mode"
-        )
+            f"distance up to {far:.1f} > {missed[0]['draws_max_distance']:.1f}): the sampler missed a mode"
+            + ("" if json.loads(idata.posterior.attrs.get("sampler", "{}")).get("sampler") == "smc"
+               else " (tempered SMC, `--sampler smc`, samples across modes)")
+        )  # fmt: skip
     passed = not problems
     head = "DIAGNOSTICS PASSED" if passed else "WARNING: DIAGNOSTICS FAILED: " + "; ".join(problems)
     text = head + "\n" + summary[["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]].to_string()

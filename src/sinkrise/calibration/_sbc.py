@@ -2,7 +2,7 @@
 
 Each replicate draws parameters from `priors()`, simulates a dataset from the model itself
 (`predict_runs` plus Gaussian noise of the drawn `sigma_model`, every observation kept, the model
-holding depths at a boundary exactly as the likelihood does), fits it with `run_nuts` (the recipe
+holding depths at a boundary exactly as the likelihood does), fits it with `run_sampler` (the recipe
 of `calibrate`), and records the rank of each true value among `n_rank` posterior draws thinned
 evenly from all chains. If the recipe samples the true posterior, every parameter's ranks are
 uniform on {0, ..., n_rank}; `rank_uniformity` tests that with a chi-square test on equal bins.
@@ -20,7 +20,7 @@ import numpy as np
 from scipy import stats
 
 from .._params import Params
-from ._fit import VAR_NAMES, FitSettings, run_nuts
+from ._fit import VAR_NAMES, FitSettings, run_sampler
 from ._model import Batch, model, predict_runs, priors
 
 __all__ = ["design_batch", "sbc", "rank_uniformity"]
@@ -71,7 +71,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
                       settings.smooth)  # fmt: skip
         h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
         batch = template._replace(h=h)
-        mcmc, _, timing = run_nuts(model, (batch, base, settings.variant, settings.smooth), settings, k_fit)
+        mcmc, _, timing = run_sampler(model, (batch, base, settings.variant, settings.smooth), settings, k_fit)
         samples = mcmc.get_samples()
         n = len(samples["C"])
         take = np.linspace(0, n - 1, n_rank).astype(int)
@@ -80,7 +80,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
             ranks[k].append(int(np.sum(draws < float(theta[k]))))
             truths[k].append(float(theta[k]))
         divergences.append(int(np.asarray(mcmc.get_extra_fields()["diverging"]).sum()))
-        walls.append(timing["map"] + timing["nuts"])
+        walls.append(timing["map"] + timing["sample"])
         # ranks are uniform only for (nearly) independent draws: n_rank draws from fewer effective
         # ones pile ranks at the ends, so the smallest bulk ESS is recorded beside them
         grouped = mcmc.get_samples(group_by_chain=True)

@@ -1,0 +1,127 @@
+"""Tempered SMC (`calibration._smc`): the tempered density's split, mode masses and the marginal
+likelihood against quadrature on a bimodal toy posterior, and the settings' error paths."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro
+import numpyro.distributions as dist
+import pytest
+from scipy import integrate, stats
+
+from sinkrise.calibration import FitSettings, _smc
+from sinkrise.calibration import _programs as programs
+from sinkrise.calibration._fit import map_fit
+
+
+def bimodal(y):
+    """a and b with N(0, 3) base densities; a factor makes a's prior N(0.5, 1.5); y = a^2 + 0.3 b
+    + noise, so that a = +-2 are two modes of unequal mass (the prior favours a > 0)."""
+    a = numpyro.sample("a", dist.Normal(0.0, 3.0))
+    b = numpyro.sample("b", dist.Normal(0.0, 3.0))
+    numpyro.factor("prior_a", dist.Normal(0.5, 1.5).log_prob(a) - dist.Normal(0.0, 3.0).log_prob(a))
+    numpyro.sample("y", dist.Normal(a**2 + 0.3 * b, 0.2), obs=y)
+
+
+def _density(b, a):
+    return stats.norm.pdf(a, 0.5, 1.5) * stats.norm.pdf(b, 0, 3) * stats.norm.pdf(4.0, a**2 + 0.3 * b, 0.2)
+
+
+@pytest.fixture(scope="module")
+def toy_run():
+    return _smc.smc_chains(
+        bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), chains=4, particles=1000, progress=False
+    )
+
+
+def test_density_parts_add_up_to_minus_the_potential():
+    args = (jnp.asarray(4.0),)
+    z = programs.prior_draws_z(bimodal, args, jax.random.PRNGKey(1), 32)
+    lp, ll = _smc.log_density_parts(bimodal, args, z)
+    np.testing.assert_allclose(np.asarray(lp + ll), -np.asarray(programs.potential(bimodal, args, z)), rtol=1e-12)
+    # the factor is prior, the observed site is the likelihood
+    a, b = np.asarray(z["a"]), np.asarray(z["b"])
+    np.testing.assert_allclose(np.asarray(ll), stats.norm.logpdf(4.0, a**2 + 0.3 * b, 0.2), rtol=1e-10)
+
+
+def test_smc_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run):
+    """Mode masses and log Z against 2-d quadrature; NUTS-style local search from one optimum
+    would give P(a > 0) of 0 or 1."""
+    Z = integrate.dblquad(_density, -8, 8, -15, 15, epsabs=1e-13)[0]
+    p_pos = integrate.dblquad(_density, 0, 8, -15, 15, epsabs=1e-13)[0] / Z
+    assert 0.6 < p_pos < 0.8  # the toy is what it says: two modes, unequal mass
+    a = np.asarray(toy_run.chains.z["a"])
+    assert a.shape == (4, 1000)
+    assert abs((a > 0).mean() - p_pos) < 0.05, ((a > 0).mean(axis=1), p_pos)
+    assert np.all(((a > 0).mean(axis=1) > 0.55) & ((a > 0).mean(axis=1) < 0.85))  # every population has both
+    assert abs(np.mean(toy_run.log_evidence) - np.log(Z)) < 0.15, (toy_run.log_evidence, np.log(Z))
+    assert toy_run.betas[0] == 0.0 and toy_run.betas[-1] == 1.0 and np.all(np.diff(toy_run.betas) >= 0)
+    # within a mode the draws match the exact conditional of b (a ~ +2: b ~ (4 - a^2) / 0.3 spread)
+    pos = a > 0
+    b = np.asarray(toy_run.chains.z["b"])[pos]
+    grid = np.linspace(-15, 15, 601)
+    w = np.array([integrate.quad(lambda s: _density(bb, s), 0, 8)[0] for bb in grid])
+    mean_b = np.sum(grid * w) / np.sum(w)
+    sd_b = np.sqrt(np.sum((grid - mean_b) ** 2 * w) / np.sum(w))
+    assert abs(b.mean() - mean_b) < 0.15 * sd_b and abs(b.std() / sd_b - 1) < 0.1, (b.mean(), mean_b, b.std(), sd_b)
+
+
+def test_smc_covers_the_optima_a_local_search_finds(toy_run):
+    fit = map_fit(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(2), steps=300, n_starts=8, n_screen=64)
+    ends = np.asarray(fit.ends["a"])[np.isfinite(fit.start_losses)]
+    assert (ends > 0).any() and (ends < 0).any()  # the local searches land in both modes
+    a = np.asarray(toy_run.chains.z["a"]).ravel()
+    for e in ends:
+        assert np.min(np.abs(a - e)) < 0.05  # particles sit at every optimum found
+
+
+def test_smc_settings_errors():
+    with pytest.raises(ValueError, match="`sampler` must be one of nuts, smc"):
+        FitSettings(sampler="mh")
+    with pytest.raises(ValueError, match="`smc_ess` must lie in"):
+        FitSettings(smc_ess=1.5)
+    with pytest.raises(ValueError, match="`ess_target` must lie in"):
+        _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), ess_target=0.0, progress=False)
+    with pytest.raises(ValueError, match="`particles` >= 2"):
+        _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), particles=1, progress=False)
+
+
+def test_smc_population_without_support_is_an_error():
+    def nowhere(y):
+        a = numpyro.sample("a", dist.Normal(0.0, 1.0))
+        numpyro.factor("support", jnp.where(a > 100.0, 0.0, -jnp.inf))
+        numpyro.sample("y", dist.Normal(a, 1.0), obs=y)
+
+    with pytest.raises(RuntimeError, match="degenerated"):
+        _smc.smc_chains(nowhere, (jnp.asarray(0.0),), jax.random.PRNGKey(0), chains=2, particles=50, progress=False)
+
+
+def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
+    """`calibrate(..., sampler="smc")` on 2 synthetic runs, tiny: populations as chains, the
+    schedule and evidence in provenance, the groups a NUTS fit has; the CLI rejects a bad sampler."""
+    from sinkrise.calibration import calibrate, diagnostics, save_idata
+    from sinkrise.cli import main
+    from sinkrise.synthetic import make_synthetic
+
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
+    settings = FitSettings(sampler="smc", chains=2, draws=64, map_starts=2, map_steps=20, ppc_draws=10,
+                           progress=False)  # fmt: skip
+    idata = calibrate(ts, settings)
+    post, at = idata.posterior, idata.posterior.attrs
+    assert post.sizes["chain"] == 2 and post.sizes["draw"] == 64
+    for k in ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta", "sigma_model"):
+        assert np.all(np.isfinite(post[k].values)), k
+    assert np.all((post["alpha"].values > np.pi / 6) & (post["alpha"].values <= np.pi / 4))
+    betas = json.loads(at["smc_betas"])
+    assert betas[0] == 0.0 and betas[-1] == 1.0 and len(betas) > 2
+    assert np.all(np.isfinite(json.loads(at["smc_log_evidence"])))
+    assert json.loads(at["sampler"])["sampler"] == "smc" and at["wall_time_sampling_s"] > 0
+    assert "tree_depth" not in idata.sample_stats and int(idata.sample_stats["diverging"].sum()) == 0
+    assert idata.log_likelihood["h"].shape == (2, 64, 2)  # one value per run
+    assert idata.posterior_predictive["h"].shape[:2] == (1, 10)
+    passed, text, _ = diagnostics(idata)
+    assert "R-hat" in text or passed
+    save_idata(idata, tmp_path / "post.nc")
+    assert main(["calibrate", "x.nc", "--sampler", "gibbs", "--out", str(tmp_path / "p.nc")]) == 2
