@@ -1,6 +1,8 @@
 """Calibration: the model's likelihood structure, the CLI's error paths, and parameter recovery
 from synthetic data with fixed keys (slow: run with `python -m pytest -m slow`)."""
 
+import json
+
 import arviz as az
 import jax
 import jax.numpy as jnp
@@ -211,6 +213,21 @@ def test_parameter_recovery_two_runs_other_seed(tmp_path):
     ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
     idata = calibrate(ts, FitSettings(chains=4, warmup=1000, draws=1000, seed=0, progress=False))
     assert_truth_recovered(idata)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(
+    reason="tempered SMC covers every truth here (C_sink's 94 % HDI [4.1e-5, 1.78e-4] holds 1.5e-4, NUTS's does "
+    "not), but its 4 populations of 1000 disagree on the weights of the C_sink/beta modes: R-hat 1.17, bulk ESS "
+    "17 (benchmarks/README.md, SBC v6, where the same sampler is calibrated on the 3-run design)"
+)
+def test_parameter_recovery_two_runs_other_seed_smc():
+    """The same poorer design with tempered SMC (4 populations x 1000 particles): truths inside
+    the 94 % HDI, R-hat < 1.01, and no MAP optimum outside the particles."""
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
+    idata = calibrate(ts, FitSettings(sampler="smc", chains=4, draws=1000, seed=0, progress=False))
+    passed, text = assert_truth_recovered(idata)
+    assert json.loads(idata.posterior.attrs["map_optima_outside_draws"]) == [], text
 
 
 def test_paper_claims_likelihood(tmp_path):

@@ -106,7 +106,7 @@ def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
     from sinkrise.synthetic import make_synthetic
 
     ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
-    settings = FitSettings(sampler="smc", chains=2, draws=64, map_starts=2, map_steps=20, ppc_draws=10,
+    settings = FitSettings(sampler="smc", chains=2, draws=64, map_starts=2, map_steps=0, ppc_draws=10,
                            progress=False)  # fmt: skip
     idata = calibrate(ts, settings)
     post, at = idata.posterior, idata.posterior.attrs
@@ -118,6 +118,7 @@ def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
     assert betas[0] == 0.0 and betas[-1] == 1.0 and len(betas) > 2
     assert np.all(np.isfinite(json.loads(at["smc_log_evidence"])))
     assert json.loads(at["sampler"])["sampler"] == "smc" and at["wall_time_sampling_s"] > 0
+    assert np.isfinite(json.loads(at["map_start_losses"])).all()  # map_steps = 0: the screened starts
     assert "tree_depth" not in idata.sample_stats and int(idata.sample_stats["diverging"].sum()) == 0
     assert idata.log_likelihood["h"].shape == (2, 64, 2)  # one value per run
     assert idata.posterior_predictive["h"].shape[:2] == (1, 10)

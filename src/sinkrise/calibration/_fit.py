@@ -5,7 +5,9 @@ InferenceData with diagnostics and provenance.
 Sparse designs can give multimodal posteriors (benchmarks/README.md, SBC). The MAP fit therefore
 starts from the best of many prior draws, and after sampling every MAP end point that is more
 probable than half the draws yet outside all of them is recorded (`optima_outside_draws`,
-provenance `map_optima_outside_draws`) and fails `diagnostics`: the chains then missed a mode."""
+provenance `map_optima_outside_draws`) and fails `diagnostics`: the sampler then missed a mode.
+Tempered SMC weights such modes by their mass: on the 3-run SBC design NUTS's C_sink and beta
+ranks piled at the ends (20 of 100 each, p 0.002), SMC's did not (14 and 13 of 100)."""
 
 from __future__ import annotations
 
@@ -71,7 +73,9 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     C_sink and beta ranks fell at the ends, Adam from the true parameters reached a potential 6 to
     133 lower than the MAP from starts within +-1 of the prior median). Screening prior draws by
     their potential costs one batched evaluation, about `n_screen / n_starts` Adam steps, and
-    found lower optima in all nine of those (benchmarks/README.md, SBC v5). It does not make the
+    found lower optima in all nine of those (benchmarks/README.md, SBC v5). `steps = 0` skips
+    Adam: the best start is then the point estimate (enough for SMC, which starts from the prior
+    and uses the MAP only for the multimodality check). It does not make the
     chains visit every mode: `optima_outside_draws` reports the ones they miss. The compiled
     programs are shared by every fit of the same shape (`_programs`)."""
     k_med, k_draw = jax.random.split(key)
@@ -83,7 +87,12 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
         best = np.argsort(np.where(np.isfinite(pe), pe, np.inf), kind="stable")[: n_starts - 1]
         picked = jax.tree_util.tree_map(lambda v: v[best], draws)
         starts = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), starts, picked)
-    xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
+    if steps > 0:
+        xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
+    else:  # no optimisation (e.g. before SMC, which needs no MAP): the best start is the point estimate
+        final = programs.potential(model_fn, model_args, starts)
+        final = jnp.where(jnp.isfinite(final), final, jnp.inf)
+        xs, losses = starts, final[:, None]
     best = int(jnp.argmin(final))
     z = jax.tree_util.tree_map(lambda x: x[best], xs)
     values = jax.tree_util.tree_map(

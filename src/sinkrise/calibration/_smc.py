@@ -31,7 +31,13 @@ that normalisation, which is 0 for a proper prior and is tested to be).
 
 Independent populations are the chains (as in PyMC), so R-hat and ESS compare them; all
 populations are advanced together, in one batched evaluation per step, on a common schedule
-(the smallest next b any population allows).
+(the smallest next b any population allows). Particles are kept in ancestor order, so arviz's
+ESS counts the surviving lineages' likeness as autocorrelation (a conservative figure).
+
+Checked by simulation-based calibration on the sparse 3-run design (benchmarks/README.md, v6,
+N = 100, 2 populations x 500 particles): ranks at the ends 10-14 of 100 for every parameter
+(NUTS on the same replicates: 20 for C_sink and for beta), no divergences, smallest bulk ESS
+median 353, no MAP optimum outside the particles.
 """
 
 from __future__ import annotations
@@ -131,22 +137,24 @@ def log_density_parts(model_fn, model_args, zs: dict, data_sites: tuple | None =
 
 @eqx.filter_jit
 def _mh_steps(model_fn, dynamic, static, layout, data_sites, n_steps, X, lp, ll, beta, root, key):
-    """`n_steps` random-walk Metropolis steps for every particle of every population: X (C, N, d),
-    lp and ll (C, N), root (C, d, d) the proposal's square root. Returns the new state and the
-    acceptance rate per population."""
+    """`n_steps` (traced: one program for every count) random-walk Metropolis steps for every
+    particle of every population: X (C, N, d), lp and ll (C, N), root (C, d, d) the proposal's
+    square root. Returns the new state and the acceptance rate per population. With root = 0 and
+    lp = -inf, one step evaluates the density parts at X (every finite point is accepted), so the
+    first population needs no program of its own."""
 
-    def step(carry, k):
-        X, lp, ll, acc = carry
-        k1, k2 = jax.random.split(k)
+    def step(_, carry):
+        X, lp, ll, acc, k = carry
+        k, k1, k2 = jax.random.split(k, 3)
         prop = X + jnp.einsum("cij,cnj->cni", root, jax.random.normal(k1, X.shape))
         lp2, ll2 = _parts_batch(model_fn, dynamic, static, layout, data_sites, prop)
         log_r = (lp2 + beta * ll2) - (lp + beta * ll)
         ok = jnp.isfinite(lp2) & jnp.isfinite(ll2) & (jnp.log(jax.random.uniform(k2, lp.shape)) < log_r)
         X = jnp.where(ok[..., None], prop, X)
         lp, ll = jnp.where(ok, lp2, lp), jnp.where(ok, ll2, ll)
-        return (X, lp, ll, acc + ok.mean(axis=1)), None
+        return X, lp, ll, acc + ok.mean(axis=1), k
 
-    (X, lp, ll, acc), _ = jax.lax.scan(step, (X, lp, ll, jnp.zeros(X.shape[0])), jax.random.split(key, n_steps))
+    X, lp, ll, acc, _ = jax.lax.fori_loop(0, n_steps, step, (X, lp, ll, jnp.zeros(X.shape[0]), key))
     return X, lp, ll, acc / n_steps
 
 
@@ -229,7 +237,9 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     rng = np.random.default_rng(np.asarray(jax.random.key_data(k_run) if hasattr(jax.random, "key_data") else k_run))
     z0 = programs.prior_draws_z(model_fn, model_args, k_init, chains * particles)
     X = jnp.reshape(_ravel(z0, layout, 1), (chains, particles, d))
-    lp, ll = _parts_batch(model_fn, dynamic, static, layout, data_sites, X)
+    zeros = jnp.zeros((chains, particles))
+    X, lp, ll, _ = _mh_steps(model_fn, dynamic, static, layout, data_sites, jnp.asarray(1), X, zeros - jnp.inf, zeros,
+                             jnp.asarray(0.0), jnp.zeros((chains, d, d)), jax.random.fold_in(k_init, 1))  # fmt: skip
     # the draws come from the sample sites' base densities: weight them by the prior's factors
     base = np.asarray(_base_log_density(sites, layout, X))
     lp_np, ll_np = np.asarray(lp), np.asarray(ll)
@@ -267,7 +277,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         while n_steps < max_steps and (n_steps < min_steps or moved.min() < moves):
             k_run, k_mh = jax.random.split(k_run)
             root = jnp.asarray(sqrt_cov * scale[:, None, None])
-            X, lp, ll, acc = _mh_steps(model_fn, dynamic, static, layout, data_sites, block, X, lp, ll,
+            X, lp, ll, acc = _mh_steps(model_fn, dynamic, static, layout, data_sites, jnp.asarray(block), X, lp, ll,
                                        jnp.asarray(beta), root, k_mh)  # fmt: skip
             acc = np.asarray(acc)
             moved += acc * block
