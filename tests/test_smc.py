@@ -94,7 +94,7 @@ def test_smc_population_without_support_is_an_error():
         numpyro.factor("support", jnp.where(a > 100.0, 0.0, -jnp.inf))
         numpyro.sample("y", dist.Normal(a, 1.0), obs=y)
 
-    with pytest.raises(RuntimeError, match="degenerated"):
+    with pytest.raises(_smc.SmcError, match="degenerated"):
         _smc.smc_chains(nowhere, (jnp.asarray(0.0),), jax.random.PRNGKey(0), chains=2, particles=50, progress=False)
 
 
@@ -126,3 +126,11 @@ def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
     assert "R-hat" in text or passed
     save_idata(idata, tmp_path / "post.nc")
     assert main(["calibrate", "x.nc", "--sampler", "gibbs", "--out", str(tmp_path / "p.nc")]) == 2
+
+
+def test_cli_reports_an_smc_failure_in_one_line():
+    from sinkrise.cli import UserError, _sampler_failure_as_user_error
+
+    with pytest.raises(UserError, match="degenerated"):
+        with _sampler_failure_as_user_error():
+            raise _smc.SmcError("SMC population degenerated")

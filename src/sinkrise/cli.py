@@ -7,6 +7,7 @@ exits with status 2 and one line on stderr; no traceback reaches the user.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
@@ -177,6 +178,18 @@ def _load_data(paths):
     return TrajectorySet(runs, attrs).validate(", ".join(map(str, paths)))
 
 
+@contextlib.contextmanager
+def _sampler_failure_as_user_error():
+    """A sampler that cannot proceed (SMC degeneracy: no prior draw fits the data) is reported in
+    one line, like bad input, not as a traceback."""
+    from .calibration._smc import SmcError
+
+    try:
+        yield
+    except SmcError as e:
+        raise UserError(str(e)) from None
+
+
 def cmd_calibrate(args):
     from .calibration import FitSettings, calibrate, diagnostics, save_idata
 
@@ -203,7 +216,8 @@ def cmd_calibrate(args):
         print(
             f"calibrating to the claims in {args.claims} ({args.variant} variant, {args.chains} chains x {args.draws} draws)"
         )
-        idata = calibrate_claims(claims, settings, claims_file=args.claims)
+        with _sampler_failure_as_user_error():
+            idata = calibrate_claims(claims, settings, claims_file=args.claims)
         passed, text, _ = diagnostics(idata)
         if "fates" in claims:
             rows = fate_check(idata, claims, n_draws=min(100, args.chains * args.draws))
@@ -215,7 +229,8 @@ def cmd_calibrate(args):
     else:
         data = _load_data(args.data)
         print(f"calibrating {len(data)} runs ({args.variant} variant, {args.chains} chains x {args.draws} draws)")
-        idata = calibrate(data, settings, data_files=args.data)
+        with _sampler_failure_as_user_error():
+            idata = calibrate(data, settings, data_files=args.data)
         passed, text, _ = diagnostics(idata)
     save_idata(idata, out, force=args.force)
     report.write_text(text + "\n")

@@ -54,10 +54,14 @@ from numpyro.distributions import Unit, biject_to
 
 from . import _programs as programs
 
-__all__ = ["SmcResult", "log_density_parts", "smc_chains"]
+__all__ = ["SmcError", "SmcResult", "log_density_parts", "smc_chains"]
 
 
-def _layout(sites: dict, batch_shape=()) -> tuple:
+class SmcError(RuntimeError):
+    """The SMC population degenerated or its schedule did not reach the posterior."""
+
+
+def _layout(sites: dict) -> tuple:
     return tuple((name, tuple(fn.shape())) for name, fn in sorted(sites.items()))
 
 
@@ -222,7 +226,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
                data_sites: tuple | None = None,
                progress: bool = True, desc: str = "SMC") -> SmcResult:  # fmt: skip
     """Tempered SMC of `model_fn(*model_args)` with `chains` independent populations of
-    `particles` each (module docstring). Raises `RuntimeError` when the population degenerates
+    `particles` each (module docstring). Raises `SmcError` when the population degenerates
     (every particle of a population at zero weight) or the schedule needs more than `max_stages`."""
     if not (0.0 < ess_target < 1.0):
         raise ValueError(f"`ess_target` must lie in (0, 1), got {ess_target}")
@@ -256,10 +260,11 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     target = ess_target * particles
     while True:
         if not np.all(np.isfinite(logw).any(axis=1)):
-            raise RuntimeError("SMC population degenerated: every particle of a population has zero weight")
+            raise SmcError("SMC population degenerated: every particle of a population has zero weight (no prior "
+                           "draw gives a finite likelihood); check the data and the priors")  # fmt: skip
         ll_np = np.asarray(ll)
         if len(betas) > max_stages:
-            raise RuntimeError(f"SMC needed more than `max_stages` = {max_stages} tempering stages")
+            raise SmcError(f"SMC needed more than `max_stages` = {max_stages} tempering stages")
         new = _next_beta(beta, logw, ll_np, target) if beta < 1.0 else 1.0
         inc = _increment(beta, new, ll_np)
         w_norm = logw - _logsumexp(logw)[:, None]
