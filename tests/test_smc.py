@@ -124,6 +124,9 @@ def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
     assert idata.posterior_predictive["h"].shape[:2] == (1, 10)
     passed, text, _ = diagnostics(idata)
     assert "R-hat" in text or passed
+    from sinkrise.calibration._report import fit_header
+
+    assert fit_header(idata).startswith("tempered SMC, 2 populations × 64 particles")
     save_idata(idata, tmp_path / "post.nc")
     assert main(["calibrate", "x.nc", "--sampler", "gibbs", "--out", str(tmp_path / "p.nc")]) == 2
 
