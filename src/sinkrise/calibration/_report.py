@@ -52,14 +52,12 @@ def fit_header(idata: az.InferenceData) -> str:
         line = (f"tempered SMC, {st['chains']} populations × {st['draws']} particles, seed {st['seed']}, "
                 f"smooth {st['smooth']}; {len(json.loads(at['smc_betas'])) - 1} stages; MAP {at['wall_time_map_s']:.0f} s, "
                 f"SMC {at['wall_time_sampling_s']:.0f} s (2-core CPU)")  # fmt: skip
-        return (
-            line + "\n\n" + ("Diagnostics: **passed**" if passed else "Diagnostics: **" + text.splitlines()[0] + "**")
-        )
-    line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
-            f"smooth {st['smooth']}, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
-            f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
-    if steps is not None:
-        line += f"; mean leapfrog steps per draw {steps:.0f}"
+    else:
+        line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
+                f"smooth {st['smooth']}, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
+                f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
+        if steps is not None:
+            line += f"; mean leapfrog steps per draw {steps:.0f}"
     return line + "\n\n" + ("Diagnostics: **passed**" if passed else "Diagnostics: **" + text.splitlines()[0] + "**")
 
 
