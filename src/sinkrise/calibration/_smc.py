@@ -120,6 +120,14 @@ def _data_sites(model_fn, dynamic, static) -> tuple:
     return tuple(sorted(found))
 
 
+def _setup(model_fn, model_args, data_sites):
+    """(dynamic, static, latent sites, site layout, data-site names) of a model and its arguments."""
+    dynamic, static = programs._split(model_args)
+    sites = programs._latent_sites(model_fn, dynamic, static)
+    data_sites = _data_sites(model_fn, dynamic, static) if data_sites is None else tuple(sorted(data_sites))
+    return dynamic, static, sites, _layout(sites), data_sites
+
+
 @eqx.filter_jit
 def _parts_batch(model_fn, dynamic, static, layout, data_sites, flat):
     sites = programs._latent_sites(model_fn, dynamic, static)
@@ -132,10 +140,7 @@ def log_density_parts(model_fn, model_args, zs: dict, data_sites: tuple | None =
     """(log prior, log likelihood) at each of the unconstrained points `zs` (leading batch axis):
     `log prior + log likelihood = -potential`. `data_sites` (default: every observed site that
     is not a `factor`) make up the likelihood; the claims model passes its `factor("claims")`."""
-    dynamic, static = programs._split(model_args)
-    sites = programs._latent_sites(model_fn, dynamic, static)
-    layout = _layout(sites)
-    data_sites = _data_sites(model_fn, dynamic, static) if data_sites is None else tuple(sorted(data_sites))
+    dynamic, static, _, layout, data_sites = _setup(model_fn, model_args, data_sites)
     return _parts_batch(model_fn, dynamic, static, layout, data_sites, _ravel(zs, layout, 1))
 
 
@@ -232,10 +237,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         raise ValueError(f"`ess_target` must lie in (0, 1), got {ess_target}")
     if chains < 1 or particles < 2:
         raise ValueError(f"`chains` must be >= 1 and `particles` >= 2, got {chains} and {particles}")
-    dynamic, static = programs._split(model_args)
-    sites = programs._latent_sites(model_fn, dynamic, static)
-    layout = _layout(sites)
-    data_sites = _data_sites(model_fn, dynamic, static) if data_sites is None else tuple(sorted(data_sites))
+    dynamic, static, sites, layout, data_sites = _setup(model_fn, model_args, data_sites)
     d = sum(int(np.prod(s)) if s else 1 for _, s in layout)
     k_init, k_run = jax.random.split(key)
     rng = np.random.default_rng(np.asarray(jax.random.key_data(k_run) if hasattr(jax.random, "key_data") else k_run))
