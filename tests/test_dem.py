@@ -108,6 +108,19 @@ def test_failed_run_with_undecodable_output_is_still_a_clear_error(tmp_path):
     assert not (tmp_path / "bed" / "bed.json").exists()
 
 
+def test_version_query_writes_nothing_into_the_working_directory(tmp_path, monkeypatch):
+    # LIGGGHTS writes log.liggghts into its working directory even for `-h` (a stray one was once
+    # committed at the repository root); a stand-in executable does the same
+    fake = tmp_path / "fake-liggghts"
+    fake.write_text("#!/bin/sh\necho 'LIGGGHTS (Version LIGGGHTS-PUBLIC 3.8.0, compiled today)' | tee log.liggghts\n")
+    fake.chmod(0o755)
+    work = tmp_path / "cwd"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    assert runner.liggghts_version(str(fake)) == "LIGGGHTS-PUBLIC 3.8.0"
+    assert list(work.iterdir()) == []
+
+
 @pytest.mark.skipif(not HAVE_LIGGGHTS, reason="LIGGGHTS not installed (.ci/run installs it)")
 def test_smoke_run_end_to_end(tmp_path):
     cfg = dem.preset("smoke")

@@ -59,8 +59,13 @@ def find_liggghts(executable: str | None = None) -> str:
 
 
 def liggghts_version(executable: str) -> str:
-    """The version string LIGGGHTS prints, e.g. `LIGGGHTS-PUBLIC 3.8.0`."""
-    out = subprocess.run([executable, "-h"], capture_output=True, text=True, errors="replace", timeout=60).stdout
+    """The version string LIGGGHTS prints, e.g. `LIGGGHTS-PUBLIC 3.8.0`. LIGGGHTS writes
+    `log.liggghts` into its working directory even for `-h`, so it runs in a temporary one."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory(prefix="sinkrise-liggghts-") as tmp:
+        out = subprocess.run([executable, "-h"], capture_output=True, text=True, errors="replace", timeout=60,
+                             cwd=tmp).stdout  # fmt: skip
     m = re.search(r"Version\s+([^,\)]+)", out)
     return m.group(1).strip() if m else "unknown"
 
