@@ -24,6 +24,8 @@ Precision: solves and root finding need float64; enable it with
 
 from __future__ import annotations
 
+import math
+
 import diffrax
 import equinox as eqx
 import jax
@@ -33,9 +35,10 @@ import optimistix as optx
 from ._eom import _is_sharp, depth_rate, jump_code
 from ._params import Params
 
-__all__ = ["FATES", "Trajectory", "trajectory", "equilibrium_depth"]
+__all__ = ["FATES", "SOLVERS", "Trajectory", "trajectory", "equilibrium_depth"]
 
 FATES = ("surface", "bottom", "equilibrium", "moving")
+SOLVERS = ("diffrax", "quadrature")
 SURFACE, BOTTOM, EQUILIBRIUM, MOVING = range(4)
 
 # Width used only for the implicit gradient of a root of the sharp model (see module docstring).
@@ -72,6 +75,37 @@ class Trajectory(eqx.Module):
         return FATES[int(self.fate)]
 
 
+# bisection halvings (a scan cell of up to ~1 cm to below float64 spacing) and golden-section steps
+_HALVINGS, _GOLDEN = 50, 12
+
+
+def _bisect(pred, a, b, n):
+    """Bisection in `n` halvings; invariant: pred(a) is True and pred(b) is False."""
+
+    def body(_, ab):
+        a, b = ab
+        mid = 0.5 * (a + b)
+        keep = pred(mid)
+        return jnp.where(keep, mid, a), jnp.where(keep, b, mid)
+
+    return jax.lax.fori_loop(0, n, body, (a, b))
+
+
+def _golden_min(fn, a, b, n):
+    """Golden-section search for a minimum of `fn` on [a, b] (either order) in `n` steps; returns
+    the midpoint of the last bracket."""
+    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def body(_, ab):
+        a, b = ab
+        c, e = b - inv_phi * (b - a), a + inv_phi * (b - a)
+        left = fn(c) < fn(e)
+        return jnp.where(left, a, c), jnp.where(left, e, b)
+
+    a, b = jax.lax.fori_loop(0, n, body, (a, b))
+    return 0.5 * (a + b)
+
+
 def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4, has_jumps: bool = True):
     """Where a trajectory from h0 stops: the first zero crossing of `rate` in the direction of
     sign(rate(h0)), before lo/hi, whether at a regular root or at a jump of `rate` that changes
@@ -82,13 +116,19 @@ def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4, has_
     sign change or a jump are examined in order: a jump is located by bisection on the label,
     then the sign of `rate` just before and just after it decides between a regular root before
     it (bisected), a sliding equilibrium at it, or a regular root after it (bisected). A pair of
-    regular roots closer than the scan spacing |hi - lo| / n_grid inside one smooth piece can be
-    missed (the trajectory's own sign-change event is the backstop).
+    regular roots closer than the scan spacing |hi - lo| / n_grid leaves no sign change between
+    scan points; it shows as a local minimum of d * rate on the scan, so the first such minimum is
+    searched (golden section) and, where d * rate reaches zero there, its first root is bisected
+    and taken when it comes before the other candidates (seen on the paper variant: A = 0.158 m,
+    f = 1.49 Hz, roots 0.099 m apart by less than the 1.7 mm spacing; the trajectory's own
+    sign-change event remains the backstop for what this misses).
 
     With `has_jumps=False` (the smooth model: `code` is constant) the first sign change is always
     a regular root, so one candidate and no jump bisection are needed.
 
-    Returns (found, root, direction).
+    Returns (found, root, direction, scan): `scan` = (depths, d * rate, labels) at the scan's
+    n_grid + 1 points from h0 towards the boundary, then the brackets (a, b) of the jumps located
+    in the candidate cells and whether each is one, reused by the quadrature solver.
     """
     f0 = rate(h0)
     d = jnp.sign(f0)
@@ -100,42 +140,61 @@ def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4, has_
     flagged = (F[1:] <= 0) | (labels[1:] != labels[:-1])
     (cand,) = jnp.nonzero(flagged, size=n_candidates, fill_value=n_grid)
 
-    def bisect(pred, a, b, n):
-        # invariant: pred(a) is True and pred(b) is False
-        def body(_, ab):
-            a, b = ab
-            mid = 0.5 * (a + b)
-            keep = pred(mid)
-            return jnp.where(keep, mid, a), jnp.where(keep, b, mid)
-
-        return jax.lax.fori_loop(0, n, body, (a, b))
-
     def positive(h):
         return d * rate(h) > 0
 
-    def examine(j, state):
-        found, root = state
-        k = cand[j]
-        valid = (k < n_grid) & ~found
+    def examine(k):
+        # one candidate cell [hs[k], hs[k + 1]]; the candidates are examined side by side (vmap)
+        valid = k < n_grid
         kk = jnp.minimum(k, n_grid - 1)
         a, b = hs[kk], hs[kk + 1]
         label_a = labels[kk]
         changed = labels[kk + 1] != label_a
         if has_jumps:
-            sa, sb = bisect(lambda h: code(h) == label_a, a, b, 60)
+            sa, sb = _bisect(lambda h: code(h) == label_a, a, b, _HALVINGS)
         else:
             sa, sb = b, b
         sa, sb = jnp.where(changed, sa, b), jnp.where(changed, sb, b)
         pre = ~positive(sa)
         slide = ~pre & changed & ~positive(sb)
-        post = ~pre & ~slide & (F[kk + 1] <= 0)
-        ra, rb = bisect(positive, jnp.where(pre, a, sb), jnp.where(pre, sa, b), 60)
+        # after the jump: a root where d * rate is <= 0 at the cell's end, or before a second jump
+        # inside the cell (labels a, c, b), where d * rate is <= 0 just before it
+        end_bad = F[kk + 1] <= 0
+        if has_jumps:
+            label_c = code(sb)
+            second = changed & (label_c != labels[kk + 1])
+            ta, _ = _bisect(lambda h: code(h) == label_c, sb, b, _HALVINGS)
+            before_second = second & ~positive(ta)
+            post = ~pre & ~slide & (end_bad | before_second)
+            b_post = jnp.where(before_second, ta, b)
+        else:
+            post = ~pre & ~slide & end_bad
+            b_post = b
+        ra, rb = _bisect(positive, jnp.where(pre, a, sb), jnp.where(pre, sa, b_post), _HALVINGS)
         here = jnp.where(slide, 0.5 * (sa + sb), 0.5 * (ra + rb))
-        hit = valid & (pre | slide | post)
-        return found | hit, jnp.where(hit, here, root)
+        return valid & (pre | slide | post), here, sa, sb, valid & changed
 
-    found, root = jax.lax.fori_loop(0, n_candidates, examine, (d == 0, h0))
-    return found, root, d
+    hits, roots, jump_a, jump_b, jumps = jax.vmap(examine)(cand)
+
+    # dips of d * rate on the scan (falling into a scan point, then rising or changing sign): a
+    # pair of roots inside one scan cell touches zero there without a sign change between points
+    dip = (F[1:-1] > 0) & (F[1:-1] < F[:-2]) & ((F[1:-1] <= F[2:]) | (F[2:] <= 0))
+    k_dip = jnp.nonzero(dip, size=1, fill_value=n_grid)[0][0] + 1
+
+    def dip_side(lo, hi):  # lo has d * rate > 0
+        h_min = _golden_min(lambda h: d * rate(h), lo, hi, _GOLDEN)
+        ra, rb = _bisect(positive, lo, h_min, _HALVINGS)
+        return (k_dip < n_grid) & ~positive(h_min), 0.5 * (ra + rb)
+
+    kk = jnp.clip(k_dip, 1, n_grid - 1)
+    # the left cell's root comes first along the path, so it is listed first
+    dip_hit, dip_root = jax.vmap(dip_side)(jnp.stack([hs[kk - 1], hs[kk]]), jnp.stack([hs[kk], hs[kk + 1]]))
+    hits, roots = jnp.concatenate([hits, dip_hit]), jnp.concatenate([roots, dip_root])
+    dist = jnp.where(hits, d * (roots - h0), jnp.inf)
+    best = jnp.argmin(dist)
+    found = (d == 0) | hits[best]
+    root = jnp.where(d == 0, h0, jnp.where(hits[best], roots[best], h0))
+    return found, root, d, (hs, F, labels, jump_a, jump_b, jumps)
 
 
 def _implicit(root, rate):
@@ -155,7 +214,7 @@ def equilibrium_depth(
     """The stable equilibrium depth reached from `h0` (m), and whether one exists before the
     surface/bottom. Returns (found, h_eq); h_eq is `nan` where not found. Differentiable.
     """
-    found, root, _ = _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid)
+    found, root, _, _ = _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid)
     return found, jnp.where(found, root, jnp.nan)
 
 
@@ -169,7 +228,7 @@ def _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid):
         return jump_code(h, amplitude, frequency, p, variant, smooth)
 
     sharp = _is_sharp(smooth)
-    found, root, d = _first_stop(rate, code, h0, p.R, p.H - p.R, n_grid, 4 if sharp else 1, has_jumps=sharp)
+    found, root, d, scan = _first_stop(rate, code, h0, p.R, p.H - p.R, n_grid, 4 if sharp else 1, has_jumps=sharp)
     width = _IMPLICIT_WIDTH if _is_sharp(smooth) else smooth
 
     def rate_smooth(h):
@@ -177,7 +236,7 @@ def _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid):
 
     # the implicit gradient is taken where a root exists; elsewhere h0 keeps it finite
     root = _implicit(jnp.where(found, root, h0), rate_smooth)
-    return found, root, d
+    return found, root, d, scan
 
 
 def trajectory(
@@ -196,6 +255,9 @@ def trajectory(
     n_grid: int = 256,
     save_times=None,
     checkpoints: int | None = None,
+    solver: str = "diffrax",
+    n_nodes: int = 64,
+    n_newton: int = 1,
 ) -> Trajectory:
     """Integrate dh/dt (Eq. EoM) from h(0) = `h0` to `t1` or the first event.
 
@@ -214,10 +276,25 @@ def trajectory(
       means no recomputation, at the cost of memory).
     - `save_times`: optional non-decreasing array of save times (s) starting at >= 0; replaces
       `t1`/`n_save` (t1 becomes its last element). Used to evaluate the model at observed times.
+    - `solver`: `"diffrax"` (the integrator of record: Tsit5 with events) or `"quadrature"`
+      (h(t) as the inverse of t(h) = integral of dh / (dh/dt), `sinkrise._quadrature`; `rtol`,
+      `atol`, `max_steps` and `checkpoints` do not apply to it).
+    - `n_nodes`, `n_newton`: quadrature panels, and Newton corrections of the interpolated
+      depth at each save time (`solver="quadrature"` only; 0 keeps the monotone Hermite
+      interpolant, accurate to ~1e-4 m, which the calibration likelihood uses).
 
     **Returns:** a `Trajectory`. Pure JAX: vmap over any of the numeric arguments for grids
     (see `simulate_grid`), `jax.grad` through `h`, `event_time` and `equilibrium_depth`.
     """
+    if solver == "quadrature":
+        from ._quadrature import trajectory_quadrature
+
+        del rtol, atol, max_steps, checkpoints  # time stepping only
+        return trajectory_quadrature(amplitude, frequency, h0, params, variant, smooth, t1=t1, n_save=n_save,
+                                     eq_tol=eq_tol, n_grid=n_grid, save_times=save_times, n_nodes=n_nodes,
+                                     n_newton=n_newton)  # fmt: skip
+    if solver != "diffrax":
+        raise ValueError(f"`solver` must be one of {', '.join(SOLVERS)}; got {solver!r}")
     p = params
     dtype = jnp.result_type(float)
     amplitude, frequency, h0 = (jnp.asarray(x, dtype) for x in (amplitude, frequency, h0))
@@ -225,7 +302,7 @@ def trajectory(
     def rate(h):
         return depth_rate(h, amplitude, frequency, p, variant, smooth)
 
-    found, h_eq, d = _root_from(amplitude, frequency, h0, p, variant, smooth, n_grid)
+    found, h_eq, d, _ = _root_from(amplitude, frequency, h0, p, variant, smooth, n_grid)
     v0 = rate(h0)
     at_eq0 = found & (jnp.abs(h0 - h_eq) <= eq_tol)
     # the equilibrium event fires eq_tol before h_eq; without a root it can never fire

@@ -92,7 +92,7 @@ def cmd_simulate(args):
     plot = _check_new(Path(args.plot), args.force) if args.plot else None
     tr = _simulate.simulate(
         args.amplitude, args.frequency, args.h0, params, variant=args.variant, smooth=args.smooth,
-        t1=args.t1, n_save=args.n_save,
+        t1=args.t1, n_save=args.n_save, solver=args.solver,
     )  # fmt: skip
     import numpy as np
 
@@ -205,10 +205,13 @@ def cmd_calibrate(args):
     smooth = None if args.smooth == 0 else args.smooth
     if args.sampler not in ("nuts", "smc"):
         raise UserError(f"`--sampler` must be one of nuts, smc; got {args.sampler!r}")
+    if args.solver not in ("diffrax", "quadrature"):
+        raise UserError(f"`--solver` must be one of diffrax, quadrature; got {args.solver!r}")
     if args.sampler == "smc" and args.draws < 2:
         raise UserError(f"`--draws` (SMC particles per population) must be an integer >= 2, got {args.draws}")
     settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
-                           warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet)  # fmt: skip
+                           warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
+                           solver=args.solver)  # fmt: skip
     if args.claims:
         from .calibration._claims import calibrate_claims, fate_check, load_claims
 
@@ -345,6 +348,12 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--h0", type=_finite("h0"), default=0.5, help="initial depth (m), default 0.5")
     s.add_argument("--t1", type=_finite("t1"), default=60.0, help="end time (s), default 60")
     s.add_argument("--n-save", dest="n_save", type=int, default=301, help="save points (default 301)")
+    s.add_argument(
+        "--solver",
+        choices=("diffrax", "quadrature"),
+        default="diffrax",
+        help="diffrax (Tsit5 with events, default) or quadrature (t(h) integrated and inverted)",
+    )
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--plot", help="write a PNG of h(t)")
     s.add_argument("--force", action="store_true", help="overwrite an existing plot")
@@ -368,6 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
                         "draws = particles per population, no warmup")  # fmt: skip
+    c.add_argument("--solver", default="diffrax",
+                   help="the likelihood's trajectory solver: diffrax (time stepping) or quadrature (t(h) "
+                        "integrated, benchmarks/README.md); default diffrax")  # fmt: skip
     c.add_argument("--chains", type=int, default=4)
     c.add_argument("--draws", type=int, default=500)
     c.add_argument("--warmup", type=int, default=500)

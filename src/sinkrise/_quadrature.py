@@ -1,0 +1,226 @@
+"""Exact trajectories by quadrature: h(t) as the inverse of t(h) = integral of dh / (dh/dt).
+
+The EoM is autonomous and one-dimensional, so a trajectory from h0 is monotone and is fixed by
+where it stops (`_trajectory` module docstring). With the stop known, the time to any depth on
+the way is a one-dimensional integral, and h(t) is its inverse; no time stepping is needed. The
+three kinds of stop are treated exactly:
+
+- **Boundary** (surface h = R, bottom h = H - R): dh/dt keeps its sign up to the boundary, the
+  integral is regular and its value is the event time.
+- **Regular root** h* of dh/dt (slope k = d(dh/dt)/dh < 0 in the direction of travel): the time
+  to reach h* is logarithmically infinite, h - h* ~ exp(k t). The path is parametrised by
+  u = log(|h* - h0| / |h* - h|) / log(|h* - h0| / eq_tol), in which dt/du tends to the constant
+  log(|h* - h0| / eq_tol) / |k|: the integrand is regular and the exponential approach is linear
+  in u. The event time is the time to come within `eq_tol` of h*, as in the diffrax solver.
+- **Sliding equilibrium** at a sign-changing jump of dh/dt (sharp model): dh/dt stays finite up to
+  the switch, which is reached in finite time; the same parametrisation is used (harmless there).
+
+Nodes. u in [0, 1] is cut into `n_nodes` panels placed by equidistribution: the cumulative
+distribution u + sum |Delta log(dt/du)| over the equilibrium scan's cells (the scan `_first_stop`
+already evaluates, dh/dt at `n_grid` + 1 depths from h0 to the boundary) is inverted at equal
+steps, so panels crowd where the integrand changes fast (a smooth regime switch a few mm wide)
+and stay uniform where it is smooth. In the sharp model every jump of dh/dt on the way (a change
+of `jump_code` between scan points, located by bisection) becomes a pair of nodes, so no panel
+straddles a discontinuity. Each panel is integrated by `order`-point Gauss-Legendre.
+
+Interpolation. At the save times, u(t) is a monotone (Fritsch-Carlson-limited) cubic Hermite
+interpolant of the nodes (t_j, u_j) with the exact slopes du/dt = 1 / (dt/du) at the nodes; h
+follows from u. Near a regular root u is linear in t, so the exponential approach is resolved
+exactly up to the Hermite error of a nearly linear function.
+
+Gradients. The node positions in u are a choice of discretisation (the integral does not depend
+on them), so they carry no gradient; everything else does: the stop (the equilibrium depth with
+its implicit-function gradient, or R and H - R), the integrand at the Gauss points and at the
+nodes. Values, the event time and the equilibrium depth are differentiable with the conventions
+of the diffrax solver (in the sharp model neither solver differentiates the location of a
+non-sign-changing jump that a trajectory crosses).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._eom import _is_sharp, depth_rate
+from ._params import Params
+from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _root_from
+
+__all__ = ["trajectory_quadrature"]
+
+
+def _hermite_monotone(x, xs, ys, slopes):
+    """Monotone cubic Hermite interpolant of increasing data (xs, ys) with the given slopes, at x.
+    Slopes are limited per interval (Fritsch & Carlson 1980: alpha^2 + beta^2 <= 9) and the result
+    is clamped to the interval's values; intervals of zero width return their left value."""
+    n = xs.shape[0]
+    j = jnp.clip(jnp.searchsorted(xs, x, side="right") - 1, 0, n - 2)
+    x0, x1, y0, y1 = xs[j], xs[j + 1], ys[j], ys[j + 1]
+    dx = x1 - x0
+    ok = dx > 0
+    dx_safe = jnp.where(ok, dx, 1.0)  # double-where: zero-width intervals stay finite
+    delta = (y1 - y0) / dx_safe
+    delta_safe = jnp.where(delta > 0, delta, 1.0)
+    a, b = slopes[j] / delta_safe, slopes[j + 1] / delta_safe
+    norm2 = a * a + b * b
+    scale = jnp.where(norm2 > 9.0, 3.0 * jax.lax.rsqrt(jnp.where(norm2 > 9.0, norm2, 1.0)), 1.0)
+    m0 = jnp.where(delta > 0, a * scale * delta, 0.0)
+    m1 = jnp.where(delta > 0, b * scale * delta, 0.0)
+    s = jnp.clip((x - x0) / dx_safe, 0.0, 1.0)
+    h00 = (1 + 2 * s) * (1 - s) ** 2
+    h10 = s * (1 - s) ** 2
+    h01 = s * s * (3 - 2 * s)
+    h11 = s * s * (s - 1)
+    y = h00 * y0 + h10 * dx * m0 + h01 * y1 + h11 * dx * m1
+    return jnp.where(ok, jnp.clip(y, y0, y1), y0)
+
+
+def _node_layout(u_scan, weights, n_nodes):
+    """u in [0, 1] at the `n_nodes` + 1 equidistributed nodes of the density 1 + weights (weights
+    per scan cell [u_scan[k], u_scan[k + 1]], spread uniformly over it)."""
+    breaks = jnp.concatenate([jnp.zeros(1), u_scan, jnp.ones(1)])
+    # every cell of the scan carries its weight; the end cells (0 to the first scan point, the last
+    # to 1) carry none
+    w = jnp.concatenate([jnp.zeros(1), weights, jnp.zeros(1)])
+    widths = jnp.diff(breaks)
+    cdf = jnp.concatenate([jnp.zeros(1), jnp.cumsum(widths + w)])
+    targets = jnp.linspace(0.0, 1.0, n_nodes + 1) * cdf[-1]
+    u = jnp.interp(targets, cdf, breaks)
+    return u.at[0].set(0.0).at[-1].set(1.0)
+
+
+def trajectory_quadrature(
+    amplitude,
+    frequency,
+    h0,
+    params: Params,
+    variant: str = "derived",
+    smooth=None,
+    t1: float = 30.0,
+    n_save: int = 301,
+    eq_tol: float = 1e-4,
+    n_grid: int = 256,
+    save_times=None,
+    n_nodes: int = 64,
+    order: int = 4,
+    n_newton: int = 1,
+) -> Trajectory:
+    """h(t) of Eq. EoM from h(0) = `h0` by quadrature of t(h) (module docstring); the same
+    arguments and result as `sinkrise.trajectory`, which calls it for `solver="quadrature"`.
+
+    **Arguments** (besides those of `trajectory`):
+
+    - `n_nodes`: panels of the quadrature in the path coordinate u.
+    - `order`: Gauss-Legendre points per panel.
+
+    **Returns:** a `Trajectory`; `num_steps` is the number of panels, and `solver_ok` is False
+    where dh/dt was not of one sign along the path (a pair of roots closer than the scan spacing).
+    """
+    p = params
+    dtype = jnp.result_type(float)
+    amplitude, frequency, h0 = (jnp.asarray(x, dtype) for x in (amplitude, frequency, h0))
+    sharp = _is_sharp(smooth)
+
+    def rate(h):
+        return depth_rate(h, amplitude, frequency, p, variant, smooth)
+
+    found, h_eq, d, (hs, F, labels, jump_a, jump_b, jumps) = _root_from(
+        amplitude, frequency, h0, p, variant, smooth, n_grid
+    )
+    v0 = rate(h0)
+    sigma0 = d * (h_eq - h0)  # distance to the equilibrium along the direction of travel
+    at_eq0 = found & (sigma0 <= eq_tol)
+    boundary = jnp.where(d > 0, p.H - p.R, p.R)
+    span = boundary - h0
+    # path coordinate u in [0, 1]: geometric in the distance to h_eq (equilibrium), linear (boundary)
+    eq_path = found & ~at_eq0
+    sigma0_safe = jnp.where(eq_path, sigma0, 2.0 * eq_tol)  # double-where: log of a positive ratio
+    log_ratio = jnp.log(sigma0_safe / eq_tol)
+
+    def sigma_of_u(u):  # distance to h_eq on the equilibrium path
+        return sigma0_safe * jnp.exp(-u * log_ratio)
+
+    def h_of_u(u):
+        return jnp.where(eq_path, h_eq - d * sigma_of_u(u), h0 + span * u)
+
+    def dh_du(u):
+        return jnp.where(eq_path, d * sigma_of_u(u) * log_ratio, span)
+
+    def u_of_h(h):  # inverse of h_of_u, clipped to [0, 1]
+        sig = jnp.maximum(d * (h_eq - h), eq_tol)
+        u_eq = jnp.log(sigma0_safe / sig) / log_ratio
+        span_safe = jnp.where(span == 0, 1.0, span)
+        return jnp.clip(jnp.where(eq_path, u_eq, (h - h0) / span_safe), 0.0, 1.0)
+
+    # node layout from the scan (no gradient: the nodes are a choice of discretisation)
+    hs_, F_ = jax.lax.stop_gradient(hs), jax.lax.stop_gradient(F)
+    u_scan = jax.lax.stop_gradient(u_of_h(hs_))
+    before = u_scan[:-1] < 1.0  # scan cells that start before the stop
+    g_scan = jnp.abs(jax.lax.stop_gradient(dh_du(u_scan))) / jnp.where(F_ > 0, F_, 1.0)
+    log_g = jnp.log(jnp.where((F_ > 0) & (g_scan > 0), g_scan, 1.0))
+    weights = jnp.where(before & (F_[1:] > 0) & (F_[:-1] > 0), jnp.abs(jnp.diff(log_g)), 0.0)
+    weights = jnp.where(jnp.isfinite(weights), weights, 0.0)
+    u_nodes = _node_layout(u_scan, weights, n_nodes)
+    if sharp:
+        # every jump of dh/dt that the stop search located before the stop becomes a pair of nodes
+        ua = jnp.where(jumps, u_of_h(jax.lax.stop_gradient(jump_a)), 1.0)
+        ub = jnp.where(jumps, u_of_h(jax.lax.stop_gradient(jump_b)), 1.0)
+        u_nodes = jnp.sort(jnp.concatenate([u_nodes, ua, ub]))
+    u_nodes = jax.lax.stop_gradient(u_nodes)
+
+    # Gauss-Legendre on every panel of dt/du = (dh/du) / (dh/dt)
+    x, w = (jnp.asarray(v, dtype) for v in np.polynomial.legendre.leggauss(order))
+    lo, hi = u_nodes[:-1], u_nodes[1:]
+    half = 0.5 * (hi - lo)
+    ug = (0.5 * (hi + lo))[:, None] + half[:, None] * x[None, :]
+    hg = h_of_u(ug)
+    rg = jax.vmap(jax.vmap(rate))(hg)
+    ok_g = d * rg > 0
+    dt_du = dh_du(ug) / jnp.where(ok_g, rg, 1.0)  # double-where: a wrong-signed rate is flagged below
+    dt = half * jnp.sum(w[None, :] * dt_du, axis=1)
+    t_nodes = jnp.concatenate([jnp.zeros(1, dtype), jnp.cumsum(dt)])
+    h_nodes = h_of_u(u_nodes)
+    r_nodes = jax.vmap(rate)(h_nodes)
+    ok_n = d * r_nodes > 0
+    du_dt = jnp.where(ok_n, r_nodes / jnp.where(ok_n, dh_du(u_nodes), 1.0), 0.0)
+    solver_ok = at_eq0 | (jnp.all(ok_g) & jnp.all(ok_n) & jnp.isfinite(t_nodes[-1]))
+
+    if save_times is None:
+        ts = jnp.linspace(0.0, t1, n_save, dtype=dtype)
+    else:
+        ts = jnp.asarray(save_times, dtype)
+    t_end = t_nodes[-1]
+    u_t = jax.vmap(lambda tau: _hermite_monotone(tau, t_nodes, u_nodes, du_dt))(ts)
+    # Newton on t(u) = tau inside each save time's panel, from the Hermite value: t(u) by
+    # Gauss-Legendre from the panel's left node, dt/du at u from the integrand
+    j = jnp.clip(jnp.searchsorted(t_nodes, ts, side="right") - 1, 0, t_nodes.shape[0] - 2)
+    u_left, t_left = u_nodes[j], t_nodes[j]
+
+    def g(u):
+        r = rate(h_of_u(u))
+        return dh_du(u) / jnp.where(d * r > 0, r, d)
+
+    for _ in range(n_newton):
+        half_n = 0.5 * (u_t - u_left)
+        un = (0.5 * (u_t + u_left))[:, None] + half_n[:, None] * x[None, :]
+        t_u = t_left + half_n * jnp.sum(w[None, :] * jax.vmap(jax.vmap(g))(un), axis=1)
+        step = (t_u - ts) / jax.vmap(g)(u_t)
+        u_t = jnp.clip(u_t - step, u_left, u_nodes[j + 1])
+    h_path = h_of_u(u_t)
+    has_event = at_eq0 | (t_end <= ts[-1])
+    # where the path ends; `moving` when the save times end first
+    fate = jnp.where(has_event, jnp.where(found, EQUILIBRIUM, jnp.where(d > 0, BOTTOM, SURFACE)), MOVING)
+    event_time = jnp.where(at_eq0, 0.0, jnp.where(has_event, t_end, jnp.inf))
+    hold = jnp.where(found, h_eq, boundary)
+    h_out = jnp.where(at_eq0 | (has_event & (ts >= t_end)), hold, h_path)
+    return Trajectory(
+        t=ts,
+        h=h_out,
+        fate=fate,
+        event_time=event_time,
+        equilibrium_depth=jnp.where(found, h_eq, jnp.nan),
+        has_equilibrium=found,
+        initial_velocity=v0,
+        solver_ok=solver_ok,
+        num_steps=jnp.asarray(u_nodes.shape[0] - 1),
+    )

@@ -1,0 +1,145 @@
+"""The quadrature solver: exact against the analytic case, held to the diffrax solver across regimes,
+both variants, sharp and smooth, differentiable like it, and the stops that a coarse scan misses."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from test_trajectory import analytic_case_A
+
+import sinkrise as sr
+from sinkrise._simulate import _as_array_params, _solve_batch
+
+OPTS = dict(t1=30.0, n_save=31, rtol=1e-8, atol=1e-10, eq_tol=1e-4, max_steps=16384, n_grid=256, checkpoints=None,
+            n_nodes=64, n_newton=1)  # fmt: skip
+
+
+def test_matches_analytic_solution_and_event_time():
+    p = sr.Params.paper(vc=sr.ConstantVc(v=100.0))
+    h_of_t, t_s = analytic_case_A(p, 0.1, 3.0, 0.6)
+    tr = sr.simulate(0.1, 3.0, 0.6, p, t1=2 * t_s, n_save=201, solver="quadrature")
+    assert tr.fate_name == "surface"
+    np.testing.assert_allclose(float(tr.event_time), t_s, rtol=1e-10)
+    t, h = np.asarray(tr.t), np.asarray(tr.h)
+    before = t < t_s
+    np.testing.assert_allclose(h[before], h_of_t(t[before]), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(h[~before], float(p.R), rtol=1e-12)
+
+
+def test_error_converges_with_nodes():
+    """Without the Newton step the error is the Hermite interpolant's and falls with the panels."""
+    p = sr.Params.paper(vc=sr.ConstantVc(v=100.0))
+    h_of_t, t_s = analytic_case_A(p, 0.1, 3.0, 0.6)
+    errors = []
+    for n in (8, 16, 32):
+        tr = sr.simulate(0.1, 3.0, 0.6, p, t1=0.9 * t_s, n_save=51, solver="quadrature", n_nodes=n, n_newton=0)
+        errors.append(np.max(np.abs(np.asarray(tr.h) - h_of_t(np.asarray(tr.t)))))
+    slopes = np.diff(np.log2(errors))
+    assert np.all(slopes < -2.5), errors  # cubic Hermite: about 4th order
+    assert errors[-1] < 1e-7
+
+
+# stops inside one cell of the equilibrium scan, which the scan used to pass over: a sliding
+# equilibrium followed in the same cell by a regular root and a second jump (sharp paper variant),
+# and a pair of regular roots closer than the scan spacing (smooth paper variant)
+CELL_STOPS = {
+    ("paper", None): (0.1576923076923077, 1.4871794871794872, 0.0990158518),
+    ("paper", 0.02): (0.07564102564102565, 4.897435897435898, 0.1841604077),
+}
+
+
+# the calibration's configuration runs by default; the others (about 1.5 min each on the 2-core
+# machine, nearly all compilation) with `-m slow`
+@pytest.mark.parametrize(
+    "variant,smooth",
+    [("derived", 0.02), pytest.param("derived", None, marks=pytest.mark.slow),
+     pytest.param("paper", None, marks=pytest.mark.slow), pytest.param("paper", 0.02, marks=pytest.mark.slow)],
+)  # fmt: skip
+def test_agrees_with_diffrax_over_the_plane(variant, smooth):
+    """A 12 x 12 grid of the (A, f) plane from h0 = 0.5 m: every regime, every fate; same fate and
+    event time, depths within 1e-5 m on 95 % of the trajectories and 5e-4 m on all (the worst are
+    smooth-model trajectories whose dh/dt has a feature narrower than the scan spacing, where the
+    node placement cannot see it: benchmarks/README.md). Both solvers stop at the first zero of
+    dh/dt also where it shares a scan cell with others (`CELL_STOPS`)."""
+    p = _as_array_params(sr.Params.paper())
+    A, f = np.meshgrid(np.linspace(0.05, 0.25, 12), np.linspace(1.0, 20.0, 12), indexing="ij")
+    A, f = A.ravel(), f.ravel()
+    cell = CELL_STOPS.get((variant, smooth))
+    if cell is not None:
+        A, f = np.append(A, cell[0]), np.append(f, cell[1])
+    a, ff = jnp.asarray(A), jnp.asarray(f)
+    h0 = jnp.full(a.shape, 0.5)
+    ref = _solve_batch(a, ff, h0, p, variant=variant, smooth=smooth, solver="diffrax", **OPTS)
+    q = _solve_batch(a, ff, h0, p, variant=variant, smooth=smooth, solver="quadrature", **OPTS)
+    assert bool(np.all(q.solver_ok)) and bool(np.all(ref.solver_ok))
+    fates = np.asarray(ref.fate)
+    assert len(set(fates.tolist())) >= 3  # the grid reaches several fates
+    np.testing.assert_array_equal(np.asarray(q.fate), fates)
+    et_r, et_q = np.asarray(ref.event_time), np.asarray(q.event_time)
+    fin = np.isfinite(et_r)
+    np.testing.assert_array_equal(np.isfinite(et_q), fin)
+    # an equilibrium's event time (within eq_tol of it, on an exponential approach) is the least
+    # accurate figure of either solver
+    np.testing.assert_allclose(et_q[fin], et_r[fin], rtol=1e-2, atol=1e-3)
+    dh = np.abs(np.asarray(q.h) - np.asarray(ref.h)).max(axis=1)
+    assert dh.max() < 5e-4, dh.max()
+    assert np.quantile(dh, 0.95) < 1e-5, np.quantile(dh, 0.95)
+    np.testing.assert_allclose(np.asarray(q.equilibrium_depth), np.asarray(ref.equilibrium_depth), atol=1e-9)
+    if cell is not None:
+        for tr in (ref, q):
+            assert sr.FATES[int(tr.fate[-1])] == "equilibrium"
+            np.testing.assert_allclose(float(tr.equilibrium_depth[-1]), cell[2], atol=1e-9)
+
+
+CASES = jnp.array([[0.1, 12.0], [0.15, 3.0], [0.1, 6.0]])  # bottom, surface, equilibrium
+
+
+def _losses(C, C_sink, p, solver):
+    q = sr.Params(R=p.R, rho_m=p.rho_m, rho_b=p.rho_b, H=p.H, g=p.g, C=C, C_sink=C_sink, alpha=p.alpha,
+                  beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
+
+    def one(A, f):
+        tr = sr.trajectory(A, f, 0.5, q, "derived", 0.02, t1=6.0, n_save=13, solver=solver, n_nodes=64)
+        return jnp.sum(tr.h**2) + jnp.where(jnp.isfinite(tr.event_time), tr.event_time, 0.0)
+
+    return jax.vmap(one)(CASES[:, 0], CASES[:, 1])
+
+
+def test_gradient_matches_finite_differences_and_diffrax():
+    """d/dC and d/dC_sink of depths plus event time, for a bottom, a surface and an equilibrium
+    trajectory: against central differences (which also move the quadrature nodes, hence 1 %)
+    and against the diffrax solver's gradient (3 %: the equilibrium's event time, on its
+    exponential approach, is the least accurate figure of either solver)."""
+    p = _as_array_params(sr.Params.paper())
+    fn = jax.jit(lambda c, cs: _losses(c, cs, p, "quadrature"))
+    jac = jax.jit(jax.jacrev(lambda c, cs: _losses(c, cs, p, "quadrature"), argnums=(0, 1)))
+    g = np.stack([np.asarray(x) for x in jac(p.C, p.C_sink)], axis=1)
+    eps_c, eps_s = 1e-3 * float(p.C), 1e-3 * float(p.C_sink)
+    fd_c = (fn(p.C + eps_c, p.C_sink) - fn(p.C - eps_c, p.C_sink)) / (2 * eps_c)
+    fd_s = (fn(p.C, p.C_sink + eps_s) - fn(p.C, p.C_sink - eps_s)) / (2 * eps_s)
+    np.testing.assert_allclose(g, np.stack([fd_c, fd_s], axis=1), rtol=1e-2)
+    jac_d = jax.jit(jax.jacrev(lambda c, cs: _losses(c, cs, p, "diffrax"), argnums=(0, 1)))
+    ref = np.stack([np.asarray(x) for x in jac_d(p.C, p.C_sink)], axis=1)
+    np.testing.assert_allclose(g, ref, rtol=3e-2)
+
+
+@pytest.mark.slow
+def test_no_nan_gradient_over_the_plane():
+    """Every parameter's gradient is finite for trajectories of every fate, sharp model (the
+    smooth one is covered by the calibration tests, whose likelihood can use this solver)."""
+    p = _as_array_params(sr.Params.paper())
+    A, f = np.meshgrid(np.linspace(0.05, 0.25, 6), np.linspace(1.0, 20.0, 6), indexing="ij")
+    a, ff = jnp.asarray(A.ravel()), jnp.asarray(f.ravel())
+
+    def loss(params):
+        tr = _solve_batch(a, ff, jnp.full(a.shape, 0.5), params, variant="derived", smooth=None,
+                          solver="quadrature", **OPTS)  # fmt: skip
+        return jnp.mean(tr.h**2) + jnp.mean(jnp.where(jnp.isfinite(tr.event_time), tr.event_time, 0.0))
+
+    g = jax.grad(loss)(p)
+    assert all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree_util.tree_leaves(g))
+
+
+def test_unknown_solver_is_a_clear_error():
+    with pytest.raises(sr.ParameterError, match="`solver` must be one of diffrax, quadrature"):
+        sr.simulate(0.1, 4.0, 0.5, solver="rk4")
