@@ -39,6 +39,31 @@ def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
         make_batch(synthetic, base, pad_to=3)
 
 
+def test_quadrature_likelihood_matches_diffrax(synthetic):
+    """The likelihood's two solvers (`FitSettings.solver`, `--solver`) predict the same depths
+    (within the quadrature's Hermite interpolation, ~1e-4 m, against depth noise of 2 mm) and give
+    a finite log density and gradient."""
+    base = sr.Params.paper()
+    batch = make_batch(synthetic, base)
+    theta = {k: jnp.asarray(v) for k, v in TRUTH.items()}
+    ref = np.asarray(predict_runs(theta, batch, base, "derived", 0.02))
+    quad = np.asarray(predict_runs(theta, batch, base, "derived", 0.02, solver="quadrature"))
+    m = np.asarray(batch.mask)
+    np.testing.assert_allclose(quad[m], ref[m], atol=2e-4)
+    values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
+
+    def log_joint(v, solver):
+        tr = handlers.trace(handlers.substitute(model, v)).get_trace(batch, base, "derived", 0.02, True, solver)
+        return sum(jnp.sum(site["fn"].log_prob(site["value"])) for site in tr.values() if site["type"] == "sample")
+
+    lq, gq = jax.value_and_grad(lambda v: log_joint(v, "quadrature"))(values)
+    ld = log_joint(values, "diffrax")
+    assert np.isfinite(float(lq)) and abs(float(lq) - float(ld)) < 0.05 * abs(float(ld)) + 1.0
+    assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(gq))
+    with pytest.raises(ValueError, match="`solver` must be one of diffrax, quadrature"):
+        FitSettings(solver="euler")
+
+
 def test_log_likelihood_is_one_value_per_run(synthetic):
     base = sr.Params.paper()
     batch = make_batch(synthetic, base)

@@ -30,7 +30,7 @@ from .. import __version__
 from .._params import Params
 from ..data import TrajectorySet
 from . import _programs as programs
-from ._model import FIT_PARAMS, make_batch, model
+from ._model import FIT_PARAMS, SOLVER_SETTINGS, make_batch, model
 
 __all__ = [
     "MapResult",
@@ -235,6 +235,7 @@ class FitSettings:
     init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
     ppc_draws: int = 100
     progress: bool = True
+    solver: str = "diffrax"  # the likelihood's trajectory solver: "diffrax" or "quadrature"
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_moves: float = 5.0  # SMC: accepted Metropolis moves per particle and stage, on average
 
@@ -243,6 +244,8 @@ class FitSettings:
             raise ValueError(f"`sampler` must be one of {', '.join(SAMPLERS)}; got {self.sampler!r}")
         if not (0.0 < self.smc_ess < 1.0):
             raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
+        if self.solver not in SOLVER_SETTINGS:
+            raise ValueError(f"`solver` must be one of {', '.join(SOLVER_SETTINGS)}; got {self.solver!r}")
         if not (self.smc_moves > 0.0):
             raise ValueError(f"`smc_moves` must be > 0, got {self.smc_moves}")
 
@@ -372,12 +375,12 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     key = jax.random.PRNGKey(settings.seed)
     k_fit, k_pp = jax.random.split(key)
     args = (batch, base, settings.variant, settings.smooth)
-    mcmc, fit, timing = run_sampler(model, args, settings, k_fit)
+    mcmc, fit, timing = run_sampler(model, (*args, True, settings.solver), settings, k_fit)
     samples = mcmc.get_samples()
     n = len(samples["C"])
     take = np.linspace(0, n - 1, min(settings.ppc_draws, n)).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    pp = programs.predictive(model, (*args, False), thinned, k_pp)
+    pp = programs.predictive(model, (*args, False, settings.solver), thinned, k_pp)
     run_ids = [r.run_id for r in data.runs]
     # the prior and support factors are not data: LOO sees the trajectories only
     idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)}, coords={"run": run_ids},

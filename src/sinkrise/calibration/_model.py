@@ -156,18 +156,29 @@ def params_from(theta: dict, base: Params) -> Params:
     )  # fmt: skip
 
 
-# the likelihood's solver settings (`trajectory` keywords), shared with the diagnostics that re-solve its runs
-SOLVER = {"rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48}
+# the likelihood's solver settings (`trajectory` keywords) for each solver, shared with the
+# diagnostics that re-solve its runs. Quadrature without the Newton step: the Hermite interpolant
+# is within ~1e-4 m of diffrax at these settings (benchmarks/README.md), far below the depth noise.
+SOLVER_SETTINGS = {
+    "diffrax": {"solver": "diffrax", "rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48},
+    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 48, "n_newton": 0},
+}
+SOLVER = SOLVER_SETTINGS["diffrax"]
 
 
-def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int = SOLVER["n_grid"]):
-    """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs)."""
+def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int | None = None,
+                 solver: str = "diffrax"):  # fmt: skip
+    """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs), with the
+    likelihood's `solver` (`SOLVER_SETTINGS`; `n_grid` overrides its equilibrium scan)."""
     p = params_from(theta, base)
+    opts = dict(SOLVER_SETTINGS[solver])
+    if n_grid is not None:
+        opts["n_grid"] = n_grid
 
     def one(A, f, h0, R, rho_m, H, t):
         pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
                     beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
-        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, **dict(SOLVER, n_grid=n_grid))
+        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, **opts)
         return tr.h
 
     return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
@@ -273,12 +284,14 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
     return out
 
 
-def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, observed: bool = True):
-    """numpyro model. `observed=False` draws the depths (prior/posterior predictive)."""
+def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, observed: bool = True,
+          solver: str = "diffrax"):  # fmt: skip
+    """numpyro model. `observed=False` draws the depths (prior/posterior predictive); `solver`
+    names the trajectory solver of the likelihood (`SOLVER_SETTINGS`)."""
     pri = priors()
     theta = sample_theta()
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
-    h_pred = predict_runs(theta, batch, base, variant, smooth)
+    h_pred = predict_runs(theta, batch, base, variant, smooth, solver=solver)
     sd = jnp.sqrt(batch.sigma**2 + sigma_model**2)
     with numpyro.plate("run", batch.A.shape[0]):
         numpyro.sample("h", dist.Normal(h_pred, sd).mask(batch.mask).to_event(1), obs=batch.h if observed else None)

@@ -39,10 +39,10 @@ def design_batch(runs, t_obs, base: Params) -> Batch:
 
 
 @eqx.filter_jit
-def _simulate(theta, batch, base, variant, smooth):
+def _simulate(theta, batch, base, variant, smooth, solver="diffrax"):
     """`predict_runs`, compiled once for every replicate (an eager call would rebuild the solver's
     closures and recompile it each time)."""
-    return predict_runs(theta, batch, base, variant, smooth)
+    return predict_runs(theta, batch, base, variant, smooth, solver=solver)
 
 
 def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19, seed: int = 0,
@@ -68,10 +68,11 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         ks = jax.random.split(k_theta, len(VAR_NAMES))
         theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, ks)}
         h = _simulate({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
-                      settings.smooth)  # fmt: skip
+                      settings.smooth, settings.solver)  # fmt: skip
         h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
         batch = template._replace(h=h)
-        mcmc, _, timing = run_sampler(model, (batch, base, settings.variant, settings.smooth), settings, k_fit)
+        args = (batch, base, settings.variant, settings.smooth, True, settings.solver)
+        mcmc, _, timing = run_sampler(model, args, settings, k_fit)
         samples = mcmc.get_samples()
         n = len(samples["C"])
         take = np.linspace(0, n - 1, n_rank).astype(int)
