@@ -133,6 +133,7 @@ def main():
     ap.add_argument("--variant", default="derived")
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--checkpoints", type=int, default=None, help="RecursiveCheckpointAdjoint checkpoints")
+    ap.add_argument("--nodes", type=int, default=64, help="quadrature panels")
     ap.add_argument("--ref-budget", type=float, default=30.0, help="wall-clock cap per reference trajectory (s)")
     args = ap.parse_args()
     p = sr.Params.paper()
@@ -200,6 +201,36 @@ def main():
 
     small = {m: small_ratio(m) for m in (1, 5)}
 
+    # the quadrature solver on the same grid, side by side: time, gradient/forward, and its largest
+    # depth difference from the diffrax path
+    qopts = dict(opts, solver="quadrature", n_nodes=args.nodes, n_newton=1)
+    q = _solve_batch(a, ff, h0, pa, **qopts)
+    q.h.block_until_ready()
+    tq = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        q = _solve_batch(a, ff, h0, pa, **qopts)
+        q.h.block_until_ready()
+        tq.append(time.perf_counter() - t0)
+    t_q = min(tq)
+    dq = np.abs(np.asarray(q.h) - np.asarray(out.h)).max(axis=1)
+    fate_q = int(np.sum(np.asarray(q.fate) == np.asarray(out.fate)))
+
+    def loss_q(params):
+        return jnp.mean((_solve_batch(a, ff, h0, params, **qopts).h - 0.5) ** 2)
+
+    fq, gq = jax.jit(loss_q), jax.jit(jax.grad(loss_q))
+    fq(pa).block_until_ready()
+    jax.tree_util.tree_leaves(gq(pa))[0].block_until_ready()
+    tfq, tgq = [], []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        fq(pa).block_until_ready()
+        tfq.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        jax.tree_util.tree_leaves(gq(pa))[0].block_until_ready()
+        tgq.append(time.perf_counter() - t0)
+
     rng = np.random.default_rng(0)
     idx = rng.choice(a.size, size=min(args.sample, a.size), replace=False)
     fates = np.asarray(out.fate)
@@ -234,6 +265,11 @@ def main():
     print(f"SPEED-UP sinkrise vs scipy (grid): {t_ref_grid / t_sr:.1f}x  (target >= 100x)")
     print(f"gradient (checkpoints={args.checkpoints}): forward {min(tf):.3f} s, grad {min(tg):.3f} s, RATIO grad/forward {min(tg) / min(tf):.2f}  "
           f"(target <= 5); gradient finite: {finite_grad}")  # fmt: skip
+    print(f"quadrature ({args.nodes} panels, 1 Newton step): steady {t_q:.3f} s; SPEED-UP vs diffrax {t_sr / t_q:.2f}x "
+          f"(target >= 10x); max |h difference| {dq.max():.2e} m, 95th percentile {np.quantile(dq, 0.95):.2e} m "
+          f"(target <= 1e-5 m); fates equal {fate_q}/{a.size}; all solver_ok {bool(np.all(q.solver_ok))}")  # fmt: skip
+    print(f"quadrature gradient: forward {min(tfq):.3f} s, grad {min(tgq):.3f} s, RATIO {min(tgq) / min(tfq):.2f} "
+          f"(target <= 3); grad vs diffrax's grad {min(tg) / min(tgq):.2f}x faster")  # fmt: skip
     for m, (sf_, sg_) in small.items():
         print(
             f"gradient, {m} trajectory(ies): forward {1e3 * sf_:.2f} ms, grad {1e3 * sg_:.2f} ms, RATIO {sg_ / sf_:.2f}"

@@ -1,0 +1,80 @@
+"""Benchmark: the calibration likelihood's trajectories with each solver, side by side in one run.
+
+    python benchmarks/bench_likelihood.py [--repeat 5]
+
+The 12 lab DEM runs (161 observation times each, `derived`, smooth 0.02, the likelihood's settings
+`calibration._model.SOLVER_SETTINGS`) at one parameter point: forward time of the summed squared
+residual, its gradient with respect to the six calibrated parameters, and the largest depth
+difference of each solver from diffrax at tight tolerances (rtol 1e-10). Best of `--repeat`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+
+jax.config.update("jax_enable_x64", True)
+
+import sinkrise as sr  # noqa: E402
+from sinkrise import data  # noqa: E402
+from sinkrise.calibration import make_batch, predict_runs  # noqa: E402
+
+THETA = {"C": 1700.0, "v_inf": 8.0, "vc_length": 0.3, "C_sink": 1e-4, "alpha": 0.65, "beta": 0.3}
+
+
+def best(fn, repeat):
+    jax.block_until_ready(fn())
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--data", default="data/dem/lab-trajectories.nc")
+    args = ap.parse_args()
+    ts = data.load(args.data)
+    base = sr.Params.paper()
+    batch = make_batch(ts, base)
+    theta = {k: jnp.asarray(v) for k, v in THETA.items()}
+    mask = batch.mask
+
+    def tight(th):
+        p = sr.calibration.params_from(th, base)
+
+        def one(A, f, h0, R, rho_m, H, t):
+            q = sr.Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
+                          beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
+            return sr.trajectory(A, f, h0, q, "derived", 0.02, save_times=t, rtol=1e-10, atol=1e-12, max_steps=8192).h
+
+        return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
+
+    ref = jax.jit(tight)(theta)
+    print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, derived, smooth 0.02")
+    rows = {}
+    for solver in ("diffrax", "quadrature"):
+
+        def loss(th, solver=solver):
+            h = predict_runs(th, batch, base, "derived", 0.02, solver=solver)
+            return jnp.sum(jnp.where(mask, (h - batch.h) ** 2, 0.0))
+
+        fwd, grad = jax.jit(loss), jax.jit(jax.grad(loss))
+        pred = jax.jit(lambda th, solver=solver: predict_runs(th, batch, base, "derived", 0.02, solver=solver))
+        err = float(jnp.max(jnp.where(mask, jnp.abs(pred(theta) - ref), 0.0)))
+        tf, tg = best(lambda: fwd(theta), args.repeat), best(lambda: grad(theta), args.repeat)
+        rows[solver] = (tf, tg)
+        print(f"{solver:10s}: forward {1e3 * tf:7.2f} ms, gradient {1e3 * tg:7.2f} ms (ratio {tg / tf:.2f}); "
+              f"max |h - tight diffrax| {err:.1e} m")  # fmt: skip
+    (fd, gd), (fq, gq) = rows["diffrax"], rows["quadrature"]
+    print(f"SPEED-UP quadrature vs diffrax: forward {fd / fq:.2f}x, gradient {gd / gq:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
