@@ -68,7 +68,7 @@ def main():
         fwd, grad = jax.jit(loss), jax.jit(jax.grad(loss))
         pred = jax.jit(lambda th, solver=solver: predict_runs(th, batch, base, "derived", 0.02, solver=solver))
         err = float(jnp.max(jnp.where(mask, jnp.abs(pred(theta) - ref), 0.0)))
-        tf, tg = best(lambda: fwd(theta), args.repeat), best(lambda: grad(theta), args.repeat)
+        tf, tg = best(lambda f=fwd: f(theta), args.repeat), best(lambda g=grad: g(theta), args.repeat)
         rows[solver] = (tf, tg)
         print(f"{solver:10s}: forward {1e3 * tf:7.2f} ms, gradient {1e3 * tg:7.2f} ms (ratio {tg / tf:.2f}); "
               f"max |h - tight diffrax| {err:.1e} m")  # fmt: skip
