@@ -124,9 +124,7 @@ def trajectory_quadrature(
     def rate(h):
         return depth_rate(h, amplitude, frequency, p, variant, smooth)
 
-    found, h_eq, d, (hs, F, labels, jump_a, jump_b, jumps) = _root_from(
-        amplitude, frequency, h0, p, variant, smooth, n_grid
-    )
+    found, h_eq, d, (hs, F, _, jump_a, jump_b, jumps) = _root_from(amplitude, frequency, h0, p, variant, smooth, n_grid)
     v0 = rate(h0)
     sigma0 = d * (h_eq - h0)  # distance to the equilibrium along the direction of travel
     at_eq0 = found & (sigma0 <= eq_tol)

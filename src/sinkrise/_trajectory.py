@@ -117,11 +117,12 @@ def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4, has_
     then the sign of `rate` just before and just after it decides between a regular root before
     it (bisected), a sliding equilibrium at it, or a regular root after it (bisected). A pair of
     regular roots closer than the scan spacing |hi - lo| / n_grid leaves no sign change between
-    scan points; it shows as a local minimum of d * rate on the scan, so the first such minimum is
-    searched (golden section) and, where d * rate reaches zero there, its first root is bisected
-    and taken when it comes before the other candidates (seen on the paper variant: A = 0.158 m,
-    f = 1.49 Hz, roots 0.099 m apart by less than the 1.7 mm spacing; the trajectory's own
-    sign-change event remains the backstop for what this misses).
+    scan points; it shows as a dip of d * rate on the scan, so the two cells around the first dip
+    are searched (golden section) and, where d * rate reaches zero there, the first root is
+    bisected (smooth paper variant, A = 0.076 m, f = 4.90 Hz). A cell holding two jumps (labels
+    a, c, b) is checked for a root before the second one (sharp paper variant, A = 0.158 m,
+    f = 1.49 Hz). Of all roots found, the first along the path is taken; the trajectory's own
+    sign-change event remains the backstop for what this misses.
 
     With `has_jumps=False` (the smooth model: `code` is constant) the first sign change is always
     a regular root, so one candidate and no jump bisection are needed.
