@@ -21,7 +21,6 @@ files are consecutive pieces of one sequence and reports them together.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -33,6 +32,7 @@ jax.config.update("jax_enable_x64", True)
 
 from sinkrise.calibration import FitSettings  # noqa: E402
 from sinkrise.calibration._sbc import rank_uniformity, sbc  # noqa: E402
+from sinkrise.data import atomic_path  # noqa: E402
 
 RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]
 T_OBS = np.linspace(0.0, 10.0, 11)
@@ -54,12 +54,11 @@ def load(path) -> dict:
 
 def save(acc: dict, out) -> None:
     """Write `acc` to `out` atomically (through a temporary file)."""
-    tmp = Path(out).with_suffix(".tmp.npz")
-    np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
-             **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()}, first=acc["first"],
-             divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]),
-             missed_modes=np.asarray(acc["missed_modes"], float))  # fmt: skip
-    os.replace(tmp, out)
+    with atomic_path(out) as tmp:
+        np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
+                 **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()}, first=acc["first"],
+                 divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]),
+                 missed_modes=np.asarray(acc["missed_modes"], float))  # fmt: skip
 
 
 def merge(paths) -> dict:

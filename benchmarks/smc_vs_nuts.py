@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 
 import arviz as az
 import jax
@@ -55,7 +54,7 @@ def main():
               f"{text.splitlines()[0]}")  # fmt: skip
         if name == "smc":
             print(
-                f"  SMC: {len(json.loads(at['smc_betas'])) - 1} stages, log evidence per population {at['smc_log_evidence']}"
+                f"  SMC: stages per population {at['smc_stages']}, log evidence per population {at['smc_log_evidence']}"
             )
     print(
         f"\n{'param':12s} {'truth':>9s} | {'NUTS median [94% HDI]':>34s} ESS | {'SMC median [94% HDI]':>34s} ESS | shift/sd sd ratio"

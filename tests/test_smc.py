@@ -1,5 +1,5 @@
-"""Tempered SMC (`calibration._smc`): the tempered density's split, mode masses and the marginal
-likelihood against quadrature on a bimodal toy posterior, and the settings' error paths."""
+"""Tempered SMC (`calibration._smc`, blackjax): the tempered density's split, mode masses and the
+marginal likelihood against quadrature on a bimodal toy posterior, and the settings' error paths."""
 
 import json
 
@@ -36,14 +36,18 @@ def toy_run():
     )
 
 
-def test_density_parts_add_up_to_minus_the_potential():
+def test_density_split_adds_up_to_minus_the_potential():
+    """log q (the base densities the first population is drawn from) + log p/q (the tempered
+    part: the factor and the likelihood) = minus numpyro's potential."""
     args = (jnp.asarray(4.0),)
     z = programs.prior_draws_z(bimodal, args, jax.random.PRNGKey(1), 32)
-    lp, ll = _smc.log_density_parts(bimodal, args, z)
-    np.testing.assert_allclose(np.asarray(lp + ll), -np.asarray(programs.potential(bimodal, args, z)), rtol=1e-12)
-    # the factor is prior, the observed site is the likelihood
+    lq, lr = _smc.log_density_split(bimodal, args, z)
+    np.testing.assert_allclose(np.asarray(lq + lr), -np.asarray(programs.potential(bimodal, args, z)), rtol=1e-12)
     a, b = np.asarray(z["a"]), np.asarray(z["b"])
-    np.testing.assert_allclose(np.asarray(ll), stats.norm.logpdf(4.0, a**2 + 0.3 * b, 0.2), rtol=1e-10)
+    np.testing.assert_allclose(np.asarray(lq), stats.norm.logpdf(a, 0, 3) + stats.norm.logpdf(b, 0, 3), rtol=1e-12)
+    lik = stats.norm.logpdf(4.0, a**2 + 0.3 * b, 0.2)
+    factor = stats.norm.logpdf(a, 0.5, 1.5) - stats.norm.logpdf(a, 0, 3)
+    np.testing.assert_allclose(np.asarray(lr), lik + factor, rtol=1e-10)
 
 
 def test_smc_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run):
@@ -57,7 +61,8 @@ def test_smc_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run):
     assert abs((a > 0).mean() - p_pos) < 0.05, ((a > 0).mean(axis=1), p_pos)
     assert np.all(((a > 0).mean(axis=1) > 0.55) & ((a > 0).mean(axis=1) < 0.85))  # every population has both
     assert abs(np.mean(toy_run.log_evidence) - np.log(Z)) < 0.15, (toy_run.log_evidence, np.log(Z))
-    assert toy_run.betas[0] == 0.0 and toy_run.betas[-1] == 1.0 and np.all(np.diff(toy_run.betas) >= 0)
+    for betas in toy_run.betas:  # every population's own schedule, from the reference to the posterior
+        assert betas[0] == 0.0 and betas[-1] == 1.0 and np.all(np.diff(betas) > 0)
     # within a mode the draws match the exact conditional of b (a ~ +2: b ~ (4 - a^2) / 0.3 spread)
     pos = a > 0
     b = np.asarray(toy_run.chains.z["b"])[pos]
@@ -84,6 +89,8 @@ def test_smc_settings_errors():
         FitSettings(smc_ess=1.5)
     with pytest.raises(ValueError, match="`ess_target` must lie in"):
         _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), ess_target=0.0, progress=False)
+    with pytest.raises(ValueError, match="`smc_steps` must be >= 1"):
+        FitSettings(smc_steps=0)
     with pytest.raises(ValueError, match="`particles` >= 2"):
         _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), particles=1, progress=False)
 
@@ -114,8 +121,8 @@ def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
     for k in ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta", "sigma_model"):
         assert np.all(np.isfinite(post[k].values)), k
     assert np.all((post["alpha"].values > np.pi / 6) & (post["alpha"].values <= np.pi / 4))
-    betas = json.loads(at["smc_betas"])
-    assert betas[0] == 0.0 and betas[-1] == 1.0 and len(betas) > 2
+    for betas in json.loads(at["smc_betas"]):
+        assert betas[0] == 0.0 and betas[-1] == 1.0 and len(betas) > 2
     assert np.all(np.isfinite(json.loads(at["smc_log_evidence"])))
     assert json.loads(at["sampler"])["sampler"] == "smc" and at["wall_time_sampling_s"] > 0
     assert np.isfinite(json.loads(at["map_start_losses"])).all()  # map_steps = 0: the screened starts

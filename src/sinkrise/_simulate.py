@@ -9,9 +9,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._params import ParameterError, Params
+from ._params import Params
 from ._trajectory import SOLVERS, Trajectory, trajectory
-from ._validate import check_inputs, check_range
+from ._validate import check_choice, check_inputs, check_range
 
 __all__ = ["simulate", "simulate_grid", "enable_x64", "require_x64"]
 
@@ -94,8 +94,7 @@ def _prepare(amplitude, frequency, h0, params, variant, smooth, t1, n_save, opti
         raise TypeError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(_OPTIONS[2:])}")
     opts = dict(rtol=1e-8, atol=1e-10, eq_tol=1e-4, max_steps=4096, n_grid=256, checkpoints=None, solver="diffrax",
                 n_nodes=64, n_newton=1)  # fmt: skip
-    if options.get("solver", "diffrax") not in SOLVERS:
-        raise ParameterError(f"`solver` must be one of {', '.join(SOLVERS)}; got {options['solver']!r}")
+    check_choice("solver", options.get("solver", "diffrax"), SOLVERS)
     opts.update(options, variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save))
     return _as_array_params(params), opts
 

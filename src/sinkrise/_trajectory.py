@@ -34,6 +34,7 @@ import optimistix as optx
 
 from ._eom import _is_sharp, depth_rate, jump_code
 from ._params import Params
+from ._validate import check_choice
 
 __all__ = ["FATES", "SOLVERS", "Trajectory", "trajectory", "equilibrium_depth"]
 
@@ -294,8 +295,7 @@ def trajectory(
         return trajectory_quadrature(amplitude, frequency, h0, params, variant, smooth, t1=t1, n_save=n_save,
                                      eq_tol=eq_tol, n_grid=n_grid, save_times=save_times, n_nodes=n_nodes,
                                      n_newton=n_newton)  # fmt: skip
-    if solver != "diffrax":
-        raise ValueError(f"`solver` must be one of {', '.join(SOLVERS)}; got {solver!r}")
+    check_choice("solver", solver, SOLVERS, ValueError)
     p = params
     dtype = jnp.result_type(float)
     amplitude, frequency, h0 = (jnp.asarray(x, dtype) for x in (amplitude, frequency, h0))

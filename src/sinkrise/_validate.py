@@ -13,7 +13,7 @@ import numpy as np
 
 from ._params import ParameterError, Params
 
-__all__ = ["check_range", "check_params", "check_inputs", "VARIANTS"]
+__all__ = ["check_range", "check_params", "check_inputs", "check_choice", "VARIANTS"]
 
 VARIANTS = ("paper", "derived")
 
@@ -57,9 +57,15 @@ def check_params(params: Params) -> None:
             )
 
 
+def check_choice(name: str, value, allowed, error: type[Exception] = ParameterError) -> None:
+    """Raise `error` naming `name` and the allowed values unless `value` is one of `allowed`:
+    the one check behind every named option (variant, solver, sampler)."""
+    if value not in tuple(allowed):
+        raise error(f"`{name}` must be one of {', '.join(allowed)}; got {value!r}")
+
+
 def check_variant(variant: str) -> None:
-    if variant not in VARIANTS:
-        raise ParameterError(f"`variant` must be one of {', '.join(VARIANTS)}; got {variant!r}")
+    check_choice("variant", variant, VARIANTS)
 
 
 def check_inputs(amplitude, frequency, h0, params: Params, variant: str, smooth=None) -> None:

@@ -191,22 +191,22 @@ def _sampler_failure_as_user_error():
 
 
 def cmd_calibrate(args):
+    from ._validate import VARIANTS, check_choice
     from .calibration import FitSettings, calibrate, diagnostics, save_idata
+    from .calibration._fit import SAMPLERS
+    from .calibration._model import SOLVER_SETTINGS
 
     out = _check_new(Path(args.out), args.force)
     report = _check_new(out.with_suffix(".txt"), args.force)
     for name in ("chains", "draws", "warmup"):
         if getattr(args, name) < 1:
             raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
-    if args.variant not in ("paper", "derived"):
-        raise UserError(f"`variant` must be one of paper, derived; got {args.variant!r}")
+    check_choice("variant", args.variant, VARIANTS, UserError)
     if bool(args.data) == bool(args.claims):
         raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
-    if args.sampler not in ("nuts", "smc"):
-        raise UserError(f"`--sampler` must be one of nuts, smc; got {args.sampler!r}")
-    if args.solver not in ("diffrax", "quadrature"):
-        raise UserError(f"`--solver` must be one of diffrax, quadrature; got {args.solver!r}")
+    check_choice("--sampler", args.sampler, SAMPLERS, UserError)
+    check_choice("--solver", args.solver, SOLVER_SETTINGS, UserError)
     if args.sampler == "smc" and args.draws < 2:
         raise UserError(f"`--draws` (SMC particles per population) must be an integer >= 2, got {args.draws}")
     settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
@@ -451,11 +451,12 @@ def _quiet_arviz_import():
 
 def main(argv=None) -> int:
     from ._params import ParameterError
+    from ._validate import VARIANTS, check_choice
 
     try:
         args = build_parser().parse_args(argv)
-        if getattr(args, "variant", None) not in (None, "both", "paper", "derived"):
-            raise ParameterError(f"`variant` must be one of paper, derived; got {args.variant!r}")
+        if getattr(args, "variant", None) not in (None, "both"):
+            check_choice("variant", args.variant, VARIANTS)
         for name in ("na", "nf", "n_save"):
             if getattr(args, name, 2) < 2:
                 raise ParameterError(f"`{name}` must be an integer >= 2, got {getattr(args, name)}")

@@ -31,7 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["DataError", "Run", "TrajectorySet", "load", "save", "load_webplotdigitizer"]
+from ._atomic import atomic_path as atomic_path
+from ._atomic import write_text
+
+__all__ = ["DataError", "Run", "TrajectorySet", "load", "save", "load_webplotdigitizer", "atomic_path"]
 
 RUN_FIELDS = {  # name: (unit, required, kind)
     "run_id": ("", True, str),
@@ -243,8 +246,7 @@ def _load_csv(directory: Path) -> TrajectorySet:
 
 
 def _write_csv(ts: TrajectorySet, directory: Path) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
-    with open(directory / "runs.csv.tmp", "w", newline="") as fh:
+    with atomic_path(directory / "runs.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow([f"{k} [{u}]" if u else k for k, (u, _, _) in RUN_FIELDS.items()])
         for r in ts.runs:
@@ -252,7 +254,7 @@ def _write_csv(ts: TrajectorySet, directory: Path) -> None:
                         "" if math.isnan(r.mu) else repr(r.mu), "" if math.isnan(r.H) else repr(r.H),
                         r.source, r.provenance])  # fmt: skip
     has_sigma = any(r.sigma is not None for r in ts.runs)
-    with open(directory / "samples.csv.tmp", "w", newline="") as fh:
+    with atomic_path(directory / "samples.csv") as tmp, open(tmp, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["run_id", "t [s]", "h [m]"] + (["sigma [m]"] if has_sigma else []))
         for r in ts.runs:
@@ -263,9 +265,7 @@ def _write_csv(ts: TrajectorySet, directory: Path) -> None:
                         raise DataError(f"run {r.run_id!r}: `sigma` must be given for every run or none")
                     row.append(repr(float(r.sigma[k])))
                 w.writerow(row)
-    (directory / "attrs.json.tmp").write_text(json.dumps(ts.attrs, indent=1))
-    for name in ("runs.csv", "samples.csv", "attrs.json"):
-        os.replace(directory / f"{name}.tmp", directory / name)
+    write_text(directory / "attrs.json", json.dumps(ts.attrs, indent=1))
 
 
 # ---------------------------------------------------------------- netCDF
@@ -368,10 +368,8 @@ def save(ts: TrajectorySet, path: str | os.PathLike, overwrite: bool = False) ->
     if exists and not overwrite:
         raise FileExistsError(f"refusing to overwrite existing {path} (use --force / overwrite=True)")
     if path.suffix == ".nc":
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        _to_xarray(ts).to_netcdf(tmp, engine="h5netcdf")
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            _to_xarray(ts).to_netcdf(tmp, engine="h5netcdf")
     else:
         _write_csv(ts, path)
     return path

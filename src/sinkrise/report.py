@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from ._atomic import write_text
 from ._eom import depth_rate
 from ._params import ConstantVc, Params
 from ._simulate import simulate_grid
@@ -141,9 +142,5 @@ def write_reproduction_report(path: str | Path, params: Params | None = None) ->
         "",
     ]
     text = "\n".join(lines)
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(path)
+    write_text(path, text)
     return text

@@ -10,7 +10,7 @@ import numpy as np
 import xarray as xr
 
 from ._params import Params, SaturatingVc
-from ._trajectory import trajectory
+from ._trajectory import FATES, trajectory
 
 __all__ = ["SENS_PARAMS", "OUTPUTS", "sensitivity_grid", "plot_elasticities"]
 
@@ -34,7 +34,9 @@ def outputs_at(x, A, f, h0, base, variant, smooth, t1):
     (their gradients are then 0 and masked by the caller)."""
     tr = trajectory(A, f, h0, _params(x, base), variant, smooth, t1=t1, n_save=2)
     y = jnp.stack([tr.initial_velocity, tr.equilibrium_depth, tr.event_time])
-    return jnp.where(jnp.isfinite(y), y, 0.0), jnp.isfinite(y) & jnp.array([True, True, tr.fate != 2])
+    return jnp.where(jnp.isfinite(y), y, 0.0), jnp.isfinite(y) & jnp.array(
+        [True, True, tr.fate != FATES.index("equilibrium")]
+    )
 
 
 GRID_A = np.linspace(0.05, 0.25, 9)

@@ -25,13 +25,14 @@ import jax.numpy as jnp
 import numpyro
 
 from .._params import Params
-from .._trajectory import trajectory
+from .._trajectory import FATES, trajectory
 from ..data import DataError
 from ._model import params_from, sample_theta
 
 __all__ = ["load_claims", "claims_log_likelihood", "claims_model", "calibrate_claims", "fate_check"]
 
-FATE_NAMES = ("surface", "equilibrium", "bottom")
+# the fates a claim can name: `FATES` without "moving" (a claim is about where a run ends), same order
+FATE_NAMES = tuple(f for f in FATES if f != "moving")
 MARGIN, SOFTNESS, EPS = 0.02, 0.01, 0.05
 
 
@@ -65,13 +66,12 @@ def load_claims(path) -> dict:
 def _fate_logp(h_end, claim_index, p: Params):
     sig = jax.nn.sigmoid
     lo, hi = p.R + MARGIN, p.H - p.R - MARGIN
-    probs = jnp.stack(
-        [
-            sig((lo - h_end) / SOFTNESS),
-            sig((h_end - lo) / SOFTNESS) * sig((hi - h_end) / SOFTNESS),
-            sig((h_end - hi) / SOFTNESS),
-        ]
-    )
+    probs = {
+        "surface": sig((lo - h_end) / SOFTNESS),
+        "equilibrium": sig((h_end - lo) / SOFTNESS) * sig((hi - h_end) / SOFTNESS),
+        "bottom": sig((h_end - hi) / SOFTNESS),
+    }
+    probs = jnp.stack([probs[name] for name in FATE_NAMES])
     return jnp.log((1 - EPS) * probs[claim_index] + EPS / 3)
 
 
@@ -114,9 +114,7 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
-    mcmc, fit, timing = run_sampler(
-        claims_model, (claims, base, settings.variant, settings.smooth), settings, key, data_sites=("claims",)
-    )
+    mcmc, fit, timing = run_sampler(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
     idata = mcmc.to_inference_data(log_likelihood=False)
     prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
     prov |= {"claims": json.dumps(claims), "runs_meta": "[]"}

@@ -15,7 +15,6 @@ import contextlib
 import dataclasses
 import hashlib
 import json
-import os
 import time
 from pathlib import Path
 from typing import NamedTuple
@@ -27,7 +26,9 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .. import __version__
+from .._atomic import atomic_path, refuse_overwrite
 from .._params import Params
+from .._validate import VARIANTS, check_choice
 from ..data import TrajectorySet
 from . import _programs as programs
 from ._model import FIT_PARAMS, SOLVER_SETTINGS, make_batch, model
@@ -222,7 +223,7 @@ class FitSettings:
 
     variant: str = "derived"
     smooth: float | None = 0.02
-    sampler: str = "nuts"  # or "smc": tempered SMC (`_smc`), `chains` populations of `draws` particles
+    sampler: str = "nuts"  # or "smc": tempered SMC (blackjax, `_smc`), `chains` populations of `draws` particles
     chains: int = 4
     warmup: int = 500
     draws: int = 500
@@ -237,17 +238,16 @@ class FitSettings:
     progress: bool = True
     solver: str = "diffrax"  # the likelihood's trajectory solver: "diffrax" or "quadrature"
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
-    smc_moves: float = 5.0  # SMC: accepted Metropolis moves per particle and stage, on average
+    smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
 
     def __post_init__(self):
-        if self.sampler not in SAMPLERS:
-            raise ValueError(f"`sampler` must be one of {', '.join(SAMPLERS)}; got {self.sampler!r}")
+        check_choice("sampler", self.sampler, SAMPLERS, ValueError)
+        check_choice("variant", self.variant, VARIANTS, ValueError)
         if not (0.0 < self.smc_ess < 1.0):
             raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
-        if self.solver not in SOLVER_SETTINGS:
-            raise ValueError(f"`solver` must be one of {', '.join(SOLVER_SETTINGS)}; got {self.solver!r}")
-        if not (self.smc_moves > 0.0):
-            raise ValueError(f"`smc_moves` must be > 0, got {self.smc_moves}")
+        check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)
+        if not (int(self.smc_steps) >= 1):
+            raise ValueError(f"`smc_steps` must be >= 1, got {self.smc_steps}")
 
 
 SAMPLERS = ("nuts", "smc")
@@ -293,21 +293,21 @@ def solver_errors_as_nan():
         clear()
 
 
-def run_sampler(model_fn, model_args, settings: FitSettings, key, data_sites=None):
+def run_sampler(model_fn, model_args, settings: FitSettings, key):
     """The fitting recipe shared by `calibrate`, the claims fit and the SBC: multi-start MAP, then
     `settings.sampler`. NUTS: a Laplace covariance at the MAP as the initial (dense) inverse mass
     matrix and `settings.chains` vectorised chains started from independent draws of that Laplace
-    approximation (`chain_starts`). SMC: tempered SMC from the prior (`_smc.smc_chains`,
-    `settings.chains` populations of `settings.draws` particles; `data_sites` name the
-    likelihood's sites, default every observed site that is not a factor); the MAP then serves
+    approximation (`chain_starts`). SMC: blackjax's tempered SMC from the sample sites' base
+    densities (`_smc.smc_chains`, `settings.chains` populations of `settings.draws` particles,
+    `settings.smc_steps` Metropolis steps per stage); the MAP then serves
     the multimodality check and the provenance only. Returns (NutsFit, MapResult, timings).
     The compiled programs are shared by every fit of the same model, static arguments and shapes.
     Solver breakdowns at extreme parameters are rejections, not errors (`solver_errors_as_nan`)."""
     with solver_errors_as_nan():
-        return _run_sampler(model_fn, model_args, settings, key, data_sites)
+        return _run_sampler(model_fn, model_args, settings, key)
 
 
-def _run_sampler(model_fn, model_args, settings: FitSettings, key, data_sites):
+def _run_sampler(model_fn, model_args, settings: FitSettings, key):
     k_map, k_mcmc = jax.random.split(key)
     t0 = time.perf_counter()
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
@@ -327,12 +327,11 @@ def _run_sampler(model_fn, model_args, settings: FitSettings, key, data_sites):
         from ._smc import smc_chains
 
         res = smc_chains(model_fn, model_args, k_mcmc, chains=settings.chains, particles=settings.draws,
-                         ess_target=settings.smc_ess, moves=settings.smc_moves,
-                         max_steps=max(100, int(20 * settings.smc_moves)), data_sites=data_sites,
+                         ess_target=settings.smc_ess, num_mcmc_steps=settings.smc_steps,
                          progress=settings.progress)  # fmt: skip
         chains = res.chains
-        extra = {"smc_betas": res.betas.tolist(), "smc_log_evidence": res.log_evidence.tolist(),
-                 "smc_steps": res.steps.tolist(), "smc_acceptance": res.acceptance.tolist()}  # fmt: skip
+        extra = {"smc_betas": [b.tolist() for b in res.betas], "smc_log_evidence": res.log_evidence.tolist(),
+                 "smc_stages": res.stages.tolist(), "smc_acceptance": res.acceptance.tolist()}  # fmt: skip
     result = NutsFit(chains, model_fn, model_args, sampler=settings.sampler)
     t_sample = time.perf_counter() - t0
     timing = {"map": t_map, "sample": t_sample, "sampler": settings.sampler,
@@ -445,10 +444,7 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
 def save_idata(idata: az.InferenceData, path, force: bool = False) -> Path:
     """Write to netCDF atomically; refuses to overwrite unless `force`."""
     path = Path(path)
-    if path.exists() and not force:
-        raise FileExistsError(f"refusing to overwrite existing {path} (use --force)")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    idata.to_netcdf(str(tmp), engine="h5netcdf")
-    os.replace(tmp, path)
+    refuse_overwrite(path, force)
+    with atomic_path(path) as tmp:
+        idata.to_netcdf(str(tmp), engine="h5netcdf")
     return path

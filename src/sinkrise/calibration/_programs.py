@@ -15,6 +15,15 @@ programs inside `solver_errors_as_nan`, so the compiled programs turn solver bre
 - `adam_map` - Adam from several starts, vectorised.
 - `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
   size and mass matrix) with vectorised chains, run in chunks with a progress bar.
+
+Why NUTS is driven here and not by numpyro's `MCMC(..., chain_method="vectorized",
+jit_model_args=True)`: measured with `benchmarks/bench_nuts_driver.py` (3 synthetic runs,
+quadrature likelihood, 2 chains x (50 + 50), 2-core CPU with a DEM run on the other core),
+numpyro's driver compiled 11 programs (53-71 s of compilation) on every later fit of same-shaped
+data, because `MCMC.run` re-initialises the kernel eagerly (`initialize_model` and the vectorised
+`init_kernel`) whenever the data change: later fits took 109 and 129 s, against 47 s and no
+compilation at all for `nuts_chains` (first fits: 220 s and 146 s). Both run numpyro's kernel;
+only the driver differs.
 - `constrain` and `log_likelihood` - constrained values with deterministic sites, and the
   pointwise log likelihood of every observed site, for a batch of unconstrained draws.
 """

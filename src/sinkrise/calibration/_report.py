@@ -50,7 +50,7 @@ def fit_header(idata: az.InferenceData) -> str:
     steps = None if name is None else float(np.asarray(idata.sample_stats[name]).mean())
     if st.get("sampler", "nuts") == "smc":
         line = (f"tempered SMC, {st['chains']} populations × {st['draws']} particles, seed {st['seed']}, "
-                f"smooth {st['smooth']}; {len(json.loads(at['smc_betas'])) - 1} stages; MAP {at['wall_time_map_s']:.0f} s, "
+                f"smooth {st['smooth']}; {_stages(at)} stages; MAP {at['wall_time_map_s']:.0f} s, "
                 f"SMC {at['wall_time_sampling_s']:.0f} s (2-core CPU)")  # fmt: skip
     else:
         line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
@@ -86,3 +86,9 @@ def loo_table(idatas: dict) -> tuple[str, object]:
         out.append(f"| {name} | {int(r['rank'])} | {r['elpd_loo']:.1f} | {r['p_loo']:.1f} | {r['elpd_diff']:.1f} | "
                    f"{r['se']:.1f} | {r['dse']:.1f} | {r['weight']:.2f} | {bool(r['warning'])} |")  # fmt: skip
     return "\n".join(out), cmp
+
+
+def _stages(at) -> str:
+    """Tempering stages per SMC population, as text ("7" or "7-9")."""
+    n = [len(b) - 1 for b in json.loads(at["smc_betas"])]
+    return f"{min(n)}" if min(n) == max(n) else f"{min(n)}-{max(n)}"

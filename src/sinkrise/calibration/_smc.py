@@ -1,43 +1,44 @@
-"""Sequential Monte Carlo with adaptive likelihood tempering: a sampler for multimodal posteriors.
+"""Tempered sequential Monte Carlo through blackjax: a sampler for multimodal posteriors.
 
 NUTS started round one optimum explores that optimum's basin. On sparse designs the posterior
 of (C, C_sink, beta) is a thin ridge broken into basins by barriers (benchmarks/README.md, SBC v5:
 replicate 3 has optima of potential -127.4 and -125.9 behind a barrier of about 145), so the
 chains sit in one basin and the pooled draws are narrower than the posterior. Tempered SMC
-(Del Moral, Doucet & Jasra 2006; the adaptive schedule of Jasra et al. 2011, as in PyMC's
-`sample_smc`) moves a population of particles from the prior to the posterior through
+(Del Moral, Doucet & Jasra 2006) moves a population of particles from a reference density to the
+posterior through
 
-    pi_b(z) ∝ prior(z) L(z)^b,     b: 0 = b_0 < b_1 < ... < b_K = 1,
+    pi_b(z) ∝ q(z) [p(z) / q(z)]^b,     b: 0 = b_0 < b_1 < ... < b_K = 1,
 
-choosing each b_{k+1} so that the effective sample size of the incremental weights
-L^(b_{k+1} - b_k) is `ess_target` of the population, resampling (systematic), then moving every
-particle by random-walk Metropolis steps that leave pi_{b_{k+1}} invariant. A basin keeps the
-share of particles its posterior mass gives it, which the reweighting sets while the tempered
-posterior is still wide enough for particles to reach every basin; no chain has to cross a
-barrier at b = 1. The product of the mean incremental weights estimates the marginal likelihood
-(`log_evidence`).
+where p is the model's joint density (minus numpyro's potential) and q the density the sample
+sites are drawn from (their base distributions, with the Jacobian of the map to the unconstrained
+space). Every piece is blackjax's: `adaptive_tempered_smc` chooses b_{k+1} so that the effective
+sample size of the incremental weights is `ess_target` of the population (bisection), resamples
+(systematic) and moves every particle by `num_mcmc_steps` random-walk Metropolis steps that leave
+pi_{b_{k+1}} invariant; `inner_kernel_tuning` sets the proposal N(0, (2.38^2 / d) Sigma) from the
+covariance Sigma of the particles after each stage (Chopin & Papaspiliopoulos 2020, ch. 17),
+times a factor s per population that follows the stage's acceptance rate towards 0.234
+(s <- s rate / 0.234, by at most a factor 4 per stage): a population spread over two modes has a covariance far wider
+than either mode, and without s its acceptance fell to 2 % on the bimodal test posterior. A
+basin keeps the share of particles its posterior mass gives it, which the reweighting sets while
+the tempered density is still wide enough for particles to reach every basin; no chain has to
+cross a barrier at b = 1. The sum of the stages' log mean incremental weights estimates the log
+marginal likelihood (`log_evidence`; the factors that turn the base densities into the
+documented priors are part of p / q, so the estimate is of the model's evidence).
 
-Proposals: N(0, s^2 Sigma) with Sigma the population's covariance after resampling (in the
-unconstrained, ravelled coordinates) and s adapted towards an acceptance rate of 0.234
-(starting at 2.38 / sqrt(d)) after every `block` steps, from the population's acceptance rate;
-a stage moves until the particles have made `moves` accepted moves on average (at least
-`min_steps`, at most `max_steps` steps). The schedule, Sigma and s depend on the population only
-through summaries of the whole population, the usual adaptive SMC practice.
+Why q rather than the prior: the calibration model samples its sites from base densities and a
+`factor` makes them the documented priors (`_model.sample_theta`), so the prior itself cannot be
+drawn from, but q can. A point where the model's density is zero or not finite (outside the
+support, a solver breakdown) gets log p / q = -1e30 instead of -inf, so that b = 0 times it is 0
+(not NaN) and any b > 0 gives it zero weight.
 
-Prior draws. The model samples its sites from base densities and a `factor` turns them into the
-documented priors (`_model.sample_theta`), so the first population is drawn from the base
-densities and weighted by the factors (importance sampling of the prior; `log_evidence` includes
-that normalisation, which is 0 for a proper prior and is tested to be).
+Independent populations are the chains (as in PyMC), so R-hat and ESS compare them; each runs its
+own adaptive schedule, all advanced together in one vectorised program per stage (the program is
+compiled once per model, static arguments and data shapes, and takes the data as an argument).
+After the last population reaches b = 1, one more stage resamples and moves every population at
+b = 1, so the returned particles are equally weighted. Particles are kept in ancestor order, so
+arviz's ESS counts the surviving lineages' likeness as autocorrelation (a conservative figure).
 
-Independent populations are the chains (as in PyMC), so R-hat and ESS compare them; all
-populations are advanced together, in one batched evaluation per step, on a common schedule
-(the smallest next b any population allows). Particles are kept in ancestor order, so arviz's
-ESS counts the surviving lineages' likeness as autocorrelation (a conservative figure).
-
-Checked by simulation-based calibration on the sparse 3-run design (benchmarks/README.md, v6,
-N = 100, 2 populations x 500 particles): ranks at the ends 10-14 of 100 for every parameter
-(NUTS on the same replicates: 20 for C_sink and for beta), no divergences, smallest bulk ESS
-median 353, no MAP optimum outside the particles.
+Checked by simulation-based calibration on the sparse 3-run design (benchmarks/README.md, SBC v6).
 """
 
 from __future__ import annotations
@@ -45,16 +46,20 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import blackjax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from numpyro import handlers
-from numpyro.distributions import Unit, biject_to
+from blackjax.smc.resampling import systematic
+from numpyro.distributions import biject_to
 
 from . import _programs as programs
 
-__all__ = ["SmcError", "SmcResult", "log_density_parts", "smc_chains"]
+__all__ = ["SmcError", "SmcResult", "log_density_split", "smc_chains"]
+
+# log p/q at points where the model's density is zero or not finite (see the module docstring)
+_FLOOR = -1e30
 
 
 class SmcError(RuntimeError):
@@ -81,254 +86,196 @@ def _ravel(z: dict, layout, batch_ndim: int):
     )
 
 
-def _parts(model_fn, dynamic, static, sites, data_sites, z):
-    """(log prior, log likelihood) at one unconstrained point `z`: the log density of the sample
-    sites (with the Jacobian of the map to the unconstrained space) plus every `factor` not in
-    `data_sites`, and the observed sites in `data_sites`; their sum is minus the potential."""
-    args = eqx.combine(dynamic, static)
-    x, log_prior = {}, 0.0
+def _reference(sites, layout, x):
+    """log q at one flat unconstrained point x (d,): the sample sites' own densities with the
+    Jacobian, the density `programs.prior_draws_z` draws from."""
+    z = _unravel(x, layout)
+    total = 0.0
     for name, fn in sites.items():
         t = biject_to(fn.support)
-        x[name] = t(z[name])
-        log_prior = log_prior + jnp.sum(t.log_abs_det_jacobian(z[name], x[name]))
-    tr = handlers.trace(handlers.substitute(handlers.seed(model_fn, rng_seed=0), data=x)).get_trace(*args)
-    log_lik = 0.0
-    for name, site in tr.items():
-        if site["type"] != "sample":
-            continue
-        lp = site["fn"].log_prob(site["value"])
-        if site.get("scale") is not None:
-            lp = lp * site["scale"]
-        lp = jnp.sum(lp)
-        if name in data_sites:
-            log_lik = log_lik + lp
-        else:
-            log_prior = log_prior + lp
-    return log_prior, log_lik
+        v = t(z[name])
+        total = total + jnp.sum(fn.log_prob(v)) + jnp.sum(t.log_abs_det_jacobian(z[name], v))
+    return total
 
 
-def _data_sites(model_fn, dynamic, static) -> tuple:
-    """Names of the observed sites that are data, not `factor`s (numpyro's `Unit` sites)."""
-    found = []
+def _densities(model_fn, dynamic, static, sites, layout):
+    """(log q, log p/q) at one flat point, the second floored at -1e30 where it is not finite."""
+    potential = programs._potential(model_fn, dynamic, static)
 
-    def trace(dyn):
-        tr = handlers.trace(handlers.seed(model_fn, rng_seed=0)).get_trace(*eqx.combine(dyn, static))
-        found.extend(k for k, v in tr.items() if v["type"] == "sample" and v["is_observed"] and not isinstance(v["fn"], Unit))  # fmt: skip
-        return 0.0
+    def log_q(x):
+        return _reference(sites, layout, x)
 
-    jax.eval_shape(trace, dynamic)
-    return tuple(sorted(found))
+    def log_ratio(x):
+        r = -potential(_unravel(x, layout)) - log_q(x)
+        return jnp.where(jnp.isfinite(r), r, _FLOOR)
+
+    return log_q, log_ratio
 
 
-def _setup(model_fn, model_args, data_sites):
-    """(dynamic, static, latent sites, site layout, data-site names) of a model and its arguments."""
+def _setup(model_fn, model_args):
     dynamic, static = programs._split(model_args)
     sites = programs._latent_sites(model_fn, dynamic, static)
-    data_sites = _data_sites(model_fn, dynamic, static) if data_sites is None else tuple(sorted(data_sites))
-    return dynamic, static, sites, _layout(sites), data_sites
+    return dynamic, static, sites, _layout(sites)
 
 
 @eqx.filter_jit
-def _parts_batch(model_fn, dynamic, static, layout, data_sites, flat):
+def _split_batch(model_fn, dynamic, static, layout, flat):
     sites = programs._latent_sites(model_fn, dynamic, static)
-    one = lambda f: _parts(model_fn, dynamic, static, sites, data_sites, _unravel(f, layout))  # noqa: E731
-    lp, ll = jax.vmap(one)(flat.reshape(-1, flat.shape[-1]))
-    return lp.reshape(flat.shape[:-1]), ll.reshape(flat.shape[:-1])
+    log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
+    return jax.vmap(log_q)(flat), jax.vmap(log_ratio)(flat)
 
 
-def log_density_parts(model_fn, model_args, zs: dict, data_sites: tuple | None = None):
-    """(log prior, log likelihood) at each of the unconstrained points `zs` (leading batch axis):
-    `log prior + log likelihood = -potential`. `data_sites` (default: every observed site that
-    is not a `factor`) make up the likelihood; the claims model passes its `factor("claims")`."""
-    dynamic, static, _, layout, data_sites = _setup(model_fn, model_args, data_sites)
-    return _parts_batch(model_fn, dynamic, static, layout, data_sites, _ravel(zs, layout, 1))
+def log_density_split(model_fn, model_args, zs: dict):
+    """(log q, log p/q) at each of the unconstrained points `zs` (leading batch axis): the
+    reference density the first population is drawn from and the part that is tempered, whose
+    sum is minus numpyro's potential (log p/q is -1e30 where p is zero or not finite)."""
+    dynamic, static, _, layout = _setup(model_fn, model_args)
+    return _split_batch(model_fn, dynamic, static, layout, _ravel(zs, layout, 1))
 
 
-@eqx.filter_jit
-def _mh_steps(model_fn, dynamic, static, layout, data_sites, n_steps, X, lp, ll, beta, root, key):
-    """`n_steps` (traced: one program for every count) random-walk Metropolis steps for every
-    particle of every population: X (C, N, d), lp and ll (C, N), root (C, d, d) the proposal's
-    square root. Returns the new state and the acceptance rate per population. With root = 0 and
-    lp = -inf, one step evaluates the density parts at X (every finite point is accepted), so the
-    first population needs no program of its own."""
+def _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps):
+    """blackjax's adaptive tempered SMC with random-walk moves tuned from the particles."""
+    sites = programs._latent_sites(model_fn, dynamic, static)
+    log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
+    d = sum(int(np.prod(s)) if s else 1 for _, s in layout)
+    rw = blackjax.additive_step_random_walk.build_kernel()
 
-    def step(_, carry):
-        X, lp, ll, acc, k = carry
-        k, k1, k2 = jax.random.split(k, 3)
-        prop = X + jnp.einsum("cij,cnj->cni", root, jax.random.normal(k1, X.shape))
-        lp2, ll2 = _parts_batch(model_fn, dynamic, static, layout, data_sites, prop)
-        log_r = (lp2 + beta * ll2) - (lp + beta * ll)
-        ok = jnp.isfinite(lp2) & jnp.isfinite(ll2) & (jnp.log(jax.random.uniform(k2, lp.shape)) < log_r)
-        X = jnp.where(ok[..., None], prop, X)
-        lp, ll = jnp.where(ok, lp2, lp), jnp.where(ok, ll2, ll)
-        return X, lp, ll, acc + ok.mean(axis=1), k
+    def step(key, state, logdensity, sigma):
+        return rw(key, state, logdensity, blackjax.mcmc.random_walk.normal(sigma))
 
-    X, lp, ll, acc, _ = jax.lax.fori_loop(0, n_steps, step, (X, lp, ll, jnp.zeros(X.shape[0]), key))
-    return X, lp, ll, acc / n_steps
+    return blackjax.inner_kernel_tuning(
+        smc_algorithm=blackjax.adaptive_tempered_smc,
+        logprior_fn=log_q,
+        loglikelihood_fn=log_ratio,
+        mcmc_step_fn=step,
+        mcmc_init_fn=blackjax.additive_step_random_walk.init,
+        resampling_fn=systematic,
+        mcmc_parameter_update_fn=lambda key, state, info: {"sigma": _proposal_root(state.particles, d)[None]},
+        initial_parameter_value={"sigma": jnp.eye(d)[None] * (2.38 / math.sqrt(d))},
+        num_mcmc_steps=num_mcmc_steps,
+        target_ess=ess_target,
+    )
+
+
+def _proposal_root(particles, d):
+    """A square root of (2.38^2 / d) Sigma, Sigma the particles' covariance (regularised)."""
+    cov = blackjax.smc.tuning.from_particles.particles_covariance_matrix(particles)
+    cov = jnp.reshape(cov, (d, d)) + 1e-10 * jnp.eye(d)
+    lam, vec = jnp.linalg.eigh(cov)
+    return vec * jnp.sqrt(jnp.maximum(lam, 0.0)) * (2.38 / math.sqrt(d))
+
+
+_PROGRAMS: dict = {}
+
+
+def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps):
+    """(init, stage) for this model, static arguments and settings, jitted once: both take the
+    data (`dynamic`) as an argument and advance every population (leading axis) at once."""
+    key = (model_fn, programs._static_key(static), layout, float(ess_target), int(num_mcmc_steps))
+    if key not in _PROGRAMS:
+
+        def init(X, dynamic):
+            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps)
+            sites = programs._latent_sites(model_fn, dynamic, static)
+            _, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
+            states = jax.vmap(alg.init)(X)
+            return states, jax.vmap(jax.vmap(log_ratio))(X)
+
+        def stage(states, scale, keys, dynamic):
+            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps)
+            states, info = jax.vmap(alg.step)(keys, states)
+            rate = info.update_info.acceptance_rate
+            acc = jnp.mean(rate, axis=tuple(range(1, rate.ndim)))
+            # the proposal's scale follows the acceptance rate towards 0.234 from stage to stage
+            scale = scale * jnp.clip(acc / 0.234, 0.25, 4.0)
+            sigma = states.parameter_override["sigma"] * scale[:, None, None, None]
+            states = states._replace(parameter_override={"sigma": sigma})
+            return states, scale, info.log_likelihood_increment, acc
+
+        _PROGRAMS[key] = (jax.jit(init), jax.jit(stage))
+    return _PROGRAMS[key]
 
 
 class SmcResult(NamedTuple):
     """Tempered SMC output: `chains` (a `programs.Chains`, leading axes (population, particle):
     `z` the final particles, `potential_energy` theirs, `diverging` all False, `num_steps` the
-    Metropolis steps of the last stage, `accept_prob` its acceptance rate, `step_size` its
-    proposal scale), `betas` the tempering schedule, `log_evidence` per population, and per stage
-    the Metropolis `steps` and `acceptance` (mean over populations)."""
+    Metropolis steps per stage, `accept_prob` the last stage's acceptance rate, `step_size` the
+    proposal's scale s 2.38 / sqrt(d)), `betas` the tempering schedule of every population (a list of
+    arrays, each from 0 to 1), `log_evidence` per population, `stages` per population, and
+    `acceptance` the mean Metropolis acceptance rate of every stage (mean over populations)."""
 
     chains: programs.Chains
-    betas: np.ndarray
+    betas: list
     log_evidence: np.ndarray
-    steps: np.ndarray
+    stages: np.ndarray
     acceptance: np.ndarray
 
 
-def _ess(logw):
-    w = np.exp(logw - logw.max(axis=-1, keepdims=True))
-    return w.sum(axis=-1) ** 2 / (w**2).sum(axis=-1)
-
-
-def _increment(beta, new, ll):
-    """Log incremental weights (new - beta) ll; a zero likelihood stays zero weight once new > beta."""
-    with np.errstate(invalid="ignore"):
-        return np.where(
-            np.isfinite(ll), (new - beta) * np.where(np.isfinite(ll), ll, 0.0), -np.inf if new > beta else 0.0
-        )
-
-
-def _next_beta(beta, logw, ll, target):
-    """Largest b' in [beta, 1] with every population's ESS of logw + (b' - beta) ll >= target
-    (bisection; the ESS falls as b' grows). `beta` itself when the weights are already below the
-    target (the first population's prior weights can be): then the stage resamples and moves
-    without tempering."""
-    ok = lambda b: bool(np.all(_ess(logw + _increment(beta, b, ll)) >= target))  # noqa: E731
-    if not ok(beta):
-        return beta
-    if ok(1.0):
-        return 1.0
-    lo, hi = beta, 1.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
-    return lo if lo > beta else hi
-
-
-def _take(a, idx):
-    """Rows `idx` (C, N) of every population of `a` (C, N, ...)."""
-    a = np.asarray(a)
-    return np.take_along_axis(a, idx.reshape(*idx.shape, *([1] * (a.ndim - 2))), axis=1)
-
-
-def _systematic(rng, logw):
-    """Systematic resampling indices per population (rows of logw)."""
-    C, N = logw.shape
-    w = np.exp(logw - logw.max(axis=1, keepdims=True))
-    cdf = np.cumsum(w / w.sum(axis=1, keepdims=True), axis=1)
-    u = (rng.uniform(size=(C, 1)) + np.arange(N)) / N
-    return np.stack([np.minimum(np.searchsorted(cdf[c], u[c]), N - 1) for c in range(C)])
-
-
 def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 500, ess_target: float = 0.5,
-               moves: float = 5.0, block: int = 5, min_steps: int = 10, max_steps: int = 100, max_stages: int = 1000,
-               data_sites: tuple | None = None,
+               num_mcmc_steps: int = 25, max_stages: int = 500,
                progress: bool = True, desc: str = "SMC") -> SmcResult:  # fmt: skip
     """Tempered SMC of `model_fn(*model_args)` with `chains` independent populations of
-    `particles` each (module docstring). Raises `SmcError` when the population degenerates
-    (every particle of a population at zero weight) or the schedule needs more than `max_stages`."""
+    `particles` each, by blackjax (module docstring). Raises `SmcError` when a population
+    degenerates (no particle with a finite density) or its schedule needs more than `max_stages`
+    stages."""
     if not (0.0 < ess_target < 1.0):
         raise ValueError(f"`ess_target` must lie in (0, 1), got {ess_target}")
     if chains < 1 or particles < 2:
         raise ValueError(f"`chains` must be >= 1 and `particles` >= 2, got {chains} and {particles}")
-    dynamic, static, sites, layout, data_sites = _setup(model_fn, model_args, data_sites)
+    if num_mcmc_steps < 1:
+        raise ValueError(f"`num_mcmc_steps` must be >= 1, got {num_mcmc_steps}")
+    dynamic, static, sites, layout = _setup(model_fn, model_args)
     d = sum(int(np.prod(s)) if s else 1 for _, s in layout)
+    init, stage = _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps)
     k_init, k_run = jax.random.split(key)
-    rng = np.random.default_rng(np.asarray(jax.random.key_data(k_run) if hasattr(jax.random, "key_data") else k_run))
     z0 = programs.prior_draws_z(model_fn, model_args, k_init, chains * particles)
     X = jnp.reshape(_ravel(z0, layout, 1), (chains, particles, d))
-    zeros = jnp.zeros((chains, particles))
-    X, lp, ll, _ = _mh_steps(model_fn, dynamic, static, layout, data_sites, jnp.asarray(1), X, zeros - jnp.inf, zeros,
-                             jnp.asarray(0.0), jnp.zeros((chains, d, d)), jax.random.fold_in(k_init, 1))  # fmt: skip
-    # the draws come from the sample sites' base densities: weight them by the prior's factors
-    base = np.asarray(_base_log_density(sites, layout, X))
-    lp_np, ll_np = np.asarray(lp), np.asarray(ll)
-    logw = np.where(np.isfinite(lp_np) & np.isfinite(ll_np), lp_np - base, -np.inf)
-    log_z = _log_mean_exp(logw)
-    beta, betas, steps_log, acc_log = 0.0, [0.0], [], []
-    scale = np.full(chains, 2.38 / math.sqrt(d))
-    block = int(min(block, max_steps))
+    states, ratio = init(X, dynamic)
+    alive = np.asarray(ratio) > 0.5 * _FLOOR
+    if not alive.any(axis=1).all():
+        raise SmcError("SMC population degenerated: every particle of a population has zero density (no draw "
+                       "gives a finite likelihood); check the data and the priors")  # fmt: skip
+    betas = [[0.0] for _ in range(chains)]
+    log_z, acc_log = np.zeros(chains), []
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
         bar = tqdm(total=1.0, desc=desc, unit="beta", bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
-    target = ess_target * particles
+    n_stage = np.zeros(chains, int)
+    scale = jnp.ones(chains)
     while True:
-        if not np.all(np.isfinite(logw).any(axis=1)):
-            raise SmcError("SMC population degenerated: every particle of a population has zero weight (no prior "
-                           "draw gives a finite likelihood); check the data and the priors")  # fmt: skip
-        ll_np = np.asarray(ll)
-        if len(betas) > max_stages:
+        if min(len(b) for b in betas) > max_stages + 1:
             raise SmcError(f"SMC needed more than `max_stages` = {max_stages} tempering stages")
-        new = _next_beta(beta, logw, ll_np, target) if beta < 1.0 else 1.0
-        inc = _increment(beta, new, ll_np)
-        w_norm = logw - _logsumexp(logw)[:, None]
-        log_z = log_z + _logsumexp(w_norm + inc)
-        logw = logw + inc
-        beta = new
-        betas.append(beta)
-        idx = _systematic(rng, logw)
-        X, lp, ll = (jnp.asarray(_take(a, idx)) for a in (X, lp, ll))
-        logw = np.zeros((chains, particles))
-        cov = np.stack([np.cov(np.asarray(X[c]).T) + 1e-10 * np.eye(d) for c in range(chains)]).reshape(chains, d, d)
-        lam, vec = np.linalg.eigh(cov)
-        sqrt_cov = vec * np.sqrt(np.maximum(lam, 0.0))[:, None, :]
-        moved, n_steps = np.zeros(chains), 0
-        while n_steps < max_steps and (n_steps < min_steps or moved.min() < moves):
-            k_run, k_mh = jax.random.split(k_run)
-            root = jnp.asarray(sqrt_cov * scale[:, None, None])
-            X, lp, ll, acc = _mh_steps(model_fn, dynamic, static, layout, data_sites, jnp.asarray(block), X, lp, ll,
-                                       jnp.asarray(beta), root, k_mh)  # fmt: skip
-            acc = np.asarray(acc)
-            moved += acc * block
-            n_steps += block
-            scale = scale * np.exp(2.0 * (np.clip(acc, 1e-3, 1.0) - 0.234))
-        steps_log.append(n_steps)
-        acc_log.append(float(moved.mean() / n_steps))
+        finished = np.array([b[-1] >= 1.0 for b in betas])
+        k_run, k = jax.random.split(k_run)
+        states, scale, inc, acc = stage(states, scale, jax.random.split(k, chains), dynamic)
+        beta_now = np.asarray(states.sampler_state.tempering_param)
+        weights = np.asarray(states.sampler_state.weights)
+        if not np.all(np.isfinite(weights).all(axis=1) & np.isfinite(beta_now)):
+            raise SmcError("SMC population degenerated: the weights of a population are not finite (every particle "
+                           "at zero density)")  # fmt: skip
+        log_z += np.asarray(inc)
+        acc_log.append(float(np.mean(acc)))
+        for c in range(chains):
+            if not finished[c]:
+                betas[c].append(float(beta_now[c]))
+                n_stage[c] += 1
         if bar is not None:
-            bar.n = beta
-            bar.set_postfix_str(f"stage {len(betas) - 1}, beta {beta:.3g}, MH steps {n_steps}, "
-                                f"accept {moved.mean() / n_steps:.2f}")  # fmt: skip
+            bar.n = float(beta_now.min())
+            bar.set_postfix_str(f"stage {len(acc_log)}, beta {beta_now.min():.3g}, accept {np.mean(acc):.2f}")
             bar.refresh()
-        if beta >= 1.0:
+        if finished.all():  # this was one more stage at b = 1: resampled and moved, equal weights
             break
     if bar is not None:
         bar.close()
-    z = _unravel(np.asarray(X), layout)
-    pe = -(np.asarray(lp) + np.asarray(ll))
-    ch = programs.Chains(z=z, diverging=np.zeros((chains, particles), bool),
-                         num_steps=np.full((chains, particles), steps_log[-1]),
-                         accept_prob=np.repeat((moved / n_steps)[:, None], particles, axis=1),
-                         step_size=np.repeat(scale[:, None], particles, axis=1), potential_energy=pe)  # fmt: skip
-    return SmcResult(ch, np.asarray(betas), np.asarray(log_z), np.asarray(steps_log), np.asarray(acc_log))
-
-
-def _base_log_density(sites, layout, X):
-    """Log density of the sample sites' own distributions at the unconstrained points X (..., d),
-    with the Jacobian: the density `prior_draws_z` draws from."""
+    X = np.asarray(states.sampler_state.particles)
     z = _unravel(X, layout)
-    total = 0.0
-    for name, fn in sites.items():
-        t = biject_to(fn.support)
-        x = t(z[name])
-        lp = fn.log_prob(x) + t.log_abs_det_jacobian(z[name], x)
-        total = total + jnp.reshape(lp, (*X.shape[:-1], -1)).sum(-1)
-    return total
-
-
-def _logsumexp(a):
-    m = np.max(a, axis=-1)
-    m = np.where(np.isfinite(m), m, 0.0)
-    with np.errstate(divide="ignore"):
-        return m + np.log(np.exp(a - m[..., None]).sum(axis=-1))
-
-
-def _log_mean_exp(a):
-    return _logsumexp(a) - math.log(a.shape[-1])
+    flat = {k: v.reshape(chains * particles, *v.shape[2:]) for k, v in z.items()}
+    pe = np.asarray(programs.potential(model_fn, model_args, flat)).reshape(chains, particles)
+    ch = programs.Chains(z=z, diverging=np.zeros((chains, particles), bool),
+                         num_steps=np.full((chains, particles), num_mcmc_steps),
+                         accept_prob=np.repeat(np.asarray(acc)[:, None], particles, axis=1),
+                         step_size=np.repeat(np.asarray(scale)[:, None] * 2.38 / math.sqrt(d), particles, axis=1),
+                         potential_energy=pe)  # fmt: skip
+    return SmcResult(ch, [np.asarray(b) for b in betas], log_z, n_stage, np.asarray(acc_log))

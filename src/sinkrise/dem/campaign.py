@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import atomic_path, write_text
 from . import presets, runner
 
 __all__ = ["load_spec", "run_id", "run_one", "run_campaign", "read_records"]
@@ -54,14 +55,10 @@ def run_id(cfg: presets.DEMConfig, amplitude: float, frequency: float) -> str:
 
 
 def _save_record(records: Path, rid: str, result: runner.DEMRun) -> None:
-    records.mkdir(parents=True, exist_ok=True)
-    tmp = records / f"{rid}.tmp.npz"
-    np.savez_compressed(tmp, **result.series)
-    os.replace(tmp, records / f"{rid}.npz")
+    with atomic_path(records / f"{rid}.npz") as tmp:
+        np.savez_compressed(tmp, **result.series)
     meta = dict(result.meta, run_id=rid, end=result.end)
-    tmpj = records / f"{rid}.json.tmp"
-    tmpj.write_text(json.dumps(meta, indent=1))
-    os.replace(tmpj, records / f"{rid}.json")
+    write_text(records / f"{rid}.json", json.dumps(meta, indent=1))
 
 
 def read_records(records: str | os.PathLike) -> list[tuple[dict, dict[str, np.ndarray]]]:

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import data
+from .._atomic import atomic_path
 from .campaign import read_records
 from .parse import AO_COLUMNS
 
@@ -70,7 +71,6 @@ def build_dataset(records: str | os.PathLike, out_dir: str | os.PathLike, name: 
     traj = data.TrajectorySet(runs, {"source": "LIGGGHTS DEM campaign", "window_s": window, "sigma_floor_m": floor})
     traj_path = data.save(traj, out / f"{name}-trajectories.nc", overwrite=True)
     ao_path = out / f"{name}-ao.nc"
-    tmp = ao_path.with_name(ao_path.name + ".tmp")
     units = ("s", "m", "m", "m", "m/s", "m/s", "m/s", "N", "N", "N", "m")
     names = (*AO_COLUMNS, "depth")
     run_index = np.concatenate([np.full(len(sr["t"]), k) for k, (_, _, sr) in enumerate(series_sets)])
@@ -82,6 +82,6 @@ def build_dataset(records: str | os.PathLike, out_dir: str | os.PathLike, name: 
                "description": "AO series at the DEM output rate; `run` indexes `run_id`; fz includes gravity"},
     )  # fmt: skip
     enc = {v: {"compression": "gzip", "compression_opts": 4} for v in merged.data_vars}
-    merged.to_netcdf(tmp, engine="h5netcdf", encoding=enc)
-    os.replace(tmp, ao_path)
+    with atomic_path(ao_path) as tmp:
+        merged.to_netcdf(tmp, engine="h5netcdf", encoding=enc)
     return traj_path, ao_path

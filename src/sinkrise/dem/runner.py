@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .._atomic import write_text
 from . import decks, parse
 from .presets import DEMConfig
 
@@ -71,9 +72,7 @@ def liggghts_version(executable: str) -> str:
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    write_text(path, text)
 
 
 def _launch(executable: str, deck: Path, log: Path, nprocs: int) -> float:
