@@ -38,8 +38,7 @@ jax.config.update("jax_enable_x64", True)
 from bench_grid import NumpyEoM  # noqa: E402
 
 import sinkrise as sr  # noqa: E402
-from sinkrise.calibration import FitSettings, calibrate, params_from  # noqa: E402
-from sinkrise.calibration._fit import VAR_NAMES  # noqa: E402
+from sinkrise.calibration import VAR_NAMES, FitSettings, calibrate, params_from  # noqa: E402
 from sinkrise.synthetic import make_synthetic  # noqa: E402
 
 SMOOTH, RTOL, ATOL = 0.02, 1e-6, 1e-8

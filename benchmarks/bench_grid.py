@@ -24,7 +24,7 @@ from scipy.integrate import solve_ivp
 jax.config.update("jax_enable_x64", True)
 
 import sinkrise as sr  # noqa: E402
-from sinkrise._simulate import _as_array_params, _solve_batch  # noqa: E402
+from sinkrise import trajectory_batch  # noqa: E402
 
 RTOL, ATOL, T1 = 1e-8, 1e-10, 30.0
 
@@ -142,25 +142,25 @@ def main():
     AA, FF = np.meshgrid(A, f, indexing="ij")
     a, ff = jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel())
     h0 = jnp.full(a.shape, 0.5)
-    pa = _as_array_params(p)
+    pa = p
     opts = dict(variant=args.variant, smooth=None, t1=T1, n_save=31, rtol=RTOL, atol=ATOL, eq_tol=1e-4,
                 max_steps=4096, n_grid=256, checkpoints=args.checkpoints)  # fmt: skip
 
     t0 = time.perf_counter()
-    out = _solve_batch(a, ff, h0, pa, **opts)
+    out = trajectory_batch(a, ff, h0, pa, **opts)
     out.h.block_until_ready()
     compile_and_run = time.perf_counter() - t0
     times = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        out = _solve_batch(a, ff, h0, pa, **opts)
+        out = trajectory_batch(a, ff, h0, pa, **opts)
         out.h.block_until_ready()
         times.append(time.perf_counter() - t0)
     t_sr = min(times)
 
     # gradient of a trajectory loss (all grid trajectories) w.r.t. every parameter
     def loss(params):
-        tr = _solve_batch(a, ff, h0, params, **opts)
+        tr = trajectory_batch(a, ff, h0, params, **opts)
         return jnp.mean((tr.h - 0.5) ** 2)
 
     fwd = jax.jit(loss)
@@ -184,7 +184,7 @@ def main():
         sa, sf, sh = a[idx_small], ff[idx_small], h0[idx_small]
 
         def loss_small(params):
-            return jnp.mean((_solve_batch(sa, sf, sh, params, **opts).h - 0.5) ** 2)
+            return jnp.mean((trajectory_batch(sa, sf, sh, params, **opts).h - 0.5) ** 2)
 
         fs, gs = jax.jit(loss_small), jax.jit(jax.grad(loss_small))
         fs(pa).block_until_ready()
@@ -204,12 +204,12 @@ def main():
     # the quadrature solver on the same grid, side by side: time, gradient/forward, and its largest
     # depth difference from the diffrax path
     qopts = dict(opts, solver="quadrature", n_nodes=args.nodes, n_newton=1)
-    q = _solve_batch(a, ff, h0, pa, **qopts)
+    q = trajectory_batch(a, ff, h0, pa, **qopts)
     q.h.block_until_ready()
     tq = []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
-        q = _solve_batch(a, ff, h0, pa, **qopts)
+        q = trajectory_batch(a, ff, h0, pa, **qopts)
         q.h.block_until_ready()
         tq.append(time.perf_counter() - t0)
     t_q = min(tq)
@@ -217,7 +217,7 @@ def main():
     fate_q = int(np.sum(np.asarray(q.fate) == np.asarray(out.fate)))
 
     def loss_q(params):
-        return jnp.mean((_solve_batch(a, ff, h0, params, **qopts).h - 0.5) ** 2)
+        return jnp.mean((trajectory_batch(a, ff, h0, params, **qopts).h - 0.5) ** 2)
 
     fq, gq = jax.jit(loss_q), jax.jit(jax.grad(loss_q))
     fq(pa).block_until_ready()

@@ -3,7 +3,7 @@
     python benchmarks/bench_likelihood.py [--repeat 5]
 
 The 12 lab DEM runs (161 observation times each, `derived`, smooth 0.02, the likelihood's settings
-`calibration._model.SOLVER_SETTINGS`) at one parameter point: forward time of the summed squared
+`sinkrise.calibration.SOLVER_SETTINGS`) at one parameter point: forward time of the summed squared
 residual, its gradient with respect to the six calibrated parameters, and the largest depth
 difference of each solver from diffrax at tight tolerances (rtol 1e-10). Best of `--repeat`.
 """

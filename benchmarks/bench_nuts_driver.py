@@ -1,5 +1,5 @@
 """numpyro's `MCMC(..., jit_model_args=True)` against the cached NUTS programs of
-`calibration._programs`, on repeated fits of same-shaped data (what SBC replicates, leave-one-out
+`sinkrise.calibration.programs`, on repeated fits of same-shaped data (what SBC replicates, leave-one-out
 fits and repeated `calibrate` calls do).
 
     python benchmarks/bench_nuts_driver.py [--warmup 50 --draws 50 --chains 2] [--solver quadrature]
@@ -27,8 +27,7 @@ jax.config.update("jax_enable_x64", True)
 from numpyro.infer import MCMC, NUTS  # noqa: E402
 
 from sinkrise import Params  # noqa: E402
-from sinkrise.calibration import _programs as programs  # noqa: E402
-from sinkrise.calibration._model import make_batch, model  # noqa: E402
+from sinkrise.calibration import make_batch, model, programs  # noqa: E402
 from sinkrise.synthetic import make_synthetic  # noqa: E402
 
 RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]

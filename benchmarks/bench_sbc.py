@@ -30,8 +30,7 @@ from scipy import stats
 
 jax.config.update("jax_enable_x64", True)
 
-from sinkrise.calibration import FitSettings  # noqa: E402
-from sinkrise.calibration._sbc import rank_uniformity, sbc  # noqa: E402
+from sinkrise.calibration import FitSettings, rank_uniformity, sbc  # noqa: E402
 from sinkrise.data import atomic_path  # noqa: E402
 
 RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]

@@ -25,14 +25,24 @@ jax.config.update("jax_enable_x64", True)
 
 from bench_sbc import RUNS, T_OBS  # noqa: E402
 
-from sinkrise import Params  # noqa: E402
-from sinkrise._eom import depth_rate  # noqa: E402
-from sinkrise._trajectory import trajectory  # noqa: E402
-from sinkrise.calibration import FitSettings  # noqa: E402
-from sinkrise.calibration import _programs as programs  # noqa: E402
-from sinkrise.calibration._fit import VAR_NAMES, run_sampler, solver_errors_as_nan  # noqa: E402
-from sinkrise.calibration._model import SOLVER, model, params_from, priors  # noqa: E402
-from sinkrise.calibration._sbc import _simulate, design_batch  # noqa: E402
+from sinkrise import (  # noqa: E402
+    Params,  # noqa: E402
+    depth_rate,
+    trajectory,
+)
+from sinkrise.calibration import (  # noqa: E402
+    SOLVER_SETTINGS,
+    VAR_NAMES,
+    FitSettings,
+    design_batch,
+    model,
+    params_from,
+    priors,
+    programs,
+    run_sampler,
+    simulate_design,
+    solver_errors_as_nan,
+)
 
 S = FitSettings(chains=int(os.environ.get("CH", 2)), warmup=int(os.environ.get("WU", 250)), draws=200, map_starts=8,
                 map_steps=int(os.environ.get("MS", 200)), target_accept=float(os.environ.get("TA", 0.9)),
@@ -42,7 +52,7 @@ BASE = Params.paper()
 
 def solve(th, A, f, h0):
     p = params_from(th, BASE)
-    return p, trajectory(A, f, h0, p, S.variant, S.smooth, save_times=jnp.asarray(T_OBS), **SOLVER)
+    return p, trajectory(A, f, h0, p, S.variant, S.smooth, save_times=jnp.asarray(T_OBS), **SOLVER_SETTINGS["diffrax"])
 
 
 @jax.jit
@@ -115,7 +125,7 @@ def main():
         if i not in targets:
             continue
         theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, jax.random.split(k_theta, len(VAR_NAMES)))}
-        h = _simulate({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, BASE, S.variant, S.smooth)
+        h = simulate_design({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, BASE, S.variant, S.smooth)
         h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
         diagnose(i, theta, (template._replace(h=h), BASE, S.variant, S.smooth), k_fit)
 

@@ -24,8 +24,7 @@ import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
-from sinkrise.calibration import FitSettings, calibrate, diagnostics  # noqa: E402
-from sinkrise.calibration._fit import VAR_NAMES  # noqa: E402
+from sinkrise.calibration import VAR_NAMES, FitSettings, calibrate, diagnostics  # noqa: E402
 from sinkrise.synthetic import TRUTH, make_synthetic  # noqa: E402
 
 

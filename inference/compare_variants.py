@@ -18,8 +18,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from sinkrise.calibration import FitSettings, calibrate, save_idata  # noqa: E402
-from sinkrise.calibration._report import fit_header, loo_table, posterior_table  # noqa: E402
+from sinkrise.calibration import FitSettings, calibrate, fit_header, loo_table, posterior_table, save_idata  # noqa: E402
 from sinkrise.data import TrajectorySet, load  # noqa: E402
 from sinkrise.synthetic import make_synthetic  # noqa: E402
 

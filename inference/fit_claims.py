@@ -23,9 +23,17 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
-from sinkrise.calibration import FitSettings, save_idata  # noqa: E402
-from sinkrise.calibration._claims import calibrate_claims, fate_check, load_claims  # noqa: E402
-from sinkrise.calibration._report import fate_table, fit_header, posterior_table, vc_at  # noqa: E402
+from sinkrise.calibration import (  # noqa: E402
+    FitSettings,
+    calibrate_claims,
+    fate_check,
+    fate_table,
+    fit_header,
+    load_claims,
+    posterior_table,
+    save_idata,
+    vc_at,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 

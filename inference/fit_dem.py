@@ -29,9 +29,20 @@ import matplotlib  # noqa: E402
 matplotlib.use("Agg")
 
 from sinkrise import Params  # noqa: E402
-from sinkrise.calibration import FitSettings, calibrate, diagnostics, make_batch, predict_runs, save_idata  # noqa: E402
-from sinkrise.calibration._ppc import plot_run_bands, posterior_draws  # noqa: E402
-from sinkrise.calibration._report import fit_header, loo_table, posterior_table, vc_at  # noqa: E402
+from sinkrise.calibration import (  # noqa: E402
+    FitSettings,
+    calibrate,
+    diagnostics,
+    fit_header,
+    loo_table,
+    make_batch,
+    plot_run_bands,
+    posterior_draws,
+    posterior_table,
+    predict_runs,
+    save_idata,
+    vc_at,
+)
 from sinkrise.data import TrajectorySet, load  # noqa: E402
 from sinkrise.dem.analysis import fit_C, stroke_table, vc_estimates  # noqa: E402
 

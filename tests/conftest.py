@@ -1,9 +1,35 @@
-"""Shared fixtures. The whole suite runs in float64 (as the library's entry points do)."""
+"""Shared fixtures. The whole suite runs in float64 (as the library's entry points do).
+
+JAX's persistent compilation cache lives in a folder of this test session (shared by the xdist
+workers and by the CLI subprocesses the tests start, through the environment), so a program that
+one process compiled is loaded, not compiled again, by the others; it starts empty in every
+session, so no test depends on an earlier run. JAX does not persist programs with host callbacks,
+which equinox's runtime checks in the diffrax solves are, so it serves the quadrature solver's
+programs and the small ones."""
+
+import os
+import tempfile
+from pathlib import Path
 
 import jax
 import numpy as np
 import pytest
 
+
+def _compilation_cache_dir() -> Path:
+    """One folder per test session: xdist workers share PYTEST_XDIST_TESTRUNUID; a serial run
+    uses its process id."""
+    run = os.environ.get("PYTEST_XDIST_TESTRUNUID") or f"pid{os.getpid()}"
+    path = Path(tempfile.gettempdir()) / f"sinkrise-test-jax-cache-{run}"
+    path.mkdir(parents=True, exist_ok=True)
+    return path
+
+
+_CACHE = str(_compilation_cache_dir())
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _CACHE  # inherited by the CLI subprocesses
+os.environ["JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS"] = "0.1"
+jax.config.update("jax_compilation_cache_dir", _CACHE)
+jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.1)
 jax.config.update("jax_enable_x64", True)
 
 import sinkrise as sr  # noqa: E402

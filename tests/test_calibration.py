@@ -189,8 +189,10 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
 
 
 # 2 chains x (300 + 1000): the same 2000 draws as 4 x (300 + 500) in 28 % less time (vectorised
-# chains move in lockstep, each iteration as long as its longest tree); R-hat 1.005, ESS 760
-RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", "1000", "--seed", "0"]
+# chains move in lockstep, each iteration as long as its longest tree); R-hat 1.005, ESS 760. The
+# quadrature likelihood (within 1e-4 m of diffrax, against 2 mm noise) makes it ~4x cheaper; the
+# diffrax likelihood is fitted end to end by the SBC test.
+RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", "1000", "--seed", "0", "--solver", "quadrature"]
 
 
 @pytest.fixture(scope="module")

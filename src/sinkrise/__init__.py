@@ -24,9 +24,11 @@ from ._resistance import lift_acceleration as lift_acceleration
 from ._resistance import resistance_force as resistance_force
 from ._resistance import unjamming_phase as unjamming_phase
 from ._resistance import work as work
+from ._simulate import af_grid as af_grid
 from ._simulate import enable_x64 as enable_x64
 from ._simulate import simulate as simulate
 from ._simulate import simulate_grid as simulate_grid
+from ._simulate import trajectory_batch as trajectory_batch
 from ._stroke import REGIMES as REGIMES
 from ._stroke import Stroke as Stroke
 from ._stroke import regime as regime

@@ -7,7 +7,7 @@ import numpy as np
 import xarray as xr
 
 from ._params import Params
-from ._simulate import simulate_grid
+from ._simulate import af_grid, simulate_grid
 from ._stroke import REGIMES, regime
 from ._trajectory import FATES
 
@@ -37,8 +37,8 @@ def phase_diagram(
     A = np.asarray(amplitudes, float)
     f = np.asarray(frequencies, float)
     tr = simulate_grid(A, f, h0, params, variant=variant, smooth=smooth, t1=t1, n_save=2)
-    AA, FF = np.meshgrid(A, f, indexing="ij")
-    reg = np.asarray(regime(h0, AA, FF, params, variant))
+    AA, FF, shape = af_grid(A, f)
+    reg = np.asarray(regime(h0, AA, FF, params, variant)).reshape(shape)
     dims = ("amplitude", "frequency")
     ds = xr.Dataset(
         {

@@ -58,6 +58,25 @@ def _as_array_params(params: Params) -> Params:
     return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=float), params)
 
 
+def trajectory_batch(amplitudes, frequencies, h0s, params: Params, **options) -> Trajectory:
+    """`trajectory` at every (A_i, f_i, h0_i) of three 1-d arrays, in one compiled, vmapped solve
+    (the core of `simulate_grid`), with no input validation: for inner loops, gradients and
+    benchmarks that have checked their inputs. Keyword options as `trajectory` (static: each
+    new combination compiles once); leading axis of every field = point."""
+    return _solve_batch(jnp.asarray(amplitudes, float), jnp.asarray(frequencies, float), jnp.asarray(h0s, float),
+                        _as_array_params(params), **options)  # fmt: skip
+
+
+def af_grid(amplitudes, frequencies):
+    """The (A, f) plane as flat point arrays: (A (n_A n_f,), f (n_A n_f,), shape (n_A, n_f)), A
+    varying slowest (`indexing="ij"`), so `x.reshape(shape)` puts amplitude on axis 0. The one
+    grid behind the phase diagram, `simulate_grid`, the PPC maps and the sensitivity maps."""
+    A = np.atleast_1d(np.asarray(amplitudes, float))
+    f = np.atleast_1d(np.asarray(frequencies, float))
+    AA, FF = np.meshgrid(A, f, indexing="ij")
+    return AA.ravel(), FF.ravel(), AA.shape
+
+
 def simulate(
     amplitude: float,
     frequency: float,
@@ -118,7 +137,6 @@ def simulate_grid(
     A = np.atleast_1d(np.asarray(amplitudes, float))
     f = np.atleast_1d(np.asarray(frequencies, float))
     params, opts = _prepare(A, f, h0, params, variant, smooth, t1, n_save, options)
-    AA, FF = np.meshgrid(A, f, indexing="ij")
-    out = _solve_batch(jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel()), jnp.full(AA.size, float(h0)), params, **opts)
-    shape = AA.shape
+    AA, FF, shape = af_grid(A, f)
+    out = _solve_batch(jnp.asarray(AA), jnp.asarray(FF), jnp.full(AA.size, float(h0)), params, **opts)
     return jax.tree_util.tree_map(lambda x: x.reshape(shape + x.shape[1:]), out)

@@ -182,7 +182,7 @@ def _load_data(paths):
 def _sampler_failure_as_user_error():
     """A sampler that cannot proceed (SMC degeneracy: no prior draw fits the data) is reported in
     one line, like bad input, not as a traceback."""
-    from .calibration._smc import SmcError
+    from .calibration import SmcError
 
     try:
         yield
@@ -192,9 +192,7 @@ def _sampler_failure_as_user_error():
 
 def cmd_calibrate(args):
     from ._validate import VARIANTS, check_choice
-    from .calibration import FitSettings, calibrate, diagnostics, save_idata
-    from .calibration._fit import SAMPLERS
-    from .calibration._model import SOLVER_SETTINGS
+    from .calibration import SAMPLERS, SOLVER_SETTINGS, FitSettings, calibrate, diagnostics, save_idata
 
     out = _check_new(Path(args.out), args.force)
     report = _check_new(out.with_suffix(".txt"), args.force)
@@ -213,7 +211,7 @@ def cmd_calibrate(args):
                            warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
                            solver=args.solver)  # fmt: skip
     if args.claims:
-        from .calibration._claims import calibrate_claims, fate_check, load_claims
+        from .calibration import calibrate_claims, fate_check, load_claims
 
         claims = load_claims(args.claims)
         print(
@@ -248,7 +246,7 @@ def cmd_ppc(args):
     import arviz as az
     import numpy as np
 
-    from .calibration._ppc import plot_ppc_plane, plot_run_bands, ppc_plane
+    from .calibration import plot_ppc_plane, plot_run_bands, ppc_plane
 
     src = Path(args.posterior)
     if not src.exists():

@@ -10,6 +10,7 @@ import numpy as np
 import xarray as xr
 
 from ._params import Params, SaturatingVc
+from ._simulate import af_grid
 from ._trajectory import FATES, trajectory
 
 __all__ = ["SENS_PARAMS", "OUTPUTS", "sensitivity_grid", "plot_elasticities"]
@@ -54,7 +55,7 @@ def sensitivity_grid(params: Params | None = None, amplitudes=GRID_A, frequencie
     x0 = _vector(base)
     A = np.asarray(amplitudes, float)
     f = np.asarray(frequencies, float)
-    AA, FF = (jnp.asarray(v.ravel()) for v in np.meshgrid(A, f, indexing="ij"))
+    AA, FF = (jnp.asarray(v) for v in af_grid(A, f)[:2])
 
     def one(a, ff):
         y, ok = outputs_at(x0, a, ff, h0, base, variant, smooth, t1)

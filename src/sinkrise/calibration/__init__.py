@@ -1,11 +1,44 @@
-"""Bayesian calibration of the sink-rise EoM with numpyro (see `_model` for priors)."""
+"""Bayesian calibration of the sink-rise EoM: the numpyro model (`model`, priors and sampling
+coordinates in `_model`), fits (`calibrate`: multi-start MAP, then NUTS or blackjax's tempered
+SMC), diagnostics, posterior predictive checks over the (A, f) plane, the paper's claims as data,
+and simulation-based calibration. Everything the CLI, `inference/`, `benchmarks/` and the
+notebooks use is exported here; the underscored modules are implementation.
 
+- Fitting: `FitSettings`, `calibrate`, `run_sampler`, `map_fit`, `laplace_covariance`,
+  `chain_starts`, `diagnostics`, `save_idata`, `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
+- The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
+  `Batch`, `predict_runs`, `FIT_PARAMS`, `SOLVER_SETTINGS`.
+- Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
+  `smc_chains`, `SmcError`, `SmcResult`.
+- Checks and reports: `posterior_draws`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
+  `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
+- The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
+  `fate_check`, `FATE_NAMES`.
+- Simulation-based calibration: `sbc`, `design_batch`, `simulate_design`, `rank_uniformity`.
+"""
+
+from . import _programs as programs  # noqa: F401 (public: `sinkrise.calibration.programs`)
+from ._claims import FATE_NAMES as FATE_NAMES
+from ._claims import calibrate_claims as calibrate_claims
+from ._claims import claims_log_likelihood as claims_log_likelihood
+from ._claims import claims_model as claims_model
+from ._claims import fate_check as fate_check
+from ._claims import load_claims as load_claims
+from ._fit import SAMPLERS as SAMPLERS
+from ._fit import VAR_NAMES as VAR_NAMES
 from ._fit import FitSettings as FitSettings
+from ._fit import MapResult as MapResult
 from ._fit import calibrate as calibrate
+from ._fit import chain_starts as chain_starts
 from ._fit import diagnostics as diagnostics
+from ._fit import laplace_covariance as laplace_covariance
 from ._fit import map_fit as map_fit
+from ._fit import run_sampler as run_sampler
 from ._fit import save_idata as save_idata
+from ._fit import solver_errors_as_nan as solver_errors_as_nan
 from ._model import FIT_PARAMS as FIT_PARAMS
+from ._model import SOLVER_SETTINGS as SOLVER_SETTINGS
+from ._model import Batch as Batch
 from ._model import make_batch as make_batch
 from ._model import model as model
 from ._model import params_from as params_from
@@ -13,3 +46,21 @@ from ._model import predict_runs as predict_runs
 from ._model import priors as priors
 from ._model import sample_theta as sample_theta
 from ._model import sampling_values as sampling_values
+from ._ppc import plot_ppc_plane as plot_ppc_plane
+from ._ppc import plot_run_bands as plot_run_bands
+from ._ppc import posterior_draws as posterior_draws
+from ._ppc import ppc_plane as ppc_plane
+from ._report import fate_table as fate_table
+from ._report import fit_header as fit_header
+from ._report import loo_table as loo_table
+from ._report import posterior_table as posterior_table
+from ._report import vc_at as vc_at
+from ._sbc import design_batch as design_batch
+from ._sbc import rank_uniformity as rank_uniformity
+from ._sbc import sbc as sbc
+from ._sbc import simulate_design as simulate_design
+from ._smc import SmcError as SmcError
+from ._smc import SmcResult as SmcResult
+from ._smc import smc_chains as smc_chains
+
+__all__ = [name for name in dir() if not name.startswith("_")]

@@ -163,7 +163,6 @@ SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48},
     "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 48, "n_newton": 0},
 }
-SOLVER = SOLVER_SETTINGS["diffrax"]
 
 
 def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int | None = None,

@@ -11,6 +11,7 @@ import numpy as np
 import xarray as xr
 
 from .._params import Params
+from .._simulate import af_grid
 from .._trajectory import FATES, trajectory
 from ._model import FIT_PARAMS, params_from
 
@@ -43,7 +44,7 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5,
     draws = posterior_draws(idata, n_draws)
     A = np.asarray(amplitudes, float)
     f = np.asarray(frequencies, float)
-    AA, FF = (x.ravel() for x in np.meshgrid(A, f, indexing="ij"))
+    AA, FF, _ = af_grid(A, f)
 
     @jax.jit
     def one_draw(theta):

@@ -23,7 +23,7 @@ from .._params import Params
 from ._fit import VAR_NAMES, FitSettings, run_sampler
 from ._model import Batch, model, predict_runs, priors
 
-__all__ = ["design_batch", "sbc", "rank_uniformity"]
+__all__ = ["design_batch", "simulate_design", "sbc", "rank_uniformity"]
 
 
 def design_batch(runs, t_obs, base: Params) -> Batch:
@@ -39,7 +39,7 @@ def design_batch(runs, t_obs, base: Params) -> Batch:
 
 
 @eqx.filter_jit
-def _simulate(theta, batch, base, variant, smooth, solver="diffrax"):
+def simulate_design(theta, batch, base, variant, smooth, solver="diffrax"):
     """`predict_runs`, compiled once for every replicate (an eager call would rebuild the solver's
     closures and recompile it each time)."""
     return predict_runs(theta, batch, base, variant, smooth, solver=solver)
@@ -67,7 +67,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
             continue
         ks = jax.random.split(k_theta, len(VAR_NAMES))
         theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, ks)}
-        h = _simulate({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
+        h = simulate_design({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
                       settings.smooth, settings.solver)  # fmt: skip
         h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
         batch = template._replace(h=h)

@@ -1,0 +1,58 @@
+"""The calibration package has a public face: the CLI, `inference/`, `benchmarks/` and the
+notebooks use only public names (issue 14), so the underscored modules can change freely."""
+
+import ast
+import json
+import re
+from pathlib import Path
+
+import sinkrise.calibration as cal
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _imports(source: str):
+    """(module, names) of every import statement in `source`."""
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom):
+            yield ("." * node.level) + (node.module or ""), [a.name for a in node.names]
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                yield a.name, []
+
+
+def _private(module: str, names) -> bool:
+    parts = [p for p in module.lstrip(".").split(".") if p]
+    return any(p.startswith("_") for p in parts) or any(n.startswith("_") for n in names)
+
+
+def _sources():
+    for folder in ("inference", "benchmarks"):
+        for path in sorted((ROOT / folder).glob("*.py")):
+            yield path, path.read_text()
+    for path in sorted((ROOT / "notebooks").glob("*.ipynb")):
+        cells = json.loads(path.read_text())["cells"]
+        code = "\n".join("".join(c["source"]) for c in cells if c["cell_type"] == "code")
+        yield path, "\n".join(line for line in code.splitlines() if not line.lstrip().startswith(("%", "!")))
+
+
+def test_scripts_and_notebooks_import_nothing_private():
+    bad = []
+    for path, source in _sources():
+        for module, names in _imports(source):
+            if module.startswith("sinkrise") and _private(module, names):
+                bad.append(f"{path.relative_to(ROOT)}: {module} {names}")
+    assert not bad, bad
+
+
+def test_cli_uses_the_calibration_package_only_through_its_public_names():
+    source = (ROOT / "src" / "sinkrise" / "cli.py").read_text()
+    bad = [(m, n) for m, n in _imports(source) if re.match(r"\.calibration\._|\.calibration$", m) and _private(m, n)]
+    bad += [(m, n) for m, n in _imports(source) if m.startswith(".calibration._")]
+    assert not bad, bad
+
+
+def test_every_exported_name_resolves():
+    for name in cal.__all__:
+        assert getattr(cal, name) is not None, name
+    assert {"calibrate", "FitSettings", "smc_chains", "programs", "ppc_plane", "sbc"} <= set(cal.__all__)
