@@ -271,7 +271,8 @@ def test_paper_claims_likelihood(tmp_path):
     assert claims["fates"]["claims"][:8] == ["surface"] * 8 and claims["C"]["value"] == 1770.0
     base = sr.Params.paper()
     theta = {k: jnp.asarray(v) for k, v in TRUTH.items()}
-    value, grad = jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base))(theta)
+    # jitted: evaluated eagerly, every diffrax loop is compiled piecemeal on each call (minutes)
+    value, grad = jax.jit(jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base)))(theta)
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
 
     own = {"fates": dict(claims["fates"], frequencies=[3.0, 9.0, 16.0])}
@@ -279,7 +280,8 @@ def test_paper_claims_likelihood(tmp_path):
              for f in own["fates"]["frequencies"]]  # fmt: skip
     own["fates"]["claims"] = [n if n in FATE_NAMES else "equilibrium" for n in fates]
     other = dict(theta, C_sink=jnp.asarray(TRUTH["C_sink"] / 20))  # hardly sinks: the bottom claims fail
-    assert float(claims_log_likelihood(theta, own, base)) > float(claims_log_likelihood(other, own, base))
+    own_ll = jax.jit(lambda th: claims_log_likelihood(th, own, base))
+    assert float(own_ll(theta)) > float(own_ll(other))
     bad = tmp_path / "c.json"
     bad.write_text('{"fates": {"A": 0.1, "h0": 0.5, "t1": 60, "frequencies": [1], "claims": ["sideways"]}}')
     with pytest.raises(data.DataError, match="must be one of"):
@@ -357,6 +359,15 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     assert idata.log_likelihood["h"].shape == (2, 1000, len(ts))
     np.testing.assert_allclose(idata.observed_data["h"].values[0, : len(ts.runs[0].t)], ts.runs[0].h)
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
+    # the run metadata is plain arrays with dims and units in constant_data, readable without sinkrise
+    cd = idata.constant_data
+    assert list(cd["run"].values) == ids and cd["t"].dims == ("run", "obs") and cd["t"].attrs["units"] == "s"
+    assert cd["A"].attrs["units"] == "m" and cd["f"].attrs["units"] == "Hz" and cd["base_rho_b"].attrs["units"]
+    np.testing.assert_allclose(cd["A"].values, [r.A for r in ts.runs])
+    np.testing.assert_allclose(cd["t"].values[0, : len(ts.runs[0].t)], ts.runs[0].t)
+    assert int(cd["mask"].values[0].sum()) == len(ts.runs[0].t)
+    assert sr.calibration.runs_of(idata)[1]["f"] == ts.runs[1].f
+    assert "runs_meta" not in idata.posterior.attrs  # no JSON copy to parse back
     assert post.with_suffix(".txt").read_text().startswith(("DIAGNOSTICS PASSED", "WARNING: DIAGNOSTICS FAILED"))
     before = post.read_bytes()
     assert main(args) == 2 and post.read_bytes() == before  # never overwritten
@@ -384,7 +395,7 @@ def test_solver_errors_become_nan_inside_fits_only():
     breakdown of one trajectory's solve is a rejected point; outside it still raises."""
     import equinox as eqx
 
-    from sinkrise.calibration._fit import solver_errors_as_nan
+    from sinkrise.calibration import solver_errors_as_nan
 
     def checked(x):
         return eqx.error_if(x, x > 1.0, "x too large")
@@ -401,7 +412,7 @@ def test_solver_errors_become_nan_inside_fits_only():
 def test_chain_starts_are_laplace_draws():
     """Chains start from draws of N(z, spread^2 cov) in the ravelled sorted-site order, and all at
     z for spread 0 (no model needed)."""
-    from sinkrise.calibration._fit import chain_starts
+    from sinkrise.calibration import chain_starts
 
     z = {"a": jnp.asarray(1.0), "b": jnp.asarray([0.0, -2.0])}
     cov = np.array([[1.0, 0.5, 0.0], [0.5, 2.0, 0.0], [0.0, 0.0, 0.25]])
@@ -445,8 +456,8 @@ def _twin_peaks(width):
 def test_optima_outside_the_draws_are_reported():
     """Chains stuck in one of two equal modes: the MAP end point in the other is reported; end points
     inside the sampled mode are not (that a report fails `diagnostics` is the next test)."""
+    from sinkrise.calibration import MapResult, optima_outside_draws
     from sinkrise.calibration import _programs as programs
-    from sinkrise.calibration._fit import MapResult, optima_outside_draws
 
     args = (jnp.asarray(0.3),)
     ends = {"x": jnp.asarray([4.0, 3.95, -4.0])}

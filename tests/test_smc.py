@@ -11,9 +11,8 @@ import numpyro.distributions as dist
 import pytest
 from scipy import integrate, stats
 
-from sinkrise.calibration import FitSettings, _smc
+from sinkrise.calibration import FitSettings, _smc, map_fit
 from sinkrise.calibration import _programs as programs
-from sinkrise.calibration._fit import map_fit
 
 
 def bimodal(y):

@@ -246,7 +246,7 @@ def cmd_ppc(args):
     import arviz as az
     import numpy as np
 
-    from .calibration import plot_ppc_plane, plot_run_bands, ppc_plane
+    from .calibration import is_posterior, plot_ppc_plane, plot_run_bands, ppc_plane, runs_of
 
     src = Path(args.posterior)
     if not src.exists():
@@ -257,14 +257,15 @@ def cmd_ppc(args):
         _check_new(t, args.force)
     try:
         idata = az.from_netcdf(str(src))
-        idata.posterior.attrs["runs_meta"]
+        if not is_posterior(idata):
+            raise KeyError("it records no fixed parameters (constant_data)")
     except Exception as e:  # noqa: BLE001 -- a file that is not a sinkrise posterior
         raise UserError(f"{src}: not a sinkrise posterior ({type(e).__name__}: {e})") from None
     out.mkdir(parents=True, exist_ok=True)
     ds = ppc_plane(idata, np.linspace(args.amin, args.amax, args.na), np.linspace(args.fmin, args.fmax, args.nf),
                    h0=args.h0, t1=args.t1, n_draws=args.draws)  # fmt: skip
     ds.to_netcdf(targets[0], engine="h5netcdf")
-    runs = json.loads(idata.posterior.attrs["runs_meta"])
+    runs = runs_of(idata)
     plot_ppc_plane(ds, runs).savefig(targets[1], dpi=110)
     plot_run_bands(idata).savefig(targets[2], dpi=110)
     print(f"wrote {', '.join(map(str, targets))}")

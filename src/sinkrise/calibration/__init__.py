@@ -4,12 +4,16 @@ SMC), diagnostics, posterior predictive checks over the (A, f) plane, the paper'
 and simulation-based calibration. Everything the CLI, `inference/`, `benchmarks/` and the
 notebooks use is exported here; the underscored modules are implementation.
 
-- Fitting: `FitSettings`, `calibrate`, `run_sampler`, `map_fit`, `laplace_covariance`,
-  `chain_starts`, `diagnostics`, `save_idata`, `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
+- Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`,
+  `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
+  `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
+  `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
   `Batch`, `predict_runs`, `FIT_PARAMS`, `SOLVER_SETTINGS`.
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
   `smc_chains`, `SmcError`, `SmcResult`.
+- Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
+  `base_from`, `is_posterior`.
 - Checks and reports: `posterior_draws`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
@@ -24,20 +28,25 @@ from ._claims import claims_log_likelihood as claims_log_likelihood
 from ._claims import claims_model as claims_model
 from ._claims import fate_check as fate_check
 from ._claims import load_claims as load_claims
-from ._fit import SAMPLERS as SAMPLERS
-from ._fit import VAR_NAMES as VAR_NAMES
+from ._diagnostics import diagnostics as diagnostics
+from ._diagnostics import optima_outside_draws as optima_outside_draws
 from ._fit import FitSettings as FitSettings
-from ._fit import MapResult as MapResult
 from ._fit import calibrate as calibrate
-from ._fit import chain_starts as chain_starts
-from ._fit import diagnostics as diagnostics
-from ._fit import laplace_covariance as laplace_covariance
-from ._fit import map_fit as map_fit
-from ._fit import run_sampler as run_sampler
-from ._fit import save_idata as save_idata
-from ._fit import solver_errors_as_nan as solver_errors_as_nan
+from ._fit import fit_provenance as fit_provenance
+from ._io import file_sha256 as file_sha256
+from ._io import save_idata as save_idata
+from ._map import MapResult as MapResult
+from ._map import chain_starts as chain_starts
+from ._map import laplace_covariance as laplace_covariance
+from ._map import map_fit as map_fit
+from ._meta import base_from as base_from
+from ._meta import constant_data as constant_data
+from ._meta import is_posterior as is_posterior
+from ._meta import observation_times as observation_times
+from ._meta import runs_of as runs_of
 from ._model import FIT_PARAMS as FIT_PARAMS
 from ._model import SOLVER_SETTINGS as SOLVER_SETTINGS
+from ._model import VAR_NAMES as VAR_NAMES
 from ._model import Batch as Batch
 from ._model import make_batch as make_batch
 from ._model import model as model
@@ -55,6 +64,10 @@ from ._report import fit_header as fit_header
 from ._report import loo_table as loo_table
 from ._report import posterior_table as posterior_table
 from ._report import vc_at as vc_at
+from ._samplers import SAMPLERS as SAMPLERS
+from ._samplers import SamplerFit as SamplerFit
+from ._samplers import run_sampler as run_sampler
+from ._samplers import solver_errors_as_nan as solver_errors_as_nan
 from ._sbc import design_batch as design_batch
 from ._sbc import rank_uniformity as rank_uniformity
 from ._sbc import sbc as sbc

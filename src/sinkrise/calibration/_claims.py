@@ -27,6 +27,7 @@ import numpyro
 from .._params import Params
 from .._trajectory import FATES, trajectory
 from ..data import DataError
+from ._meta import constant_data
 from ._model import params_from, sample_theta
 
 __all__ = ["load_claims", "claims_log_likelihood", "claims_model", "calibrate_claims", "fate_check"]
@@ -109,15 +110,17 @@ def claims_model(claims: dict, base: Params, variant: str = "derived", smooth=0.
 def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_file=None):
     """Fit the model to a paper's claims (`claims_model`) with the recipe of `calibrate` (multi-
     start MAP, Laplace mass matrix, NUTS); returns InferenceData with posterior, sample_stats and
-    the provenance attributes that `ppc_plane` reads (no trajectories, so `runs_meta` is empty)."""
-    from ._fit import fit_provenance, run_sampler
+    the provenance attributes and `constant_data` (the fixed parameters; no runs) that `ppc_plane` reads."""
+    from ._fit import fit_provenance
+    from ._samplers import run_sampler
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
     mcmc, fit, timing = run_sampler(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
     idata = mcmc.to_inference_data(log_likelihood=False)
     prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
-    prov |= {"claims": json.dumps(claims), "runs_meta": "[]"}
+    prov |= {"claims": json.dumps(claims)}
+    idata.add_groups(constant_data=constant_data(base))
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)
     return idata

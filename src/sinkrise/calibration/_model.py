@@ -69,6 +69,7 @@ from ..data import TrajectorySet
 
 __all__ = [
     "FIT_PARAMS",
+    "VAR_NAMES",
     "Batch",
     "make_batch",
     "priors",
@@ -80,6 +81,7 @@ __all__ = [
 ]
 
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
+VAR_NAMES = [*FIT_PARAMS, "sigma_model"]  # every sampled quantity a fit reports
 # Base densities of the sampling coordinates (any proper density works: it is divided out again);
 # their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)

@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-import json
-
 import arviz as az
 import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from .._params import Params
 from .._simulate import af_grid
 from .._trajectory import FATES, trajectory
+from ._meta import base_from, observation_times, runs_of
 from ._model import FIT_PARAMS, params_from
 
 __all__ = ["posterior_draws", "ppc_plane", "plot_ppc_plane", "plot_run_bands"]
@@ -24,11 +22,6 @@ def posterior_draws(idata: az.InferenceData, n: int) -> dict:
     total = post.sizes["sample"]
     take = np.linspace(0, total - 1, min(n, total)).astype(int)
     return {k: jnp.asarray(post[k].values[take]) for k in FIT_PARAMS}
-
-
-def base_from(idata: az.InferenceData) -> Params:
-    b = json.loads(idata.posterior.attrs.get("base_params", "{}"))
-    return Params.paper(**b)
 
 
 def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5, t1: float = 60.0,
@@ -133,10 +126,8 @@ def plot_run_bands(idata: az.InferenceData):
     """Posterior predictive bands (median, 50 % and 90 %) of h(t) against each observed run."""
     from ..plotting import plt
 
-    attrs = idata.posterior.attrs
-    runs = json.loads(attrs["runs_meta"])
-    t = np.array(json.loads(attrs["obs_times"]))
-    mask = np.array(json.loads(attrs["mask"]), bool)
+    runs = runs_of(idata)
+    t, mask = observation_times(idata)
     pp = idata.posterior_predictive["h"].stack(sample=("chain", "draw")).transpose("sample", ...).values
     obs = idata.observed_data["h"].values
     n = len(runs)

@@ -7,7 +7,8 @@ import json
 import arviz as az
 import numpy as np
 
-from ._fit import VAR_NAMES, diagnostics
+from ._diagnostics import diagnostics
+from ._model import VAR_NAMES
 
 __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
 

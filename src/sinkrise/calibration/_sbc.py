@@ -20,8 +20,9 @@ import numpy as np
 from scipy import stats
 
 from .._params import Params
-from ._fit import VAR_NAMES, FitSettings, run_sampler
-from ._model import Batch, model, predict_runs, priors
+from ._fit import FitSettings
+from ._model import VAR_NAMES, Batch, model, predict_runs, priors
+from ._samplers import run_sampler
 
 __all__ = ["design_batch", "simulate_design", "sbc", "rank_uniformity"]
 

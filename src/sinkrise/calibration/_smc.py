@@ -38,7 +38,8 @@ After the last population reaches b = 1, one more stage resamples and moves ever
 b = 1, so the returned particles are equally weighted. Particles are kept in ancestor order, so
 arviz's ESS counts the surviving lineages' likeness as autocorrelation (a conservative figure).
 
-Checked by simulation-based calibration on the sparse 3-run design (benchmarks/README.md, SBC v6).
+Simulation-based calibration on the sparse 3-run design (benchmarks/README.md): v6 calibrated the
+hand-written sampler this replaces; v7 repeats it with this one (same replicates).
 """
 
 from __future__ import annotations

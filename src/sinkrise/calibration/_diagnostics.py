@@ -1,0 +1,77 @@
+"""Convergence diagnostics of a fit: R-hat, bulk and tail ESS, divergences, and the MAP optima
+that the sampler's draws did not reach (a missed mode)."""
+
+from __future__ import annotations
+
+import json
+
+import arviz as az
+import jax
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from . import _programs as programs
+from ._map import MapResult
+from ._model import VAR_NAMES
+
+__all__ = ["optima_outside_draws", "diagnostics"]
+
+
+def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
+    """The MAP fit's end points that the chains did not reach: potential below the median
+    potential of the draws, and a Mahalanobis distance from the draws' mean (in the draws'
+    covariance, unconstrained coordinates) beyond that of every draw. A unimodal posterior has no
+    such point (a point more probable than half the draws lies inside their bulk), so each one is
+    a mode the chains missed, and the pooled draws are then not the posterior. Found in
+    simulation-based calibration on 3 runs: replicate 3 has two optima of potential -127.4 and
+    -125.9 (draws' median -124.3) past a barrier of about 145 on the straight line between them;
+    the chains stayed at one, and the other lies 14 such distances from the draws' mean (every
+    draw within 6.1). Returns [{"start", "potential", "distance", "draws_max_distance",
+    "draws_median_potential"}]."""
+    if fit.ends is None:
+        return []
+    n_chains, n_draws = chains.diverging.shape
+    flat = lambda tree: jax.vmap(lambda t: ravel_pytree(t)[0])(tree)  # noqa: E731
+    X = np.asarray(flat({k: np.asarray(v).reshape(n_chains * n_draws, *v.shape[2:]) for k, v in chains.z.items()}))
+    ends = np.asarray(flat(fit.ends))
+    mu, cov = X.mean(axis=0), np.cov(X.T) + 1e-12 * np.eye(X.shape[1])
+    dist2 = lambda Y: np.einsum("ij,ij->i", Y - mu, np.linalg.solve(cov, (Y - mu).T).T)  # noqa: E731
+    d_draws, d_ends = np.sqrt(dist2(X).max()), np.sqrt(dist2(ends))
+    u_med = float(np.median(np.asarray(chains.potential_energy)))
+    pot = np.asarray(fit.start_losses)
+    return [{"start": int(i), "potential": float(pot[i]), "distance": float(d_ends[i]),
+             "draws_max_distance": float(d_draws), "draws_median_potential": u_med}
+            for i in range(len(pot)) if np.isfinite(pot[i]) and pot[i] < u_med and d_ends[i] > d_draws]  # fmt: skip
+
+
+def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float = 100.0) -> tuple[bool, str, object]:
+    """(passed, report text, az.summary table). Fails on R-hat >= rhat_max, bulk or tail ESS below
+    `ess_min`, or any divergence."""
+    names = [k for k in VAR_NAMES if k in idata.posterior]  # a claims fit has no sigma_model
+    summary = az.summary(idata, var_names=names, round_to="none")
+    div = int(np.asarray(idata.sample_stats["diverging"]).sum())
+    problems = []
+    if float(summary["r_hat"].max()) >= rhat_max:
+        problems.append(f"R-hat up to {summary['r_hat'].max():.3f} (>= {rhat_max})")
+    if float(summary["ess_bulk"].min()) < ess_min:
+        problems.append(f"bulk ESS down to {summary['ess_bulk'].min():.0f} (< {ess_min:g})")
+    if float(summary["ess_tail"].min()) < ess_min:
+        problems.append(f"tail ESS down to {summary['ess_tail'].min():.0f} (< {ess_min:g})")
+    if div:
+        problems.append(f"{div} divergent transitions")
+    missed = json.loads(idata.posterior.attrs.get("map_optima_outside_draws", "[]"))
+    if missed:
+        pots = ", ".join(f"{m['potential']:.1f}" for m in missed)
+        far = max(m["distance"] for m in missed)
+        problems.append(
+            f"posterior multimodal: {len(missed)} MAP optima (potential {pots}, below the draws' median "
+            f"{missed[0]['draws_median_potential']:.1f}) lie outside every draw (Mahalanobis "
+            f"distance up to {far:.1f} > {missed[0]['draws_max_distance']:.1f}): the sampler missed a mode"
+            + ("" if json.loads(idata.posterior.attrs.get("sampler", "{}")).get("sampler") == "smc"
+               else " (tempered SMC, `--sampler smc`, samples across modes)")
+        )  # fmt: skip
+    passed = not problems
+    head = "DIAGNOSTICS PASSED" if passed else "WARNING: DIAGNOSTICS FAILED: " + "; ".join(problems)
+    text = head + "\n" + summary[["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]].to_string()
+    text += f"\ndivergences: {div}"
+    return passed, text, summary
