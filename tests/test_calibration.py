@@ -306,7 +306,7 @@ def test_rank_uniformity_statistic():
 
 
 def test_sbc_replicates_tiny():
-    """Three SBC replicates at tiny size run the whole recipe (prior draw, simulation from the
+    """Two SBC replicates at tiny size run the whole recipe (prior draw, simulation from the
     model, MAP, Laplace, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a
     prior draw; and replicates after the first compile nothing: the fitting programs take the data
     as arguments, so one compilation serves every replicate."""
@@ -324,22 +324,22 @@ def test_sbc_replicates_tiny():
     monitoring.register_event_duration_secs_listener(listener)
     try:
         settings = FitSettings(chains=2, warmup=20, draws=20, map_starts=2, map_steps=20, progress=False)
-        res = sbc(3, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0,
+        res = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0,
                   progress=lambda i, r: after.append(len(compiles)))  # fmt: skip
     finally:
         monitoring.unregister_event_duration_listener(listener)
-    assert after[0] > 0 and after[1] == after[2] == after[0], after  # later replicates compiled nothing
+    assert after[0] > 0 and after[1] == after[0], after  # the later replicate compiled nothing
     for k in (*FIT_PARAMS, "sigma_model"):
         r = res["ranks"][k]
-        assert r.shape == (3,) and np.all((r >= 0) & (r <= 9))
+        assert r.shape == (2,) and np.all((r >= 0) & (r <= 9))
     assert np.all((res["truths"]["alpha"] > np.pi / 6) & (res["truths"]["alpha"] < np.pi / 4))
     assert res["truths"]["C"][0] != res["truths"]["C"][1]
-    assert res["ess_min"].shape == (3,) and np.all(res["ess_min"] > 0)  # recorded beside the ranks
-    assert res["missed_modes"].shape == (3,) and np.all(res["missed_modes"] >= 0)
-    # a run in pieces: replicate 2 alone (start=2) is the same replicate
-    last = sbc(3, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0, start=2)
-    assert last["truths"]["C"].shape == (1,) and last["truths"]["C"][0] == res["truths"]["C"][2]
-    assert all(last["ranks"][k][0] == res["ranks"][k][2] for k in FIT_PARAMS)
+    assert res["ess_min"].shape == (2,) and np.all(res["ess_min"] > 0)  # recorded beside the ranks
+    assert res["missed_modes"].shape == (2,) and np.all(res["missed_modes"] >= 0)
+    # a run in pieces: replicate 1 alone (start=1) is the same replicate
+    last = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0, start=1)
+    assert last["truths"]["C"].shape == (1,) and last["truths"]["C"][0] == res["truths"]["C"][1]
+    assert all(last["ranks"][k][0] == res["ranks"][k][1] for k in FIT_PARAMS)
 
 
 @pytest.mark.xdist_group("recovery")

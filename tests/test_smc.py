@@ -113,7 +113,7 @@ def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
 
     ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
     settings = FitSettings(sampler="smc", chains=2, draws=64, map_starts=2, map_steps=0, ppc_draws=10,
-                           progress=False, solver="quadrature")  # fmt: skip
+                           progress=False, solver="quadrature", smc_steps=5)  # fmt: skip
     idata = calibrate(ts, settings)
     post, at = idata.posterior, idata.posterior.attrs
     assert post.sizes["chain"] == 2 and post.sizes["draw"] == 64

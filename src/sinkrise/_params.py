@@ -12,7 +12,12 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import ArrayLike
 
-__all__ = ["SaturatingVc", "ConstantVc", "Params", "ParameterError"]
+__all__ = ["SaturatingVc", "ConstantVc", "Params", "ParameterError", "FIELD_UNITS"]
+
+# The scalar fields of `Params` and their SI units (the one list the CLI, the fit's metadata and
+# the reports read; `vc` is a model of its own)
+FIELD_UNITS = {"R": "m", "rho_m": "kg/m^3", "rho_b": "kg/m^3", "H": "m", "g": "m/s^2", "C": "N/m",
+               "C_sink": "s^2/kg", "alpha": "rad", "beta": "1", "eta": "1"}  # fmt: skip
 
 
 class ParameterError(ValueError):

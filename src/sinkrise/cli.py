@@ -42,11 +42,15 @@ def _check_new(path: Path, force: bool) -> Path:
     return path
 
 
+# the Params fields with a command-line flag (all scalar fields but g)
+_CLI_FIELDS = ("R", "rho_m", "rho_b", "H", "C", "C_sink", "alpha", "beta", "eta")
+
+
 def _params_from_args(args):
     from ._params import Params
 
     overrides = {}
-    for name in ("R", "rho_m", "rho_b", "H", "C", "C_sink", "alpha", "beta", "eta"):
+    for name in _CLI_FIELDS:
         value = getattr(args, name, None)
         if value is not None:
             overrides[name] = value
@@ -55,8 +59,10 @@ def _params_from_args(args):
 
 def _add_param_args(p, default_variant="derived"):
     g = p.add_argument_group("model parameters (default: the paper's)")
-    for name, unit in (("R", "m"), ("rho_m", "kg/m^3"), ("rho_b", "kg/m^3"), ("H", "m"), ("C", "N/m"),
-                       ("C_sink", "s^2/kg"), ("alpha", "rad"), ("beta", "1"), ("eta", "1")):  # fmt: skip
+    from ._params import FIELD_UNITS
+
+    for name in _CLI_FIELDS:
+        unit = FIELD_UNITS[name]
         g.add_argument(f"--{name.replace('_', '-')}", dest=name, type=_finite(name), help=f"{name} ({unit})")
     p.add_argument("--variant", default=default_variant, help=f"paper or derived (default: {default_variant})")
     p.add_argument("--smooth", type=_finite("smooth"), default=None, help="logistic width of regime switches")
@@ -72,9 +78,9 @@ def _add_grid_args(p, na, nf):
 
 
 def _params_dict(params):
-    out = {}
-    for k in ("R", "rho_m", "rho_b", "H", "g", "C", "C_sink", "alpha", "beta", "eta"):
-        out[k] = float(getattr(params, k))
+    from ._params import FIELD_UNITS
+
+    out = {k: float(getattr(params, k)) for k in FIELD_UNITS}
     out["vc"] = {type(params.vc).__name__: {k: float(v) for k, v in vars(params.vc).items()}}
     return out
 

@@ -19,12 +19,12 @@ import arviz as az
 import numpy as np
 import xarray as xr
 
-from .._params import Params
+from .._params import FIELD_UNITS, Params
 
 __all__ = ["RUN_UNITS", "BASE_UNITS", "constant_data", "runs_of", "observation_times", "base_from", "is_posterior"]
 
 RUN_UNITS = {"A": "m", "f": "Hz", "h0": "m", "R": "m", "rho_m": "kg/m^3", "H": "m"}
-BASE_UNITS = {"R": "m", "rho_m": "kg/m^3", "rho_b": "kg/m^3", "H": "m", "g": "m/s^2", "eta": "1"}
+BASE_UNITS = {k: FIELD_UNITS[k] for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}  # fixed in every fit
 
 
 def constant_data(base: Params, batch=None, run_ids=()) -> xr.Dataset:
