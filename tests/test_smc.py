@@ -60,6 +60,9 @@ def test_smc_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run):
     assert abs((a > 0).mean() - p_pos) < 0.05, ((a > 0).mean(axis=1), p_pos)
     assert np.all(((a > 0).mean(axis=1) > 0.55) & ((a > 0).mean(axis=1) < 0.85))  # every population has both
     assert abs(np.mean(toy_run.log_evidence) - np.log(Z)) < 0.15, (toy_run.log_evidence, np.log(Z))
+    flat = {k: jnp.asarray(np.asarray(v).reshape(-1)) for k, v in toy_run.chains.z.items()}
+    pe = np.asarray(programs.potential(bimodal, (jnp.asarray(4.0),), flat))
+    np.testing.assert_allclose(toy_run.chains.potential_energy.ravel(), pe, rtol=1e-10)  # the particles' own
     for betas in toy_run.betas:  # every population's own schedule, from the reference to the posterior
         assert betas[0] == 0.0 and betas[-1] == 1.0 and np.all(np.diff(betas) > 0)
     # within a mode the draws match the exact conditional of b (a ~ +2: b ~ (4 - a^2) / 0.3 spread)

@@ -175,12 +175,13 @@ def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps):
     key = (model_fn, programs._static_key(static), layout, float(ess_target), int(num_mcmc_steps))
     if key not in _PROGRAMS:
 
-        def init(X, dynamic):
+        def init(X, dynamic):  # -> (SMC states, log p/q floored, log q + log p/q: log p where finite)
             alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps)
             sites = programs._latent_sites(model_fn, dynamic, static)
-            _, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
+            log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
             states = jax.vmap(alg.init)(X)
-            return states, jax.vmap(jax.vmap(log_ratio))(X)
+            ratio = jax.vmap(jax.vmap(log_ratio))(X)
+            return states, ratio, jax.vmap(jax.vmap(log_q))(X) + ratio
 
         def stage(states, scale, keys, dynamic):
             alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps)
@@ -231,7 +232,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     k_init, k_run = jax.random.split(key)
     z0 = programs.prior_draws_z(model_fn, model_args, k_init, chains * particles)
     X = jnp.reshape(_ravel(z0, layout, 1), (chains, particles, d))
-    states, ratio = init(X, dynamic)
+    states, ratio, _ = init(X, dynamic)
     alive = np.asarray(ratio) > 0.5 * _FLOOR
     if not alive.any(axis=1).all():
         raise SmcError("SMC population degenerated: every particle of a population has zero density (no draw "
@@ -272,8 +273,8 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         bar.close()
     X = np.asarray(states.sampler_state.particles)
     z = _unravel(X, layout)
-    flat = {k: v.reshape(chains * particles, *v.shape[2:]) for k, v in z.items()}
-    pe = np.asarray(programs.potential(model_fn, model_args, flat)).reshape(chains, particles)
+    # minus the log density of the final particles: the init program again (same shapes, no compile)
+    pe = -np.asarray(init(jnp.asarray(X), dynamic)[2])
     ch = programs.Chains(z=z, diverging=np.zeros((chains, particles), bool),
                          num_steps=np.full((chains, particles), num_mcmc_steps),
                          accept_prob=np.repeat(np.asarray(acc)[:, None], particles, axis=1),
