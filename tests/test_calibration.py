@@ -26,7 +26,11 @@ def synthetic():
 def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
     base = sr.Params.paper()
     batch = make_batch(synthetic, base)
-    pred = np.asarray(predict_runs({k: jnp.asarray(v) for k, v in TRUTH.items()}, batch, base, "derived", 0.02))
+    # jitted throughout this file: evaluated eagerly, the solvers' loops are compiled piecemeal
+    pred = jax.jit(lambda th: predict_runs(th, batch, base, "derived", 0.02))(
+        {k: jnp.asarray(v) for k, v in TRUTH.items()}
+    )
+    pred = np.asarray(pred)
     for k, r in enumerate(synthetic.runs):
         m = np.asarray(batch.mask[k])
         assert m.sum() == len(r.t)
@@ -46,8 +50,8 @@ def test_quadrature_likelihood_matches_diffrax(synthetic):
     base = sr.Params.paper()
     batch = make_batch(synthetic, base)
     theta = {k: jnp.asarray(v) for k, v in TRUTH.items()}
-    ref = np.asarray(predict_runs(theta, batch, base, "derived", 0.02))
-    quad = np.asarray(predict_runs(theta, batch, base, "derived", 0.02, solver="quadrature"))
+    ref = np.asarray(jax.jit(lambda th: predict_runs(th, batch, base, "derived", 0.02))(theta))
+    quad = np.asarray(jax.jit(lambda th: predict_runs(th, batch, base, "derived", 0.02, solver="quadrature"))(theta))
     m = np.asarray(batch.mask)
     np.testing.assert_allclose(quad[m], ref[m], atol=2e-4)
     values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
@@ -56,8 +60,8 @@ def test_quadrature_likelihood_matches_diffrax(synthetic):
         tr = handlers.trace(handlers.substitute(model, v)).get_trace(batch, base, "derived", 0.02, True, solver)
         return sum(jnp.sum(site["fn"].log_prob(site["value"])) for site in tr.values() if site["type"] == "sample")
 
-    lq, gq = jax.value_and_grad(lambda v: log_joint(v, "quadrature"))(values)
-    ld = log_joint(values, "diffrax")
+    lq, gq = jax.jit(jax.value_and_grad(lambda v: log_joint(v, "quadrature")))(values)
+    ld = jax.jit(lambda v: log_joint(v, "diffrax"))(values)
     assert np.isfinite(float(lq)) and abs(float(lq) - float(ld)) < 0.05 * abs(float(ld)) + 1.0
     assert all(np.all(np.isfinite(np.asarray(g))) for g in jax.tree_util.tree_leaves(gq))
     with pytest.raises(ValueError, match="`solver` must be one of diffrax, quadrature"):
