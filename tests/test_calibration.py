@@ -192,17 +192,17 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
     assert main(["ppc", str(bad), "--out", str(tmp_path / "ppc")]) == 2
 
 
-# 2 chains x (300 + 500) with the quadrature likelihood (within 1e-4 m of diffrax, against 2 mm
+# 2 chains x (300 + 1000) with the quadrature likelihood (within 1e-4 m of diffrax, against 2 mm
 # noise; the diffrax likelihood is fitted end to end by the SBC test). Vectorised chains move in
-# lockstep, so 2 long chains beat 4 short ones; at 2 x (300 + 1000) the bulk ESS was 1069-1581
-# for every parameter (R-hat 1.00), far above the 100 that `diagnostics` asks for.
-RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", "500", "--seed", "0", "--solver", "quadrature"]
+# lockstep, so 2 long chains beat 4 short ones; bulk ESS 1069-1581 for every parameter, R-hat 1.00.
+# The fixture's time is compilation and the MAP: 500 draws took as long (256 s against 253 s).
+RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", "1000", "--seed", "0", "--solver", "quadrature"]
 
 
 @pytest.fixture(scope="module")
 def recovery_fit(tmp_path_factory):
     """One CLI fit shared by the recovery and end-to-end tests: the 5 synthetic runs of
-    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 2 chains x (300 + 500)."""
+    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 2 chains x (300 + 1000)."""
     tmp = tmp_path_factory.mktemp("recovery")
     ts = make_synthetic(seed=0)
     src = data.save(ts, tmp / "syn.nc")
@@ -360,7 +360,7 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     ids = [r.run_id for r in ts.runs]
     assert list(idata.log_likelihood.data_vars) == ["h"]  # trajectories only: what LOO should see
     assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
-    assert idata.log_likelihood["h"].shape == (2, 500, len(ts))
+    assert idata.log_likelihood["h"].shape == (2, 1000, len(ts))
     np.testing.assert_allclose(idata.observed_data["h"].values[0, : len(ts.runs[0].t)], ts.runs[0].h)
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
     # the run metadata is plain arrays with dims and units in constant_data, readable without sinkrise
