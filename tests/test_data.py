@@ -52,6 +52,20 @@ def test_refuses_to_overwrite(tmp_path, name):
     data.save(small_set(), path, overwrite=True)
 
 
+def test_failed_csv_overwrite_leaves_the_old_dataset_whole(tmp_path):
+    """A CSV save that fails half way (one run with sigma, one without) changes no file and
+    leaves no temporary: the three files are moved into place together."""
+    import dataclasses
+
+    path = data.save(small_set(), tmp_path / "csvdir")
+    before = {p.name: p.read_bytes() for p in path.iterdir()}
+    runs = small_set().runs
+    bad = data.TrajectorySet([runs[0], dataclasses.replace(runs[1], sigma=None, source="other")], {"new": 1})
+    with pytest.raises(data.DataError, match="`sigma` must be given for every run or none"):
+        data.save(bad, path, overwrite=True)
+    assert {p.name: p.read_bytes() for p in path.iterdir()} == before
+
+
 def write_csv(tmp_path, runs_text, samples_text):
     d = tmp_path / "ds"
     d.mkdir()

@@ -22,6 +22,7 @@ and the field.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -32,7 +33,6 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_path as atomic_path
-from ._atomic import write_text
 
 __all__ = ["DataError", "Run", "TrajectorySet", "load", "save", "load_webplotdigitizer", "atomic_path"]
 
@@ -246,26 +246,31 @@ def _load_csv(directory: Path) -> TrajectorySet:
 
 
 def _write_csv(ts: TrajectorySet, directory: Path) -> None:
-    with atomic_path(directory / "runs.csv") as tmp, open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow([f"{k} [{u}]" if u else k for k, (u, _, _) in RUN_FIELDS.items()])
-        for r in ts.runs:
-            w.writerow([r.run_id, repr(r.A), repr(r.f), repr(r.h0), repr(r.R), repr(r.rho_m),
-                        "" if math.isnan(r.mu) else repr(r.mu), "" if math.isnan(r.H) else repr(r.H),
-                        r.source, r.provenance])  # fmt: skip
-    has_sigma = any(r.sigma is not None for r in ts.runs)
-    with atomic_path(directory / "samples.csv") as tmp, open(tmp, "w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["run_id", "t [s]", "h [m]"] + (["sigma [m]"] if has_sigma else []))
-        for r in ts.runs:
-            for k in range(len(r.t)):
-                row = [r.run_id, repr(float(r.t[k])), repr(float(r.h[k]))]
-                if has_sigma:
-                    if r.sigma is None:
-                        raise DataError(f"run {r.run_id!r}: `sigma` must be given for every run or none")
-                    row.append(repr(float(r.sigma[k])))
-                w.writerow(row)
-    write_text(directory / "attrs.json", json.dumps(ts.attrs, indent=1))
+    """The three files are written to temporaries and moved into place together at the end, so
+    a failure half way (a run without `sigma`) leaves the old dataset whole."""
+    with contextlib.ExitStack() as stack:
+        runs_tmp, samples_tmp, attrs_tmp = (stack.enter_context(atomic_path(directory / name))
+                                            for name in ("runs.csv", "samples.csv", "attrs.json"))  # fmt: skip
+        with open(runs_tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow([f"{k} [{u}]" if u else k for k, (u, _, _) in RUN_FIELDS.items()])
+            for r in ts.runs:
+                w.writerow([r.run_id, repr(r.A), repr(r.f), repr(r.h0), repr(r.R), repr(r.rho_m),
+                            "" if math.isnan(r.mu) else repr(r.mu), "" if math.isnan(r.H) else repr(r.H),
+                            r.source, r.provenance])  # fmt: skip
+        has_sigma = any(r.sigma is not None for r in ts.runs)
+        with open(samples_tmp, "w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["run_id", "t [s]", "h [m]"] + (["sigma [m]"] if has_sigma else []))
+            for r in ts.runs:
+                for k in range(len(r.t)):
+                    row = [r.run_id, repr(float(r.t[k])), repr(float(r.h[k]))]
+                    if has_sigma:
+                        if r.sigma is None:
+                            raise DataError(f"run {r.run_id!r}: `sigma` must be given for every run or none")
+                        row.append(repr(float(r.sigma[k])))
+                    w.writerow(row)
+        attrs_tmp.write_text(json.dumps(ts.attrs, indent=1))
 
 
 # ---------------------------------------------------------------- netCDF

@@ -20,10 +20,11 @@ import numpy as np
 import xarray as xr
 
 from .._params import FIELD_UNITS, Params
+from ..data import RUN_FIELDS
 
 __all__ = ["RUN_UNITS", "BASE_UNITS", "constant_data", "runs_of", "observation_times", "base_from", "is_posterior"]
 
-RUN_UNITS = {"A": "m", "f": "Hz", "h0": "m", "R": "m", "rho_m": "kg/m^3", "H": "m"}
+RUN_UNITS = {k: RUN_FIELDS[k][0] for k in ("A", "f", "h0", "R", "rho_m", "H")}  # as in the data format
 BASE_UNITS = {k: FIELD_UNITS[k] for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}  # fixed in every fit
 
 

@@ -87,6 +87,11 @@ def _ravel(z: dict, layout, batch_ndim: int):
     )
 
 
+def _dim(layout) -> int:
+    """Number of unconstrained coordinates of a site layout."""
+    return sum(int(np.prod(s)) if s else 1 for _, s in layout)
+
+
 def _reference(sites, layout, x):
     """log q at one flat unconstrained point x (d,): the sample sites' own densities with the
     Jacobian, the density `programs.prior_draws_z` draws from."""
@@ -138,7 +143,7 @@ def _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps):
     """blackjax's adaptive tempered SMC with random-walk moves tuned from the particles."""
     sites = programs._latent_sites(model_fn, dynamic, static)
     log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
-    d = sum(int(np.prod(s)) if s else 1 for _, s in layout)
+    d = _dim(layout)
     rw = blackjax.additive_step_random_walk.build_kernel()
 
     def step(key, state, logdensity, sigma):
@@ -226,8 +231,8 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         raise ValueError(f"`chains` must be >= 1 and `particles` >= 2, got {chains} and {particles}")
     if num_mcmc_steps < 1:
         raise ValueError(f"`num_mcmc_steps` must be >= 1, got {num_mcmc_steps}")
-    dynamic, static, sites, layout = _setup(model_fn, model_args)
-    d = sum(int(np.prod(s)) if s else 1 for _, s in layout)
+    dynamic, static, _, layout = _setup(model_fn, model_args)
+    d = _dim(layout)
     init, stage = _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps)
     k_init, k_run = jax.random.split(key)
     z0 = programs.prior_draws_z(model_fn, model_args, k_init, chains * particles)
@@ -244,10 +249,9 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         from tqdm.auto import tqdm
 
         bar = tqdm(total=1.0, desc=desc, unit="beta", bar_format="{desc}: {percentage:3.0f}%|{bar}| {postfix}")
-    n_stage = np.zeros(chains, int)
     scale = jnp.ones(chains)
     while True:
-        if min(len(b) for b in betas) > max_stages + 1:
+        if len(acc_log) > max_stages:  # stages run so far, the last one at b = 1 included
             raise SmcError(f"SMC needed more than `max_stages` = {max_stages} tempering stages")
         finished = np.array([b[-1] >= 1.0 for b in betas])
         k_run, k = jax.random.split(k_run)
@@ -262,7 +266,6 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         for c in range(chains):
             if not finished[c]:
                 betas[c].append(float(beta_now[c]))
-                n_stage[c] += 1
         if bar is not None:
             bar.n = float(beta_now.min())
             bar.set_postfix_str(f"stage {len(acc_log)}, beta {beta_now.min():.3g}, accept {np.mean(acc):.2f}")
@@ -280,4 +283,5 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
                          accept_prob=np.repeat(np.asarray(acc)[:, None], particles, axis=1),
                          step_size=np.repeat(np.asarray(scale)[:, None] * 2.38 / math.sqrt(d), particles, axis=1),
                          potential_energy=pe)  # fmt: skip
-    return SmcResult(ch, [np.asarray(b) for b in betas], log_z, n_stage, np.asarray(acc_log))
+    stages = np.array([len(b) - 1 for b in betas])
+    return SmcResult(ch, [np.asarray(b) for b in betas], log_z, stages, np.asarray(acc_log))

@@ -71,10 +71,6 @@ def liggghts_version(executable: str) -> str:
     return m.group(1).strip() if m else "unknown"
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    write_text(path, text)
-
-
 def _launch(executable: str, deck: Path, log: Path, nprocs: int) -> float:
     # `-screen none` makes LIGGGHTS 3.8.0 segfault in fix insert/pack (it prints to a NULL
     # screen), so the screen output is captured and discarded instead.
@@ -145,7 +141,7 @@ def settle(cfg: DEMConfig, workdir: str | os.PathLike, nprocs: int = 1, executab
         liggghts_version=liggghts_version(exe),
     )
     (work / "bed.dump").unlink()  # grain dumps are large and never shipped
-    _write_atomic(info, json.dumps(dataclasses.asdict(bed), indent=1))
+    write_text(info, json.dumps(dataclasses.asdict(bed), indent=1))
     return bed
 
 
@@ -226,12 +222,12 @@ def run(
         state["chunks"].append({"steps": n, "wall": wall, "deck_hash": decks.deck_hash(deck)})
         if end != "duration":
             state["end"] = end
-        _write_atomic(state_file, json.dumps(state, indent=1))
+        write_text(state_file, json.dumps(state, indent=1))
         if k > 0:  # keep only the newest restart
             (work / f"chunk{k - 1}.restart").unlink(missing_ok=True)
         if progress is not None:
             progress((step_start + n) * cfg.dt, duration)
-    _write_atomic(state_file, json.dumps(state, indent=1))
+    write_text(state_file, json.dumps(state, indent=1))
     parts = [parse.read_ao_file(work / f"ao{k}.txt") for k in range(len(state["chunks"]))]
     series = {c: np.concatenate([p[c] for p in parts]) for c in parse.AO_COLUMNS}
     _, uniq = np.unique(series["t"], return_index=True)
