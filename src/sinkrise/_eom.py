@@ -38,8 +38,10 @@ def _is_sharp(smooth) -> bool:
 def per_stroke(h, amplitude, frequency, params: Params, variant: str = "derived", smooth=None):
     """(Delta h_sink, Delta h_rise) per stroke, in m, at depth `h` (m) for x = A sin(2 pi f t)
     with `amplitude` A (m) and `frequency` f (Hz)."""
-    omega = 2.0 * jnp.pi * frequency
-    st = stroke(h, amplitude, omega, params)
+    return _per_stroke(stroke(h, amplitude, 2.0 * jnp.pi * frequency, params), h, amplitude, params, variant, smooth)
+
+
+def _per_stroke(st, h, amplitude, params, variant, smooth):
     if variant == "paper":
         sink_b = sink_paper(h, amplitude, st, params)
         after = rise_B_after_paper(st, params)
@@ -85,8 +87,20 @@ def jump_code(h, amplitude, frequency, params: Params, variant: str = "derived",
     Constant 0 for the smooth model, whose right-hand side has no jumps."""
     if not _is_sharp(smooth):
         return jnp.zeros(jnp.shape(h), dtype=jnp.int32)
-    st = stroke(h, amplitude, 2.0 * jnp.pi * frequency, params)
+    return _code(stroke(h, amplitude, 2.0 * jnp.pi * frequency, params), variant)
+
+
+def _code(st, variant):
     code = st.is_B.astype(jnp.int32)
     if variant == "paper":
         code = code + 2 * (st.paper_sinks & st.is_B).astype(jnp.int32)
     return code
+
+
+def rate_and_code(h, amplitude, frequency, params: Params, variant: str = "derived", smooth=None):
+    """(`depth_rate`, `jump_code`) at `h` from one evaluation of the stroke quantities: the probe
+    of the stop search (`sinkrise._trajectory`), which needs both at every point it visits."""
+    st = stroke(h, amplitude, 2.0 * jnp.pi * frequency, params)
+    sink, rise = _per_stroke(st, h, amplitude, params, variant, smooth)
+    code = _code(st, variant) if _is_sharp(smooth) else jnp.zeros(jnp.shape(h), dtype=jnp.int32)
+    return 2.0 * frequency * (sink - rise), code

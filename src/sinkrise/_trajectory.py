@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from ._eom import _is_sharp, depth_rate, jump_code
+from ._eom import _is_sharp, depth_rate, rate_and_code
 from ._params import Params
 from ._validate import check_choice
 
@@ -76,126 +76,120 @@ class Trajectory(eqx.Module):
         return FATES[int(self.fate)]
 
 
-# bisection halvings (a scan cell of up to ~1 cm to below float64 spacing) and golden-section steps
-_HALVINGS, _GOLDEN = 50, 12
+# bisection halvings (a scan cell of up to a few cm to below float64 spacing), golden-section
+# steps of the dip search, and refinement passes of the stop search (sharp model; see _first_stop)
+_HALVINGS, _GOLDEN, _PASSES = 50, 12, 4
 
 
-def _bisect(pred, a, b, n):
-    """Bisection in `n` halvings; invariant: pred(a) is True and pred(b) is False."""
-
-    def body(_, ab):
-        a, b = ab
-        mid = 0.5 * (a + b)
-        keep = pred(mid)
-        return jnp.where(keep, mid, a), jnp.where(keep, b, mid)
-
-    return jax.lax.fori_loop(0, n, body, (a, b))
-
-
-def _golden_min(fn, a, b, n):
-    """Golden-section search for a minimum of `fn` on [a, b] (either order) in `n` steps; returns
-    the midpoint of the last bracket."""
-    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
-
-    def body(_, ab):
-        a, b = ab
-        c, e = b - inv_phi * (b - a), a + inv_phi * (b - a)
-        left = fn(c) < fn(e)
-        return jnp.where(left, a, c), jnp.where(left, e, b)
-
-    a, b = jax.lax.fori_loop(0, n, body, (a, b))
-    return 0.5 * (a + b)
-
-
-def _first_stop(rate, code, h0, lo, hi, n_grid: int, n_candidates: int = 4, has_jumps: bool = True):
-    """Where a trajectory from h0 stops: the first zero crossing of `rate` in the direction of
-    sign(rate(h0)), before lo/hi, whether at a regular root or at a jump of `rate` that changes
+def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
+    """Where a trajectory from h0 stops: the first zero crossing of dh/dt in the direction of
+    sign(dh/dt(h0)), before lo/hi, whether at a regular root or at a jump of dh/dt that changes
     its sign (a sliding equilibrium).
 
-    `code(h)` labels the smooth pieces of `rate` (see `jump_code`). The scan evaluates both on
-    `n_grid` points from h0 to the boundary; the first `n_candidates` intervals that contain a
-    sign change or a jump are examined in order: a jump is located by bisection on the label,
-    then the sign of `rate` just before and just after it decides between a regular root before
-    it (bisected), a sliding equilibrium at it, or a regular root after it (bisected). A pair of
-    regular roots closer than the scan spacing |hi - lo| / n_grid leaves no sign change between
-    scan points; it shows as a dip of d * rate on the scan, so the two cells around the first dip
-    are searched (golden section) and, where d * rate reaches zero there, the first root is
-    bisected (smooth paper variant, A = 0.076 m, f = 4.90 Hz). A cell holding two jumps (labels
-    a, c, b) is checked for a root before the second one (sharp paper variant, A = 0.158 m,
-    f = 1.49 Hz). Of all roots found, the first along the path is taken; the trajectory's own
-    sign-change event remains the backstop for what this misses.
+    `probe(h)` returns (dh/dt, label), the label numbering the smooth pieces of dh/dt (see
+    `jump_code`). Every evaluation goes through it at one of three call sites (the scan, the dip
+    search, the refinement), so the compiled program holds three copies of the right-hand side.
 
-    With `has_jumps=False` (the smooth model: `code` is constant) the first sign change is always
-    a regular root, so one candidate and no jump bisection are needed.
+    1. **Scan**: both at `n_grid` + 1 points from h0 to the boundary. A cell is *flagged* where
+       d * dh/dt is <= 0 at its end or the label changes inside it (d = sign(dh/dt(h0))).
+    2. **Dips**: a pair of regular roots closer than the scan spacing leaves no sign change
+       between scan points; it shows as a dip of d * dh/dt on the scan, so the two cells around
+       the first dip are searched (golden section) and, where d * dh/dt reaches zero there, the
+       cell is flagged with its end moved to the minimum (smooth paper variant, A = 0.076 m,
+       f = 4.90 Hz).
+    3. **Refinement**, in path order from the first flagged cell, `n_passes` bisections of
+       `_HALVINGS` halvings: each brackets the first point after `a` where the label leaves
+       a's or d * dh/dt stops being positive. Without a label change that is a regular root;
+       with one, a jump: a sliding equilibrium where d * dh/dt is <= 0 after it, otherwise the
+       trajectory crosses the jump and the next pass starts just after it (in the same cell if
+       its end still fails, else in the next flagged cell). A cell holding two jumps (labels a,
+       c, b; sharp paper variant, A = 0.158 m, f = 1.49 Hz) takes two passes. The smooth model
+       (no labels) needs one pass; more jumps on a path than `n_passes` - 1 leave the stop to the
+       trajectory's own sign-change event, the backstop for whatever this misses.
 
-    Returns (found, root, direction, scan): `scan` = (depths, d * rate, labels) at the scan's
-    n_grid + 1 points from h0 towards the boundary, then the brackets (a, b) of the jumps located
-    in the candidate cells and whether each is one, reused by the quadrature solver.
+    Returns (found, root, direction, scan): `scan` = (depths, d * dh/dt, labels) at the scan's
+    points from h0 towards the boundary, then the brackets (a, b) of the jumps the passes crossed
+    or stopped at and whether each is one, used by the quadrature solver for its nodes.
     """
-    f0 = rate(h0)
+    dtype = jnp.result_type(h0, float)
+    f0, _ = probe(h0)
     d = jnp.sign(f0)
     end = jnp.where(d > 0, hi, lo)
-    frac = jnp.arange(0, n_grid + 1, dtype=jnp.result_type(h0, float)) / n_grid
-    hs = h0 + (end - h0) * frac
-    F = d * jax.vmap(rate)(hs)
-    labels = jax.vmap(code)(hs)
+    hs = h0 + (end - h0) * (jnp.arange(0, n_grid + 1, dtype=dtype) / n_grid)
+    rates, labels = jax.vmap(probe)(hs)
+    F = d * rates
     flagged = (F[1:] <= 0) | (labels[1:] != labels[:-1])
-    (cand,) = jnp.nonzero(flagged, size=n_candidates, fill_value=n_grid)
+    cell_end, F_end, label_end = hs[1:], F[1:], labels[1:]
 
-    def positive(h):
-        return d * rate(h) > 0
-
-    def examine(k):
-        # one candidate cell [hs[k], hs[k + 1]]; the candidates are examined side by side (vmap)
-        valid = k < n_grid
-        kk = jnp.minimum(k, n_grid - 1)
-        a, b = hs[kk], hs[kk + 1]
-        label_a = labels[kk]
-        changed = labels[kk + 1] != label_a
-        if has_jumps:
-            sa, sb = _bisect(lambda h: code(h) == label_a, a, b, _HALVINGS)
-        else:
-            sa, sb = b, b
-        sa, sb = jnp.where(changed, sa, b), jnp.where(changed, sb, b)
-        pre = ~positive(sa)
-        slide = ~pre & changed & ~positive(sb)
-        # after the jump: a root where d * rate is <= 0 at the cell's end, or before a second jump
-        # inside the cell (labels a, c, b), where d * rate is <= 0 just before it
-        end_bad = F[kk + 1] <= 0
-        if has_jumps:
-            label_c = code(sb)
-            second = changed & (label_c != labels[kk + 1])
-            ta, _ = _bisect(lambda h: code(h) == label_c, sb, b, _HALVINGS)
-            before_second = second & ~positive(ta)
-            post = ~pre & ~slide & (end_bad | before_second)
-            b_post = jnp.where(before_second, ta, b)
-        else:
-            post = ~pre & ~slide & end_bad
-            b_post = b
-        ra, rb = _bisect(positive, jnp.where(pre, a, sb), jnp.where(pre, sa, b_post), _HALVINGS)
-        here = jnp.where(slide, 0.5 * (sa + sb), 0.5 * (ra + rb))
-        return valid & (pre | slide | post), here, sa, sb, valid & changed
-
-    hits, roots, jump_a, jump_b, jumps = jax.vmap(examine)(cand)
-
-    # dips of d * rate on the scan (falling into a scan point, then rising or changing sign): a
-    # pair of roots inside one scan cell touches zero there without a sign change between points
+    # dips: falling into a scan point, then rising or changing sign
     dip = (F[1:-1] > 0) & (F[1:-1] < F[:-2]) & ((F[1:-1] <= F[2:]) | (F[2:] <= 0))
     k_dip = jnp.nonzero(dip, size=1, fill_value=n_grid)[0][0] + 1
-
-    def dip_side(lo, hi):  # lo has d * rate > 0
-        h_min = _golden_min(lambda h: d * rate(h), lo, hi, _GOLDEN)
-        ra, rb = _bisect(positive, lo, h_min, _HALVINGS)
-        return (k_dip < n_grid) & ~positive(h_min), 0.5 * (ra + rb)
-
     kk = jnp.clip(k_dip, 1, n_grid - 1)
-    # the left cell's root comes first along the path, so it is listed first
-    dip_hit, dip_root = jax.vmap(dip_side)(jnp.stack([hs[kk - 1], hs[kk]]), jnp.stack([hs[kk], hs[kk + 1]]))
-    hits, roots = jnp.concatenate([hits, dip_hit]), jnp.concatenate([roots, dip_root])
-    dist = jnp.where(hits, d * (roots - h0), jnp.inf)
-    best = jnp.argmin(dist)
-    found = (d == 0) | hits[best]
-    root = jnp.where(d == 0, h0, jnp.where(hits[best], roots[best], h0))
+    cells = jnp.stack([kk - 1, kk])  # the left cell comes first along the path
+    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
+
+    def golden(_, state):
+        a, b, h_min, F_min, l_min = state
+        c, e = b - inv_phi * (b - a), a + inv_phi * (b - a)
+        r, lab = jax.vmap(probe)(jnp.concatenate([c, e]))
+        Fc, Fe = d * r[:2], d * r[2:]
+        left = Fc < Fe
+        h_new, F_new, l_new = jnp.where(left, c, e), jnp.minimum(Fc, Fe), jnp.where(left, lab[:2], lab[2:])
+        better = F_new < F_min
+        return (jnp.where(left, a, c), jnp.where(left, e, b), jnp.where(better, h_new, h_min),
+                jnp.where(better, F_new, F_min), jnp.where(better, l_new, l_min))  # fmt: skip
+
+    init = (hs[cells], hs[cells + 1], hs[cells], F[cells], labels[cells])
+    _, _, h_min, F_min, l_min = jax.lax.fori_loop(0, _GOLDEN, golden, init)
+    dip_hit = (k_dip < n_grid) & (F_min <= 0)
+    for lane in range(2):  # flag a dip cell that reaches zero, ending it at the minimum
+        c, hit = cells[lane], dip_hit[lane]
+        cell_end = cell_end.at[c].set(jnp.where(hit, h_min[lane], cell_end[c]))
+        F_end = F_end.at[c].set(jnp.where(hit, F_min[lane], F_end[c]))
+        label_end = label_end.at[c].set(jnp.where(hit, l_min[lane], label_end[c]))
+        flagged = flagged.at[c].set(flagged[c] | hit)
+
+    index = jnp.arange(n_grid)
+
+    def next_cell(k):  # first flagged cell after k (n_grid when none)
+        return jnp.min(jnp.where(flagged & (index > k), index, n_grid))
+
+    def start(k):  # state of a pass over cell k: (a, label at a, b, d * rate at b, label at b)
+        kc = jnp.minimum(k, n_grid - 1)
+        return hs[kc], labels[kc], cell_end[kc], F_end[kc], label_end[kc]
+
+    def halving(_, state):
+        a, la, b, Fb, lb = state
+        mid = 0.5 * (a + b)
+        r, lab = probe(mid)
+        Fm = d * r
+        keep = (lab == la) & (Fm > 0)
+        return (jnp.where(keep, mid, a), la, jnp.where(keep, b, mid), jnp.where(keep, Fb, Fm),
+                jnp.where(keep, lb, lab))  # fmt: skip
+
+    def refine(i, state):
+        k, bracket, done, found, root, jump_a, jump_b, jumps = state
+        a, la, b, Fb, lb = jax.lax.fori_loop(0, _HALVINGS, halving, bracket)
+        active = ~done
+        jump = lb != la
+        stop = active & (~jump | (Fb <= 0))  # a regular root, or a sign-changing jump
+        root = jnp.where(stop, 0.5 * (a + b), root)
+        jump_a, jump_b = jump_a.at[i].set(a), jump_b.at[i].set(b)
+        jumps = jumps.at[i].set(active & jump)
+        # crossing a jump: go on from just after it, in this cell while its end still fails
+        kc = jnp.minimum(k, n_grid - 1)
+        same = (label_end[kc] != lb) | (F_end[kc] <= 0)
+        k_next = jnp.where(same, k, next_cell(k))
+        after = (b, lb, cell_end[kc], F_end[kc], label_end[kc])
+        bracket = jax.tree_util.tree_map(lambda x, y: jnp.where(same, x, y), after, start(k_next))
+        exhausted = active & ~stop & (k_next >= n_grid)
+        return k_next, bracket, done | stop | exhausted, found | stop, root, jump_a, jump_b, jumps
+
+    k0 = next_cell(-1)
+    n = n_passes
+    init = (k0, start(k0), (d == 0) | (k0 >= n_grid), d == 0, h0,
+            jnp.zeros(n, dtype), jnp.zeros(n, dtype), jnp.zeros(n, bool))  # fmt: skip
+    _, _, _, found, root, jump_a, jump_b, jumps = jax.lax.fori_loop(0, n, refine, init)
     return found, root, d, (hs, F, labels, jump_a, jump_b, jumps)
 
 
@@ -223,15 +217,16 @@ def equilibrium_depth(
 def _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid):
     p = params
 
-    def rate(h):
-        return depth_rate(h, amplitude, frequency, p, variant, smooth)
+    # the search carries no gradient (its root gets the implicit one below; the quadrature solver
+    # uses the scan for its node layout only), so reverse mode never traces its loops
+    A_, f_, h0_, p_ = jax.lax.stop_gradient((amplitude, frequency, h0, p))
 
-    def code(h):
-        return jump_code(h, amplitude, frequency, p, variant, smooth)
+    def probe(h):
+        return rate_and_code(h, A_, f_, p_, variant, smooth)
 
     sharp = _is_sharp(smooth)
-    found, root, d, scan = _first_stop(rate, code, h0, p.R, p.H - p.R, n_grid, 4 if sharp else 1, has_jumps=sharp)
-    width = _IMPLICIT_WIDTH if _is_sharp(smooth) else smooth
+    found, root, d, scan = _first_stop(probe, h0_, p_.R, p_.H - p_.R, n_grid, _PASSES if sharp else 1)
+    width = _IMPLICIT_WIDTH if sharp else smooth
 
     def rate_smooth(h):
         return depth_rate(h, amplitude, frequency, p, variant, width)
