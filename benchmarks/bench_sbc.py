@@ -111,6 +111,9 @@ def main():
     ap.add_argument("--map-starts", type=int, default=8)
     ap.add_argument("--sampler", default="nuts", choices=["nuts", "smc"],
                     help="smc: --chains populations of --draws particles (no warm-up)")  # fmt: skip
+    ap.add_argument("--solver", default=None, choices=["diffrax", "quadrature"],
+                    help="the likelihood's solver (default: the library's, calibration.DEFAULT_SOLVER); "
+                         "v1-v7 ran with diffrax, so resume those with --solver diffrax")  # fmt: skip
     ap.add_argument("--n-rank", type=int, default=19)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", help="ranks file (sampling: default sbc.npz; --merge: optional merged copy)")
@@ -128,7 +131,8 @@ def main():
         return
     args.out = args.out or "sbc.npz"
     settings = FitSettings(sampler=args.sampler, chains=args.chains, warmup=args.warmup, draws=args.draws,
-                           map_starts=args.map_starts, progress=False)  # fmt: skip
+                           map_starts=args.map_starts, progress=False,
+                           **({"solver": args.solver} if args.solver else {}))  # fmt: skip
     t0 = time.perf_counter()
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence

@@ -9,7 +9,7 @@ notebooks use is exported here; the underscored modules are implementation.
   `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
   `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
-  `Batch`, `predict_runs`, `FIT_PARAMS`, `SOLVER_SETTINGS`.
+  `Batch`, `predict_runs`, `FIT_PARAMS`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER` (the likelihood's solver).
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
   `smc_chains`, `SmcError`, `SmcResult`.
 - Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
@@ -44,6 +44,7 @@ from ._meta import constant_data as constant_data
 from ._meta import is_posterior as is_posterior
 from ._meta import observation_times as observation_times
 from ._meta import runs_of as runs_of
+from ._model import DEFAULT_SOLVER as DEFAULT_SOLVER
 from ._model import FIT_PARAMS as FIT_PARAMS
 from ._model import SOLVER_SETTINGS as SOLVER_SETTINGS
 from ._model import VAR_NAMES as VAR_NAMES

@@ -29,7 +29,7 @@ from ._diagnostics import diagnostics, optima_outside_draws
 from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
-from ._model import SOLVER_SETTINGS, VAR_NAMES, make_batch, model
+from ._model import DEFAULT_SOLVER, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
 from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler, solver_errors_as_nan
 
 __all__ = [
@@ -73,7 +73,7 @@ class FitSettings:
     init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
     ppc_draws: int = 100
     progress: bool = True
-    solver: str = "diffrax"  # the likelihood's trajectory solver: "diffrax" or "quadrature"
+    solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "quadrature" or "diffrax"
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
 

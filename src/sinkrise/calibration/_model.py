@@ -159,16 +159,19 @@ def params_from(theta: dict, base: Params) -> Params:
 
 
 # the likelihood's solver settings (`trajectory` keywords) for each solver, shared with the
-# diagnostics that re-solve its runs. Quadrature without the Newton step: the Hermite interpolant
-# is within ~1e-4 m of diffrax at these settings (benchmarks/README.md), far below the depth noise.
+# diagnostics that re-solve its runs. Quadrature with 96 panels and no Newton step is closer to a
+# tight diffrax solve than diffrax at these tolerances (8.7e-6 against 2.0e-5 m on the 12 lab DEM
+# runs) and faster, the gradient about 3x (`benchmarks/bench_likelihood.py`), so it is the default;
+# it also compiles to programs without host callbacks, which JAX's persistent cache can keep.
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48},
-    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 48, "n_newton": 0},
+    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 96, "n_newton": 0},
 }
+DEFAULT_SOLVER = "quadrature"
 
 
 def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int | None = None,
-                 solver: str = "diffrax"):  # fmt: skip
+                 solver: str = DEFAULT_SOLVER):  # fmt: skip
     """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs), with the
     likelihood's `solver` (`SOLVER_SETTINGS`; `n_grid` overrides its equilibrium scan)."""
     p = params_from(theta, base)
@@ -286,7 +289,7 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
 
 
 def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, observed: bool = True,
-          solver: str = "diffrax"):  # fmt: skip
+          solver: str = DEFAULT_SOLVER):  # fmt: skip
     """numpyro model. `observed=False` draws the depths (prior/posterior predictive); `solver`
     names the trajectory solver of the likelihood (`SOLVER_SETTINGS`)."""
     pri = priors()

@@ -21,7 +21,7 @@ from scipy import stats
 
 from .._params import Params
 from ._fit import FitSettings
-from ._model import VAR_NAMES, Batch, model, predict_runs, priors
+from ._model import DEFAULT_SOLVER, VAR_NAMES, Batch, model, predict_runs, priors
 from ._samplers import run_sampler
 
 __all__ = ["design_batch", "simulate_design", "sbc", "rank_uniformity"]
@@ -40,7 +40,7 @@ def design_batch(runs, t_obs, base: Params) -> Batch:
 
 
 @eqx.filter_jit
-def simulate_design(theta, batch, base, variant, smooth, solver="diffrax"):
+def simulate_design(theta, batch, base, variant, smooth, solver=DEFAULT_SOLVER):
     """`predict_runs`, compiled once for every replicate (an eager call would rebuild the solver's
     closures and recompile it each time)."""
     return predict_runs(theta, batch, base, variant, smooth, solver=solver)
