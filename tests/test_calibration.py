@@ -399,23 +399,27 @@ def test_calibrate_claims_cli_errors(tmp_path, synthetic):
     assert main(["calibrate", "--claims", str(tmp_path / "none.json"), "--out", str(tmp_path / "p.nc")]) == 2
 
 
-def test_solver_errors_become_nan_inside_fits_only():
-    """Inside `solver_errors_as_nan` (around every fit) an equinox runtime check returns NaN, so a
-    breakdown of one trajectory's solve is a rejected point; outside it still raises."""
-    import equinox as eqx
+@pytest.mark.parametrize("solver", ["diffrax", "quadrature"])
+def test_non_finite_parameters_are_rejections_not_errors(solver):
+    """A sampler step into an overflowing tail (C = inf or NaN) used to reach diffrax's event
+    root-finder, whose linear solve raised (lineax's non-finite-input check) and crashed the fit.
+    Both solvers now return NaN depths with solver_ok False and a finite gradient (the point is a
+    rejection), while a finite neighbour is unaffected; no equinox setting is touched."""
+    ts = jnp.linspace(0.0, 3.0, 7)
 
-    from sinkrise.calibration import solver_errors_as_nan
+    def loss(C):
+        q = sr.Params.paper(C=C)
+        return jnp.sum(sr.trajectory(0.1, 4.0, 0.3, q, "derived", 0.02, save_times=ts, solver=solver).h)
 
-    def checked(x):
-        return eqx.error_if(x, x > 1.0, "x too large")
-
-    with pytest.raises(Exception, match="x too large"):  # traced outside first: equinox caches it
-        jax.jit(lambda x: checked(x) * 2.0)(jnp.asarray(2.0)).block_until_ready()
-    with solver_errors_as_nan():
-        inside = jax.jit(checked)(jnp.asarray(2.0))
-    assert np.isnan(float(inside))
-    with pytest.raises(Exception, match="x too large"):
-        jax.jit(lambda x: checked(x) + 0.0)(jnp.asarray(2.0)).block_until_ready()
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    for C in (jnp.inf, jnp.nan):
+        v, g = value_and_grad(jnp.asarray(C))
+        assert np.isnan(float(v)) and np.isfinite(float(g))
+    tr = jax.jit(lambda C: sr.trajectory(0.1, 4.0, 0.3, sr.Params.paper(C=C), "derived", 0.02, save_times=ts,
+                                         solver=solver))(jnp.asarray(jnp.inf))  # fmt: skip
+    assert not bool(tr.solver_ok) and np.all(np.isnan(np.asarray(tr.h)))
+    v, g = value_and_grad(jnp.asarray(1770.0))
+    assert np.isfinite(float(v)) and np.isfinite(float(g)) and float(v) > 0
 
 
 def test_chain_starts_are_laplace_draws():

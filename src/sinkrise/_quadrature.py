@@ -44,7 +44,7 @@ import numpy as np
 
 from ._eom import _is_sharp, depth_rate
 from ._params import Params
-from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _root_from
+from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root
 
 __all__ = ["trajectory_quadrature"]
 
@@ -116,15 +116,17 @@ def trajectory_quadrature(
     **Returns:** a `Trajectory`; `num_steps` is the number of panels, and `solver_ok` is False
     where dh/dt was not of one sign along the path (a pair of roots closer than the scan spacing).
     """
-    p = params
     dtype = jnp.result_type(float)
-    amplitude, frequency, h0 = (jnp.asarray(x, dtype) for x in (amplitude, frequency, h0))
     sharp = _is_sharp(smooth)
+    # non-finite inputs or scan: solved with stand-ins, reported as NaN (`_trajectory._guarded_root`)
+    (amplitude, frequency, h0, p), bad, (found, h_eq, d, scan) = _guarded_root(
+        amplitude, frequency, h0, params, variant, smooth, n_grid
+    )
+    hs, F, _, jump_a, jump_b, jumps = scan
 
     def rate(h):
         return depth_rate(h, amplitude, frequency, p, variant, smooth)
 
-    found, h_eq, d, (hs, F, _, jump_a, jump_b, jumps) = _root_from(amplitude, frequency, h0, p, variant, smooth, n_grid)
     v0 = rate(h0)
     sigma0 = d * (h_eq - h0)  # distance to the equilibrium along the direction of travel
     at_eq0 = found & (sigma0 <= eq_tol)
@@ -213,12 +215,12 @@ def trajectory_quadrature(
     h_out = jnp.where(at_eq0 | (has_event & (ts >= t_end)), hold, h_path)
     return Trajectory(
         t=ts,
-        h=h_out,
+        h=jnp.where(bad, jnp.nan, h_out),
         fate=fate,
-        event_time=event_time,
+        event_time=jnp.where(bad, jnp.nan, event_time),
         equilibrium_depth=jnp.where(found, h_eq, jnp.nan),
         has_equilibrium=found,
-        initial_velocity=v0,
-        solver_ok=solver_ok,
+        initial_velocity=jnp.where(bad, jnp.nan, v0),
+        solver_ok=solver_ok & ~bad,
         num_steps=jnp.asarray(u_nodes.shape[0] - 1),
     )

@@ -236,6 +236,33 @@ def _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid):
     return found, root, d, scan
 
 
+def _guarded_root(amplitude, frequency, h0, params, variant, smooth, n_grid):
+    """`_root_from` behind a guard shared by both solvers. Non-finite inputs (a sampler's step
+    into an overflowing tail) would reach diffrax's event root-finder, whose linear solve raises
+    rather than returning NaN; such a point is solved with harmless stand-ins (double-`where`: no
+    NaN reaches the gradient either) and the caller reports NaN depths with solver_ok False; so
+    is one whose scan of dh/dt is not finite. Returns ((A, f, h0, params) to solve with, bad,
+    (found, root, direction, scan))."""
+    dtype = jnp.result_type(float)
+    inputs = tuple(jnp.asarray(x, dtype) for x in (amplitude, frequency, h0))
+    leaves = (*inputs, *jax.tree_util.tree_leaves(params))
+    bad = ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+    # the paper's values, with the caller's kind of v_c (any module) at 4.3 m/s in every leaf
+    vc = jax.tree_util.tree_map(lambda x: jnp.full(jnp.shape(x), 4.3, dtype), params.vc)
+    stand_in = (jnp.asarray(0.1, dtype), jnp.asarray(4.0, dtype), jnp.asarray(0.3, dtype),
+                eqx.tree_at(lambda q: q.vc, Params.paper(), vc))  # fmt: skip
+
+    def swap(flag, values):
+        return jax.tree_util.tree_map(lambda x, y: jnp.where(flag, y, x), values, stand_in)
+
+    values = swap(bad, (*inputs, params))
+    found, root, d, scan = _root_from(*values, variant, smooth, n_grid)
+    bad_scan = ~bad & ~jnp.all(jnp.isfinite(scan[1]))
+    values = swap(bad_scan, values)
+    bad = bad | bad_scan
+    return values, bad, (found & ~bad, jnp.where(bad, values[2], root), jnp.where(bad, 1.0, d), scan)
+
+
 def trajectory(
     amplitude,
     frequency,
@@ -291,14 +318,14 @@ def trajectory(
                                      eq_tol=eq_tol, n_grid=n_grid, save_times=save_times, n_nodes=n_nodes,
                                      n_newton=n_newton)  # fmt: skip
     check_choice("solver", solver, SOLVERS, ValueError)
-    p = params
     dtype = jnp.result_type(float)
-    amplitude, frequency, h0 = (jnp.asarray(x, dtype) for x in (amplitude, frequency, h0))
+    (amplitude, frequency, h0, p), bad, (found, h_eq, d, _) = _guarded_root(
+        amplitude, frequency, h0, params, variant, smooth, n_grid
+    )
 
     def rate(h):
         return depth_rate(h, amplitude, frequency, p, variant, smooth)
 
-    found, h_eq, d, _ = _root_from(amplitude, frequency, h0, p, variant, smooth, n_grid)
     v0 = rate(h0)
     at_eq0 = found & (jnp.abs(h0 - h_eq) <= eq_tol)
     # the equilibrium event fires eq_tol before h_eq; without a root it can never fire
@@ -364,12 +391,12 @@ def trajectory(
     ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
     return Trajectory(
         t=ts,
-        h=h_out,
+        h=jnp.where(bad, jnp.nan, h_out),
         fate=fate,
-        event_time=event_time,
+        event_time=jnp.where(bad, jnp.nan, event_time),
         equilibrium_depth=jnp.where(found, h_eq, jnp.nan),
         has_equilibrium=found,
-        initial_velocity=v0,
-        solver_ok=ok,
+        initial_velocity=jnp.where(bad, jnp.nan, v0),
+        solver_ok=ok & ~bad,
         num_steps=sol.stats["num_accepted_steps"],
     )
