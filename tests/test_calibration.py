@@ -368,6 +368,7 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     assert idata.log_likelihood["h"].shape == (2, 1000, len(ts))
     np.testing.assert_allclose(idata.observed_data["h"].values[0, : len(ts.runs[0].t)], ts.runs[0].h)
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
+    assert idata.posterior.attrs["source_commit"] == sr.source_commit()  # which code made it
     # the run metadata is plain arrays with dims and units in constant_data, readable without sinkrise
     cd = idata.constant_data
     assert list(cd["run"].values) == ids and cd["t"].dims == ("run", "obs") and cd["t"].attrs["units"] == "s"

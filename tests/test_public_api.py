@@ -56,3 +56,19 @@ def test_every_exported_name_resolves():
     for name in cal.__all__:
         assert getattr(cal, name) is not None, name
     assert {"calibrate", "FitSettings", "smc_chains", "programs", "ppc_plane", "sbc"} <= set(cal.__all__)
+
+
+def test_source_commit_names_this_checkout():
+    """Reports and fits record the commit that made them: the checkout's HEAD (short hash), with
+    a note when tracked files differ, and a plain 'unknown' outside git rather than an error."""
+    import subprocess
+
+    import sinkrise
+
+    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout
+    got = sinkrise.source_commit()
+    if not head.strip():  # a copy without git history
+        assert got == "unknown (not a git checkout)"
+        return
+    assert got.split(" ")[0] == head.strip()
+    assert got == head.strip() or got.endswith("+ uncommitted changes")

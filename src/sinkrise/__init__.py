@@ -19,6 +19,7 @@ from ._params import ParameterError as ParameterError
 from ._params import Params as Params
 from ._params import SaturatingVc as SaturatingVc
 from ._phase import phase_diagram as phase_diagram
+from ._provenance import source_commit as source_commit
 from ._resistance import excess_energy as excess_energy
 from ._resistance import lift_acceleration as lift_acceleration
 from ._resistance import resistance_force as resistance_force

@@ -22,6 +22,7 @@ import numpy as np
 
 from .. import __version__
 from .._params import Params
+from .._provenance import source_commit
 from .._validate import VARIANTS, check_choice
 from ..data import TrajectorySet
 from . import _programs as programs
@@ -91,6 +92,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
     seed, sampler settings, MAP values, mass-matrix start, wall times and the fixed parameters."""
     return {
         "sinkrise_version": __version__,
+        "source_commit": source_commit(),
         "data_sha256": json.dumps({str(f): file_sha256(f) for f in data_files}),
         "variant": settings.variant,
         "smooth": "none" if settings.smooth is None else settings.smooth,
