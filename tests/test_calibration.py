@@ -402,10 +402,10 @@ def test_calibrate_claims_cli_errors(tmp_path, synthetic):
 
 @pytest.mark.parametrize("solver", ["diffrax", "quadrature"])
 def test_non_finite_parameters_are_rejections_not_errors(solver):
-    """A sampler step into an overflowing tail (C = inf or NaN) used to reach diffrax's event
-    root-finder, whose linear solve raised (lineax's non-finite-input check) and crashed the fit.
-    Both solvers now return NaN depths with solver_ok False and a finite gradient (the point is a
-    rejection), while a finite neighbour is unaffected; no equinox setting is touched."""
+    """A sampler step into an overflowing tail (C = inf or NaN) reached diffrax's event
+    root-finder, whose linear solve raises (lineax's non-finite-input check). Both solvers guard
+    their inputs: NaN depths with solver_ok False and a finite gradient (a rejection), outside
+    any fit and without touching equinox's settings, while a finite neighbour is unaffected."""
     ts = jnp.linspace(0.0, 3.0, 7)
 
     def loss(C):
@@ -421,6 +421,25 @@ def test_non_finite_parameters_are_rejections_not_errors(solver):
     assert not bool(tr.solver_ok) and np.all(np.isnan(np.asarray(tr.h)))
     v, g = value_and_grad(jnp.asarray(1770.0))
     assert np.isfinite(float(v)) and np.isfinite(float(g)) and float(v) > 0
+
+
+def test_solver_errors_become_nan_inside_fits_only():
+    """Inside `solver_errors_as_nan` (around every fit) an equinox runtime check returns NaN, so a
+    breakdown of one trajectory's solve is a rejected point; outside it still raises."""
+    import equinox as eqx
+
+    from sinkrise.calibration import solver_errors_as_nan
+
+    def checked(x):
+        return eqx.error_if(x, x > 1.0, "x too large")
+
+    with pytest.raises(Exception, match="x too large"):  # traced outside first: equinox caches it
+        jax.jit(lambda x: checked(x) * 2.0)(jnp.asarray(2.0)).block_until_ready()
+    with solver_errors_as_nan():
+        inside = jax.jit(checked)(jnp.asarray(2.0))
+    assert np.isnan(float(inside))
+    with pytest.raises(Exception, match="x too large"):
+        jax.jit(lambda x: checked(x) + 0.0)(jnp.asarray(2.0)).block_until_ready()
 
 
 def test_chain_starts_are_laplace_draws():

@@ -7,7 +7,7 @@ notebooks use is exported here; the underscored modules are implementation.
 - Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`,
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
   `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
-  `SAMPLERS`, `VAR_NAMES`.
+  `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
   `Batch`, `predict_runs`, `FIT_PARAMS`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER` (the likelihood's solver).
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
@@ -68,6 +68,7 @@ from ._report import vc_at as vc_at
 from ._samplers import SAMPLERS as SAMPLERS
 from ._samplers import SamplerFit as SamplerFit
 from ._samplers import run_sampler as run_sampler
+from ._samplers import solver_errors_as_nan as solver_errors_as_nan
 from ._sbc import design_batch as design_batch
 from ._sbc import rank_uniformity as rank_uniformity
 from ._sbc import sbc as sbc

@@ -31,7 +31,7 @@ from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
 from ._model import DEFAULT_SOLVER, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
-from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler
+from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler, solver_errors_as_nan
 
 __all__ = [
     "FitSettings",
@@ -46,6 +46,7 @@ __all__ = [
     "NutsFit",
     "SamplerFit",
     "run_sampler",
+    "solver_errors_as_nan",
     "SAMPLERS",
     "VAR_NAMES",
     "diagnostics",
