@@ -46,7 +46,7 @@ def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
 def test_quadrature_likelihood_matches_diffrax(synthetic):
     """The likelihood's two solvers (`FitSettings.solver`, `--solver`) predict the same depths
     (both within ~2e-5 m of a tight solve at the likelihood's settings, against depth noise of
-    2 mm) and give a finite log density and gradient; quadrature is the default everywhere."""
+    2 mm) and give a finite log density and gradient; one default (diffrax) everywhere."""
     base = sr.Params.paper()
     batch = make_batch(synthetic, base)
     theta = {k: jnp.asarray(v) for k, v in TRUTH.items()}
@@ -56,7 +56,7 @@ def test_quadrature_likelihood_matches_diffrax(synthetic):
     np.testing.assert_allclose(quad[m], ref[m], atol=5e-5)
     from sinkrise.cli import build_parser
 
-    assert sr.calibration.DEFAULT_SOLVER == FitSettings().solver == "quadrature"
+    assert sr.calibration.DEFAULT_SOLVER == FitSettings().solver == "diffrax"
     cli_default = build_parser().parse_args(["calibrate", "x.nc", "--out", "p.nc"]).solver
     assert cli_default == sr.calibration.DEFAULT_SOLVER
     values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))

@@ -382,10 +382,10 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
                         "draws = particles per population, no warmup")  # fmt: skip
-    c.add_argument("--solver", default="quadrature",  # calibration.DEFAULT_SOLVER (tested)
-                   help="the likelihood's trajectory solver: quadrature (t(h) integrated and inverted; "
-                        "default, faster at equal accuracy: benchmarks/README.md) or diffrax (time "
-                        "stepping, the integrator of record)")  # fmt: skip
+    c.add_argument("--solver", default="diffrax",  # calibration.DEFAULT_SOLVER (tested)
+                   help="the likelihood's trajectory solver: diffrax (time stepping, default) or "
+                        "quadrature (t(h) integrated and inverted: a faster log density, but NUTS takes "
+                        "smaller steps with it on the DEM fit; benchmarks/README.md)")  # fmt: skip
     c.add_argument("--chains", type=int, default=4)
     c.add_argument("--draws", type=int, default=500)
     c.add_argument("--warmup", type=int, default=500)

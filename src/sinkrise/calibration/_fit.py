@@ -74,7 +74,7 @@ class FitSettings:
     init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
     ppc_draws: int = 100
     progress: bool = True
-    solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "quadrature" or "diffrax"
+    solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
 
