@@ -162,9 +162,9 @@ def params_from(theta: dict, base: Params) -> Params:
 # diagnostics that re-solve its runs. Quadrature with 96 panels and no Newton step is closer to a
 # tight diffrax solve than diffrax at these tolerances (8.7e-6 against 2.0e-5 m on the 12 lab DEM
 # runs) and its log density and gradient are 1.3-3x faster (`benchmarks/bench_likelihood.py`),
-# but NUTS on the DEM fit adapts a 3-7x smaller step size with it (0.02-0.06 against 0.13-0.15,
-# 176 against 42 leapfrog steps per draw) and the fit takes twice as long (benchmarks/README.md,
-# cause not found yet), so diffrax stays the default.
+# but end to end the DEM fit is not reliably faster with it: at seed 0 NUTS adapted a 3-7x smaller
+# step (176 against 42 leapfrog steps per draw, twice the wall time), at seed 1 it was 1.14x faster
+# (benchmarks/README.md), so diffrax, the integrator of record, stays the default.
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48},
     "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 96, "n_newton": 0},
