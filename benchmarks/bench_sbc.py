@@ -30,7 +30,7 @@ from scipy import stats
 
 jax.config.update("jax_enable_x64", True)
 
-from sinkrise.calibration import FitSettings, rank_uniformity, sbc  # noqa: E402
+from sinkrise.calibration import DEFAULT_SOLVER, FitSettings, rank_uniformity, sbc  # noqa: E402
 from sinkrise.data import atomic_path  # noqa: E402
 
 RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]
@@ -111,7 +111,7 @@ def main():
     ap.add_argument("--map-starts", type=int, default=8)
     ap.add_argument("--sampler", default="nuts", choices=["nuts", "smc"],
                     help="smc: --chains populations of --draws particles (no warm-up)")  # fmt: skip
-    ap.add_argument("--solver", default=None, choices=["diffrax", "quadrature"],
+    ap.add_argument("--solver", default=DEFAULT_SOLVER, choices=["diffrax", "quadrature"],
                     help="the likelihood's solver (default: the library's, calibration.DEFAULT_SOLVER); "
                          "v1-v7 ran with diffrax, so resume those with --solver diffrax")  # fmt: skip
     ap.add_argument("--n-rank", type=int, default=19)
@@ -131,8 +131,7 @@ def main():
         return
     args.out = args.out or "sbc.npz"
     settings = FitSettings(sampler=args.sampler, chains=args.chains, warmup=args.warmup, draws=args.draws,
-                           map_starts=args.map_starts, progress=False,
-                           **({"solver": args.solver} if args.solver else {}))  # fmt: skip
+                           map_starts=args.map_starts, progress=False, solver=args.solver)  # fmt: skip
     t0 = time.perf_counter()
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence

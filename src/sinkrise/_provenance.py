@@ -11,15 +11,14 @@ from pathlib import Path
 __all__ = ["source_commit"]
 
 
-def source_commit(short: bool = True) -> str:
-    """The commit hash of the git checkout holding this package, with `+ uncommitted changes`
+def source_commit() -> str:
+    """The short commit hash of the git checkout holding this package, with `+ uncommitted changes`
     appended when tracked files differ from it; `unknown (not a git checkout)` for an installed
     copy without git (never raises)."""
     root = Path(__file__).resolve().parent
     try:
         run = dict(cwd=root, capture_output=True, text=True, timeout=10, check=True)
-        args = ["git", "rev-parse", "--short", "HEAD"] if short else ["git", "rev-parse", "HEAD"]
-        head = subprocess.run(args, **run).stdout.strip()
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], **run).stdout.strip()
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], **run).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown (not a git checkout)"

@@ -44,7 +44,7 @@ import numpy as np
 
 from ._eom import _is_sharp, depth_rate
 from ._params import Params
-from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root
+from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root, _rejected
 
 __all__ = ["trajectory_quadrature"]
 
@@ -213,14 +213,15 @@ def trajectory_quadrature(
     event_time = jnp.where(at_eq0, 0.0, jnp.where(has_event, t_end, jnp.inf))
     hold = jnp.where(found, h_eq, boundary)
     h_out = jnp.where(at_eq0 | (has_event & (ts >= t_end)), hold, h_path)
-    return Trajectory(
+    tr = Trajectory(
         t=ts,
-        h=jnp.where(bad, jnp.nan, h_out),
+        h=h_out,
         fate=fate,
-        event_time=jnp.where(bad, jnp.nan, event_time),
+        event_time=event_time,
         equilibrium_depth=jnp.where(found, h_eq, jnp.nan),
         has_equilibrium=found,
-        initial_velocity=jnp.where(bad, jnp.nan, v0),
-        solver_ok=solver_ok & ~bad,
+        initial_velocity=v0,
+        solver_ok=solver_ok,
         num_steps=jnp.asarray(u_nodes.shape[0] - 1),
     )
+    return _rejected(tr, bad)

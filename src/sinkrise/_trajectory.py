@@ -263,6 +263,14 @@ def _guarded_root(amplitude, frequency, h0, params, variant, smooth, n_grid):
     return values, bad, (found & ~bad, jnp.where(bad, values[2], root), jnp.where(bad, 1.0, d), scan)
 
 
+def _rejected(tr: Trajectory, bad) -> Trajectory:
+    """`tr` with a guarded point (`_guarded_root`) reported as one: NaN depths, event time and
+    initial velocity, solver_ok False."""
+    nan = lambda x: jnp.where(bad, jnp.nan, x)  # noqa: E731
+    return eqx.tree_at(lambda r: (r.h, r.event_time, r.initial_velocity, r.solver_ok), tr,
+                       (nan(tr.h), nan(tr.event_time), nan(tr.initial_velocity), tr.solver_ok & ~bad))  # fmt: skip
+
+
 def trajectory(
     amplitude,
     frequency,
@@ -389,14 +397,15 @@ def trajectory(
     before = (ts < t_end) | ~has_event
     h_out = jnp.where(before, sol.ys[:-1], hold)
     ok = (sol.result == diffrax.RESULTS.successful) | (sol.result == diffrax.RESULTS.event_occurred)
-    return Trajectory(
+    tr = Trajectory(
         t=ts,
-        h=jnp.where(bad, jnp.nan, h_out),
+        h=h_out,
         fate=fate,
-        event_time=jnp.where(bad, jnp.nan, event_time),
+        event_time=event_time,
         equilibrium_depth=jnp.where(found, h_eq, jnp.nan),
         has_equilibrium=found,
-        initial_velocity=jnp.where(bad, jnp.nan, v0),
-        solver_ok=ok & ~bad,
+        initial_velocity=v0,
+        solver_ok=ok,
         num_steps=sol.stats["num_accepted_steps"],
     )
+    return _rejected(tr, bad)
