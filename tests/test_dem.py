@@ -187,3 +187,22 @@ def test_dem_run_cli_writes_the_data_format(tmp_path, capsys):
     assert json.loads(run.provenance)["liggghts_version"].startswith("LIGGGHTS")
     assert main(args) == 2  # the result file is not overwritten
     assert main(["dem", "run", "--preset", "smoke", "-A", "-1", "-f", "5", "--workdir", str(tmp_path / "w")]) == 2
+
+
+def test_finished_campaign_does_not_settle_a_bed_again(tmp_path, monkeypatch):
+    from sinkrise.dem import campaign
+
+    spec = tmp_path / "spec.json"
+    spec.write_text(json.dumps({"preset": "smoke", "duration": 0.1, "runs": [{"A": 0.03, "f": 5}]}))
+    records = tmp_path / "records"
+    records.mkdir()
+    rid = campaign.run_id(dem.preset("smoke"), 0.03, 5)
+    (records / f"{rid}.json").write_text("{}")
+
+    def no_settle(*a, **k):
+        raise AssertionError("settled a bed for a finished campaign")
+
+    monkeypatch.setattr(runner, "settle", no_settle)
+    log = __import__("io").StringIO()
+    assert campaign.run_campaign(spec, tmp_path / "work", cores=1, log=log, records=records) == [rid]
+    assert "1/1 runs done, 0 to go" in log.getvalue() and not (tmp_path / "work").exists()

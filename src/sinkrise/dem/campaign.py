@@ -91,7 +91,6 @@ def run_campaign(spec_path, workdir, cores: int = 2, log=sys.stderr, on_record=N
     nprocs = int(spec.get("nprocs", 1))
     if nprocs < 1 or nprocs > max(1, cores):
         raise ValueError(f"campaign `nprocs` must be in [1, cores={cores}], got {nprocs}")
-    bed = runner.settle(cfg, work / "bed")
     todo = []
     for r in spec["runs"]:
         rid = run_id(cfg, r["A"], r["f"])
@@ -99,6 +98,9 @@ def run_campaign(spec_path, workdir, cores: int = 2, log=sys.stderr, on_record=N
             todo.append((rid, r))
     total = len(spec["runs"])
     print(f"campaign {spec_path}: {total - len(todo)}/{total} runs done, {len(todo)} to go", file=log, flush=True)
+    if not todo:  # a finished campaign needs no bed: do not pour and settle one again
+        return sorted(p.stem for p in records.glob("*.json"))
+    bed = runner.settle(cfg, work / "bed")
 
     def job(item):
         rid, r = item
