@@ -198,7 +198,7 @@ def _sampler_failure_as_user_error():
 
 def cmd_calibrate(args):
     from ._validate import VARIANTS, check_choice
-    from .calibration import SAMPLERS, SOLVER_SETTINGS, FitSettings, calibrate, diagnostics, save_idata
+    from .calibration import LIKELIHOODS, SAMPLERS, SOLVER_SETTINGS, FitSettings, calibrate, diagnostics, save_idata
 
     out = _check_new(Path(args.out), args.force)
     report = _check_new(out.with_suffix(".txt"), args.force)
@@ -211,11 +211,14 @@ def cmd_calibrate(args):
     smooth = None if args.smooth == 0 else args.smooth
     check_choice("--sampler", args.sampler, SAMPLERS, UserError)
     check_choice("--solver", args.solver, SOLVER_SETTINGS, UserError)
+    check_choice("--likelihood", args.likelihood, LIKELIHOODS, UserError)
+    if args.claims and args.likelihood != "iid":
+        raise UserError("`--likelihood` applies to trajectory data; a claims fit has its own likelihood")
     if args.sampler == "smc" and args.draws < 2:
         raise UserError(f"`--draws` (SMC particles per population) must be an integer >= 2, got {args.draws}")
     settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
                            warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
-                           solver=args.solver)  # fmt: skip
+                           solver=args.solver, likelihood=args.likelihood)  # fmt: skip
     if args.claims:
         from .calibration import calibrate_claims, fate_check, load_claims
 
@@ -386,6 +389,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the likelihood's trajectory solver: diffrax (time stepping, default) or "
                         "quadrature (t(h) integrated and inverted: a faster log density, but NUTS takes "
                         "smaller steps with it on the DEM fit; benchmarks/README.md)")  # fmt: skip
+    c.add_argument("--likelihood", default="iid",
+                   help="error model of a trajectory: iid (independent, default) or ou (errors correlated in "
+                        "time, an Ornstein-Uhlenbeck process with fitted correlation time tau_noise)")  # fmt: skip
     c.add_argument("--chains", type=int, default=4)
     c.add_argument("--draws", type=int, default=500)
     c.add_argument("--warmup", type=int, default=500)

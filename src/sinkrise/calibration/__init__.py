@@ -9,7 +9,10 @@ notebooks use is exported here; the underscored modules are implementation.
   `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
   `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
-  `Batch`, `predict_runs`, `FIT_PARAMS`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER` (the likelihood's solver).
+  `Batch`, `predict_runs`, `FIT_PARAMS`, `NOISE_NAMES`, `REPORTED`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER`
+  (the likelihood's solver).
+- Likelihoods of a trajectory (`_likelihood`): `LIKELIHOODS`, `trajectory_likelihood`,
+  `OUResiduals` (errors correlated in time), `tau_prior`.
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
   `smc_chains`, `SmcError`, `SmcResult`.
 - Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
@@ -35,6 +38,10 @@ from ._fit import calibrate as calibrate
 from ._fit import fit_provenance as fit_provenance
 from ._io import file_sha256 as file_sha256
 from ._io import save_idata as save_idata
+from ._likelihood import LIKELIHOODS as LIKELIHOODS
+from ._likelihood import OUResiduals as OUResiduals
+from ._likelihood import tau_prior as tau_prior
+from ._likelihood import trajectory_likelihood as trajectory_likelihood
 from ._map import MapResult as MapResult
 from ._map import chain_starts as chain_starts
 from ._map import laplace_covariance as laplace_covariance
@@ -46,6 +53,8 @@ from ._meta import observation_times as observation_times
 from ._meta import runs_of as runs_of
 from ._model import DEFAULT_SOLVER as DEFAULT_SOLVER
 from ._model import FIT_PARAMS as FIT_PARAMS
+from ._model import NOISE_NAMES as NOISE_NAMES
+from ._model import REPORTED as REPORTED
 from ._model import SOLVER_SETTINGS as SOLVER_SETTINGS
 from ._model import VAR_NAMES as VAR_NAMES
 from ._model import Batch as Batch

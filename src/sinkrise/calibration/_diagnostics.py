@@ -12,7 +12,7 @@ from jax.flatten_util import ravel_pytree
 
 from . import _programs as programs
 from ._map import MapResult
-from ._model import VAR_NAMES
+from ._model import REPORTED
 
 __all__ = ["optima_outside_draws", "diagnostics"]
 
@@ -47,7 +47,7 @@ def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
 def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float = 100.0) -> tuple[bool, str, object]:
     """(passed, report text, az.summary table). Fails on R-hat >= rhat_max, bulk or tail ESS below
     `ess_min`, or any divergence."""
-    names = [k for k in VAR_NAMES if k in idata.posterior]  # a claims fit has no sigma_model
+    names = [k for k in REPORTED if k in idata.posterior]  # a claims fit has no sigma_model
     summary = az.summary(idata, var_names=names, round_to="none")
     div = int(np.asarray(idata.sample_stats["diverging"]).sum())
     problems = []

@@ -30,7 +30,7 @@ from ._diagnostics import diagnostics, optima_outside_draws
 from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
-from ._model import DEFAULT_SOLVER, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
+from ._model import DEFAULT_SOLVER, LIKELIHOODS, REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
 from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler, solver_errors_as_nan
 
 __all__ = [
@@ -75,6 +75,7 @@ class FitSettings:
     ppc_draws: int = 100
     progress: bool = True
     solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
+    likelihood: str = "iid"  # the error model: "iid" or "ou" (errors correlated in time; `_likelihood`)
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
 
@@ -84,6 +85,7 @@ class FitSettings:
         if not (0.0 < self.smc_ess < 1.0):
             raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
         check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)
+        check_choice("likelihood", self.likelihood, LIKELIHOODS, ValueError)
         if not (int(self.smc_steps) >= 1):
             raise ValueError(f"`smc_steps` must be >= 1, got {self.smc_steps}")
 
@@ -96,10 +98,11 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "source_commit": source_commit(),
         "data_sha256": json.dumps({str(f): file_sha256(f) for f in data_files}),
         "variant": settings.variant,
+        "likelihood": settings.likelihood,
         "smooth": "none" if settings.smooth is None else settings.smooth,
         "seed": settings.seed,
         "sampler": json.dumps(dataclasses.asdict(settings)),
-        "map_values": json.dumps({k: float(fit.values[k]) for k in VAR_NAMES if k in fit.values}),
+        "map_values": json.dumps({k: float(fit.values[k]) for k in REPORTED if k in fit.values}),
         "mass_matrix_init": timing["mass_init"],
         "wall_time_map_s": timing["map"],
         "wall_time_sampling_s": timing["sample"],
@@ -120,12 +123,12 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     key = jax.random.PRNGKey(settings.seed)
     k_fit, k_pp = jax.random.split(key)
     args = (batch, base, settings.variant, settings.smooth)
-    mcmc, fit, timing = run_sampler(model, (*args, True, settings.solver), settings, k_fit)
+    mcmc, fit, timing = run_sampler(model, (*args, True, settings.solver, settings.likelihood), settings, k_fit)
     samples = mcmc.get_samples()
     n = len(samples["C"])
     take = np.linspace(0, n - 1, min(settings.ppc_draws, n)).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    pp = programs.predictive(model, (*args, False, settings.solver), thinned, k_pp)
+    pp = programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)
     run_ids = [r.run_id for r in data.runs]
     # the prior and support factors are not data: LOO sees the trajectories only
     idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)}, coords={"run": run_ids},

@@ -66,10 +66,14 @@ import numpyro.distributions as dist
 from .._params import Params, SaturatingVc
 from .._trajectory import trajectory
 from ..data import TrajectorySet
+from ._likelihood import LIKELIHOODS, tau_prior, trajectory_likelihood
 
 __all__ = [
     "FIT_PARAMS",
     "VAR_NAMES",
+    "NOISE_NAMES",
+    "REPORTED",
+    "LIKELIHOODS",
     "Batch",
     "make_batch",
     "priors",
@@ -82,6 +86,8 @@ __all__ = [
 
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 VAR_NAMES = [*FIT_PARAMS, "sigma_model"]  # every sampled quantity a fit reports
+NOISE_NAMES = ("sigma_model", "tau_noise")  # the error model's parameters (tau_noise: `"ou"` only)
+REPORTED = [*FIT_PARAMS, *NOISE_NAMES]  # what tables and diagnostics show, where the fit has it
 # Base densities of the sampling coordinates (any proper density works: it is divided out again);
 # their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
@@ -291,13 +297,16 @@ def sampling_values(theta: dict, direct_C: bool = False) -> dict:
 
 
 def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, observed: bool = True,
-          solver: str = DEFAULT_SOLVER):  # fmt: skip
+          solver: str = DEFAULT_SOLVER, likelihood: str = "iid"):  # fmt: skip
     """numpyro model. `observed=False` draws the depths (prior/posterior predictive); `solver`
-    names the trajectory solver of the likelihood (`SOLVER_SETTINGS`)."""
+    names the trajectory solver of the likelihood (`SOLVER_SETTINGS`); `likelihood` its error
+    model (`"iid"` or `"ou"`, `sinkrise.calibration._likelihood`; `"ou"` adds the site
+    `tau_noise`, the errors' correlation time in s, with prior `tau_prior()`)."""
     pri = priors()
     theta = sample_theta()
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
+    tau_noise = numpyro.sample("tau_noise", tau_prior()) if likelihood == "ou" else None
     h_pred = predict_runs(theta, batch, base, variant, smooth, solver=solver)
-    sd = jnp.sqrt(batch.sigma**2 + sigma_model**2)
+    lik = trajectory_likelihood(likelihood, h_pred, batch, sigma_model, tau_noise)
     with numpyro.plate("run", batch.A.shape[0]):
-        numpyro.sample("h", dist.Normal(h_pred, sd).mask(batch.mask).to_event(1), obs=batch.h if observed else None)
+        numpyro.sample("h", lik, obs=batch.h if observed else None)

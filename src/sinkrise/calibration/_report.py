@@ -8,12 +8,12 @@ import arviz as az
 import numpy as np
 
 from ._diagnostics import diagnostics
-from ._model import VAR_NAMES
+from ._model import REPORTED
 
 __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
 
 UNITS = {"C": "N/m", "v_inf": "m/s", "vc_length": "m", "C_sink": "s²/kg", "alpha": "rad", "beta": "1",
-         "sigma_model": "m"}  # fmt: skip
+         "sigma_model": "m", "tau_noise": "s"}  # fmt: skip
 
 
 def _fmt(x: float) -> str:
@@ -22,7 +22,7 @@ def _fmt(x: float) -> str:
 
 def posterior_table(idata: az.InferenceData, truth: dict | None = None) -> str:
     """Mean, sd, 94 % HDI, R-hat and bulk/tail ESS of every calibrated parameter (and the truth)."""
-    names = [k for k in VAR_NAMES if k in idata.posterior]
+    names = [k for k in REPORTED if k in idata.posterior]
     s = az.summary(idata, var_names=names, round_to="none")
     head = "| parameter | unit | mean | sd | 94 % HDI | R-hat | ESS bulk | ESS tail |"
     sep = "|---|---|---|---|---|---|---|---|"
@@ -51,11 +51,11 @@ def fit_header(idata: az.InferenceData) -> str:
     steps = None if name is None else float(np.asarray(idata.sample_stats[name]).mean())
     if st.get("sampler", "nuts") == "smc":
         line = (f"tempered SMC, {st['chains']} populations × {st['draws']} particles, seed {st['seed']}, "
-                f"smooth {st['smooth']}; {_stages(at)} stages; MAP {at['wall_time_map_s']:.0f} s, "
+                f"smooth {st['smooth']}, likelihood `{st.get('likelihood', 'iid')}`; {_stages(at)} stages; MAP {at['wall_time_map_s']:.0f} s, "
                 f"SMC {at['wall_time_sampling_s']:.0f} s (2-core CPU)")  # fmt: skip
     else:
         line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
-                f"smooth {st['smooth']}, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
+                f"smooth {st['smooth']}, likelihood `{st.get('likelihood', 'iid')}`, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
                 f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
         if steps is not None:
             line += f"; mean leapfrog steps per draw {steps:.0f}"

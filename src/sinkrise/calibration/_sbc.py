@@ -21,7 +21,8 @@ from scipy import stats
 
 from .._params import Params
 from ._fit import FitSettings
-from ._model import DEFAULT_SOLVER, VAR_NAMES, Batch, model, predict_runs, priors
+from ._likelihood import tau_prior, trajectory_likelihood
+from ._model import DEFAULT_SOLVER, FIT_PARAMS, VAR_NAMES, Batch, model, predict_runs, priors
 from ._samplers import run_sampler
 
 __all__ = ["design_batch", "simulate_design", "sbc", "rank_uniformity"]
@@ -59,25 +60,30 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
     template = design_batch(runs, t_obs, base)
     pri = priors()
     key = jax.random.PRNGKey(seed)
-    ranks = {k: [] for k in VAR_NAMES}
-    truths = {k: [] for k in VAR_NAMES}
+    names = [*VAR_NAMES, "tau_noise"] if settings.likelihood == "ou" else list(VAR_NAMES)
+    pri["tau_noise"] = tau_prior()
+    ranks = {k: [] for k in names}
+    truths = {k: [] for k in names}
     divergences, walls, ess_min, missed = [], [], [], []
     for i in range(n_replicates):
         key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
         if i < start:
             continue
-        ks = jax.random.split(k_theta, len(VAR_NAMES))
-        theta = {k: pri[k].sample(kk) for k, kk in zip(VAR_NAMES, ks)}
-        h = simulate_design({k: theta[k] for k in VAR_NAMES if k != "sigma_model"}, template, base, settings.variant,
+        ks = jax.random.split(k_theta, len(names))
+        theta = {k: pri[k].sample(kk) for k, kk in zip(names, ks)}
+        h = simulate_design({k: theta[k] for k in FIT_PARAMS}, template, base, settings.variant,
                       settings.smooth, settings.solver)  # fmt: skip
-        h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
+        if settings.likelihood == "iid":
+            h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
+        else:  # errors correlated in time, drawn from the likelihood itself
+            h = trajectory_likelihood("ou", h, template, theta["sigma_model"], theta["tau_noise"]).sample(k_noise)
         batch = template._replace(h=h)
-        args = (batch, base, settings.variant, settings.smooth, True, settings.solver)
+        args = (batch, base, settings.variant, settings.smooth, True, settings.solver, settings.likelihood)
         mcmc, _, timing = run_sampler(model, args, settings, k_fit)
         samples = mcmc.get_samples()
         n = len(samples["C"])
         take = np.linspace(0, n - 1, n_rank).astype(int)
-        for k in VAR_NAMES:
+        for k in names:
             draws = np.asarray(samples[k])[take]
             ranks[k].append(int(np.sum(draws < float(theta[k]))))
             truths[k].append(float(theta[k]))
@@ -86,11 +92,11 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         # ranks are uniform only for (nearly) independent draws: n_rank draws from fewer effective
         # ones pile ranks at the ends, so the smallest bulk ESS is recorded beside them
         grouped = mcmc.get_samples(group_by_chain=True)
-        ess = az.ess({k: np.asarray(grouped[k]) for k in VAR_NAMES})
-        ess_min.append(float(min(float(ess[k]) for k in VAR_NAMES)))
+        ess = az.ess({k: np.asarray(grouped[k]) for k in names})
+        ess_min.append(float(min(float(ess[k]) for k in names)))
         missed.append(len(timing["optima_outside_draws"]))
         if progress is not None:
-            progress(i, {"ranks": {k: ranks[k][-1] for k in VAR_NAMES}, "truths": {k: truths[k][-1] for k in VAR_NAMES},
+            progress(i, {"ranks": {k: ranks[k][-1] for k in names}, "truths": {k: truths[k][-1] for k in names},
                          "divergences": divergences[-1], "wall_s": walls[-1], "ess_min": ess_min[-1],
                          "missed_modes": missed[-1]})  # fmt: skip
     return {

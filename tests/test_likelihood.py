@@ -1,0 +1,112 @@
+"""The trajectory likelihoods: the OU (correlated-in-time) error model against the dense
+multivariate normal it stands for, its independent limit, its samples' covariance, masking,
+gradients, and its use in the numpyro model and the fit settings."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import numpyro.distributions as dist
+import pytest
+from numpyro import handlers
+
+import sinkrise as sr
+from sinkrise.calibration import LIKELIHOODS, FitSettings, OUResiduals, make_batch, model, trajectory_likelihood
+from sinkrise.cli import main
+from sinkrise.synthetic import TRUTH, make_synthetic
+
+
+@pytest.fixture(scope="module")
+def series():
+    rng = np.random.default_rng(7)
+    n = 25
+    t = np.sort(rng.uniform(0.0, 3.0, n))
+    loc = 0.3 - 0.02 * t
+    sd = 0.001 + 0.002 * rng.random(n)
+    y = loc + 0.02 * rng.standard_normal(n)
+    return t, loc, sd, y
+
+
+def dense_cov(t, sd, s, tau):
+    return s**2 * np.exp(-np.abs(t[:, None] - t[None]) / tau) + np.diag(sd**2)
+
+
+@pytest.mark.parametrize("tau", [0.01, 0.3, 5.0])
+def test_ou_density_is_the_dense_multivariate_normal(series, tau):
+    t, loc, sd, y = series
+    got = float(OUResiduals(loc, sd, 0.02, tau, t).log_prob(y))
+    want = float(dist.MultivariateNormal(loc, dense_cov(t, sd, 0.02, tau)).log_prob(y))
+    assert got == pytest.approx(want, rel=1e-10, abs=1e-9)
+
+
+def test_ou_reduces_to_iid_as_tau_goes_to_zero(series):
+    t, loc, sd, y = series
+    iid = float(dist.Normal(loc, np.sqrt(sd**2 + 0.02**2)).log_prob(y).sum())
+    assert float(OUResiduals(loc, sd, 0.02, 1e-9, t).log_prob(y)) == pytest.approx(iid, rel=1e-12)
+    # and not before: correlated errors change the density
+    assert abs(float(OUResiduals(loc, sd, 0.02, 0.3, t).log_prob(y)) - iid) > 1.0
+
+
+def test_ou_masked_points_carry_no_density_and_batches_broadcast(series):
+    t, loc, sd, y = series
+    k = 18
+    full = float(OUResiduals(loc[:k], sd[:k], 0.02, 0.3, t[:k]).log_prob(y[:k]))
+    tp = np.concatenate([t[:k], np.full(len(t) - k, t[k - 1])])  # padded as `make_batch` pads
+    mask = np.arange(len(t)) < k
+    padded = OUResiduals(loc, sd, 0.02, 0.3, tp, mask)
+    assert float(padded.log_prob(y)) == pytest.approx(full, rel=1e-12)
+    two = OUResiduals(np.stack([loc, loc]), np.stack([sd, sd]), 0.02, 0.3, np.stack([tp, t]), np.stack([mask, mask]))
+    assert two.batch_shape == (2,) and two.event_shape == (len(t),)
+    np.testing.assert_allclose(np.asarray(two.log_prob(np.stack([y, y]))), [full, full], rtol=1e-12)
+
+
+def test_ou_samples_have_the_ou_covariance(series):
+    t, loc, sd, _ = series
+    draws = np.asarray(OUResiduals(loc, sd, 0.02, 0.4, t).sample(jax.random.PRNGKey(0), (40000,)))
+    np.testing.assert_allclose(draws.mean(0), loc, atol=4 * 0.02 / np.sqrt(40000) * 1.5)
+    np.testing.assert_allclose(np.cov(draws.T), dense_cov(t, sd, 0.02, 0.4), atol=2.5e-5)
+
+
+def test_ou_gradient_is_finite_and_matches_finite_differences(series):
+    t, loc, sd, y = series
+
+    def f(x):
+        return OUResiduals(loc + x[2], sd, x[0], x[1], t).log_prob(y)
+
+    x = jnp.array([0.02, 0.3, 0.001])
+    g = np.asarray(jax.grad(f)(x))
+    assert np.all(np.isfinite(g))
+    for i, h in enumerate([1e-7, 1e-6, 1e-8]):
+        e = jnp.zeros(3).at[i].set(h)
+        fd = (float(f(x + e)) - float(f(x - e))) / (2 * h)
+        assert g[i] == pytest.approx(fd, rel=1e-5)
+
+
+def test_model_with_ou_likelihood_has_tau_and_one_value_per_run():
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=11, seed=1)
+    base = sr.Params.paper()
+    batch = make_batch(ts, base)
+    values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002, tau_noise=0.5))
+    args = (batch, base, "derived", 0.02, True, "quadrature")
+
+    names = {}
+
+    def log_lik(likelihood):  # traced once under jit (eagerly, the solver loops compile piecemeal)
+        tr = handlers.trace(handlers.substitute(model, values)).get_trace(*args, likelihood)
+        names[likelihood] = set(tr)
+        return tr["h"]["fn"].log_prob(tr["h"]["value"])
+
+    ll_ou = np.asarray(jax.jit(lambda: log_lik("ou"))())
+    jax.eval_shape(lambda: log_lik("iid"))
+    assert "tau_noise" in names["ou"] and "tau_noise" not in names["iid"]
+    assert ll_ou.shape == (2,) and np.all(np.isfinite(ll_ou))
+    with pytest.raises(ValueError, match="`likelihood` must be one of"):
+        trajectory_likelihood("ar2", batch.h, batch, 0.01)
+    with pytest.raises(ValueError, match="`likelihood` must be one of iid, ou"):
+        FitSettings(likelihood="gp")
+    assert LIKELIHOODS == ("iid", "ou") and FitSettings().likelihood == "iid"
+
+
+def test_cli_rejects_an_unknown_likelihood(tmp_path, capsys):
+    code = main(["calibrate", "data/dem/lab-trajectories.nc", "--likelihood", "gp", "--out", str(tmp_path / "p.nc")])
+    err = capsys.readouterr().err
+    assert code == 2 and "--likelihood" in err and "iid, ou" in err and not (tmp_path / "p.nc").exists()
