@@ -29,7 +29,7 @@ from sinkrise.cli import main
         (dict(params=sr.Params.paper(beta=1.5)), r"`beta` must be in \(0, 1\]"),
         (dict(params=sr.Params.paper(vc=sr.SaturatingVc(v_inf=-1.0))), "`vc.v_inf`"),
         (dict(params=sr.Params.paper(H=0.1)), "`H` must exceed 2 R"),
-        (dict(variant="printed"), "`variant` must be one of paper, derived"),
+        (dict(variant="printed"), "`variant` must be one of paper, derived, speed, amplitude, speed-amplitude"),
         (dict(smooth=-0.1), "`smooth`"),
     ],
 )
@@ -57,7 +57,7 @@ def run_cli(*args):
         (["simulate", "-A", "0.1", "-f", "3", "--h0", "1.5"], "`h0` must be in (0.06, 0.94) m"),
         (["simulate", "-A", "0.1", "-f", "nan"], "`frequency` must be finite"),
         (["simulate", "-A", "0.1", "-f", "3", "--rho-b", "-1"], "`rho_b`"),
-        (["simulate", "-A", "0.1", "-f", "3", "--variant", "nope"], "`variant`"),
+        (["simulate", "-A", "0.1", "-f", "3", "--variant", "nope"], "`--model`"),
         (["simulate", "-A", "abc", "-f", "3"], "`amplitude` must be a number"),
         (["simulate", "-f", "3"], "required"),
         (["frobnicate"], "invalid choice"),

@@ -110,3 +110,47 @@ def test_cli_rejects_an_unknown_likelihood(tmp_path, capsys):
     code = main(["calibrate", "data/dem/lab-trajectories.nc", "--likelihood", "gp", "--out", str(tmp_path / "p.nc")])
     err = capsys.readouterr().err
     assert code == 2 and "--likelihood" in err and "iid, ou" in err and not (tmp_path / "p.nc").exists()
+
+
+def _idata_at_truth(base, likelihood, n=4):
+    """A posterior of `n` identical draws at the synthetic truth (an InferenceData as `calibrate`
+    writes it, without sampling)."""
+    import arviz as az
+
+    from sinkrise.calibration import constant_data
+
+    post = {k: np.full((1, n), float(v)) for k, v in TRUTH.items()}
+    post["sigma_model"] = np.full((1, n), 0.002)
+    if likelihood == "ou":
+        post["tau_noise"] = np.full((1, n), 0.5)
+    idata = az.from_dict(posterior=post)
+    idata.add_groups(constant_data=constant_data(base))
+    idata.posterior.attrs.update(variant="derived", smooth=0.02, likelihood=likelihood)
+    return idata
+
+
+@pytest.mark.parametrize("likelihood", ["iid", "ou"])
+def test_predictions_of_unseen_runs_scores_and_densities(likelihood):
+    """`predict_trajectories` solves the fitted model at another run set; the scores and the log
+    predictive density are the ones computed by hand."""
+    import scoringrules
+
+    from sinkrise.calibration import log_predictive_density, predict_trajectories, run_scores
+
+    base = sr.Params.paper()
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.5), (0.15, 5.0, 0.4)], n_obs=9, seed=3)
+    pred = predict_trajectories(_idata_at_truth(base, likelihood), ts, n_draws=4, seed=1)
+    batch = pred["batch"]
+    assert pred["model"].shape == pred["noisy"].shape == (4,) + batch.h.shape
+    np.testing.assert_allclose(pred["model"][0], pred["model"][3])  # identical draws
+    scores = run_scores(pred)
+    obs, m = np.asarray(batch.h), np.asarray(batch.mask)
+    for k, s in enumerate(scores):
+        y, med = obs[k, m[k]], np.median(pred["model"][:, k, m[k]], 0)
+        assert s["rmse"] == pytest.approx(float(np.sqrt(np.mean((med - y) ** 2))))
+        assert s["rmse"] < 0.01 and 0 <= s["in50"] <= s["in90"] <= 1 and s["width90"] > 0
+        ens = pred["noisy"][:, k, m[k]]
+        assert s["crps"] == pytest.approx(float(np.mean(scoringrules.crps_ensemble(y, ens.T))))
+    lpd = log_predictive_density(pred)
+    one = trajectory_likelihood(likelihood, jnp.asarray(pred["model"][0]), batch, 0.002, 0.5).log_prob(batch.h)
+    np.testing.assert_allclose(lpd, np.asarray(one), rtol=1e-10)

@@ -14,6 +14,15 @@ from ._cone import pressure_coefficient as pressure_coefficient
 from ._eom import depth_rate as depth_rate
 from ._eom import jump_code as jump_code
 from ._eom import per_stroke as per_stroke
+from ._models import MODEL_NAMES as MODEL_NAMES
+from ._models import MODELS as MODELS
+from ._models import AmplitudeRise as AmplitudeRise
+from ._models import Derived as Derived
+from ._models import Model as Model
+from ._models import Paper as Paper
+from ._models import SpeedAmplitude as SpeedAmplitude
+from ._models import SpeedResistance as SpeedResistance
+from ._models import resolve_model as resolve_model
 from ._params import ConstantVc as ConstantVc
 from ._params import ParameterError as ParameterError
 from ._params import Params as Params

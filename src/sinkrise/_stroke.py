@@ -90,9 +90,11 @@ def stroke(h, amplitude, omega, params: Params) -> Stroke:
     return Stroke(omega, vc, m, lifted_mass(h, p), r, is_B, a, s, c, G, q, u, is_BIII, theta, paper_sinks)
 
 
-def regime(h, amplitude, frequency, params: Params, variant: str = "derived"):
-    """Regime index (0 = A, 1 = BI, 2 = BII, 3 = BIII; names in `REGIMES`) at depth `h`."""
-    st = stroke(h, amplitude, 2.0 * jnp.pi * frequency, params)
-    sinks = st.paper_sinks if variant == "paper" else jnp.ones_like(st.paper_sinks)
-    b = jnp.where(~sinks, 1, jnp.where(st.is_BIII, 3, 2))
-    return jnp.where(st.is_B, b, 0)
+def regime(h, amplitude, frequency, params: Params, variant="derived"):
+    """Regime index (0 = A, 1 = BI, 2 = BII, 3 = BIII; names in `REGIMES`) at depth `h` under the
+    model `variant` (a name or a `Model`)."""
+    from ._models import resolve_model  # the models build on this module
+
+    m = resolve_model(variant)
+    omega = 2.0 * jnp.pi * frequency
+    return m.regime(stroke(h, amplitude, omega, m.effective_params(params, amplitude, omega)))

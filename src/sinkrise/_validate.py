@@ -11,11 +11,13 @@ import math
 import jax
 import numpy as np
 
+from ._models import MODEL_NAMES, Model
 from ._params import ParameterError, Params
 
 __all__ = ["check_range", "check_params", "check_inputs", "check_choice", "VARIANTS"]
 
-VARIANTS = ("paper", "derived")
+# every registered model's name (`sinkrise._models.MODELS`): the one list behind `--model`
+VARIANTS = MODEL_NAMES
 
 
 def _concrete(value):
@@ -64,7 +66,12 @@ def check_choice(name: str, value, allowed, error: type[Exception] = ParameterEr
         raise error(f"`{name}` must be one of {', '.join(allowed)}; got {value!r}")
 
 
-def check_variant(variant: str) -> None:
+def check_variant(variant) -> None:
+    """A registered model name, or a `Model` whose own parameters are in range."""
+    if isinstance(variant, Model):
+        for name, value, lo, hi, closed, unit in variant.checks():
+            check_range(f"{variant.name}.{name}", value, lo, hi, closed_high=closed, unit=unit)
+        return
     check_choice("variant", variant, VARIANTS)
 
 

@@ -59,12 +59,15 @@ def _params_from_args(args):
 
 def _add_param_args(p, default_variant="derived"):
     g = p.add_argument_group("model parameters (default: the paper's)")
+    from ._models import MODEL_NAMES
     from ._params import FIELD_UNITS
 
     for name in _CLI_FIELDS:
         unit = FIELD_UNITS[name]
         g.add_argument(f"--{name.replace('_', '-')}", dest=name, type=_finite(name), help=f"{name} ({unit})")
-    p.add_argument("--variant", default=default_variant, help=f"paper or derived (default: {default_variant})")
+    p.add_argument("--model", "--variant", dest="variant", metavar="NAME", default=default_variant,
+                   help=f"the model: {', '.join(MODEL_NAMES)}{' or both (paper and derived)' if default_variant == 'both' else ''} "
+                        f"(default: {default_variant}; `--variant` is the old name)")  # fmt: skip
     p.add_argument("--smooth", type=_finite("smooth"), default=None, help="logistic width of regime switches")
 
 
@@ -205,7 +208,7 @@ def cmd_calibrate(args):
     for name in ("chains", "draws", "warmup"):
         if getattr(args, name) < 1:
             raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
-    check_choice("variant", args.variant, VARIANTS, UserError)
+    check_choice("--model", args.variant, VARIANTS, UserError)
     if bool(args.data) == bool(args.claims):
         raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
@@ -380,7 +383,16 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="Bayesian calibration (MAP + NUTS) to trajectory data")
     c.add_argument("data", nargs="*", help="datasets (.nc or CSV directories)")
     c.add_argument("--claims", help="fit to a paper's claims instead (e.g. data/paper_claims.json)")
-    c.add_argument("--variant", default="derived")
+    from ._models import MODEL_NAMES
+
+    c.add_argument(
+        "--model",
+        "--variant",
+        dest="variant",
+        metavar="NAME",
+        default="derived",
+        help=f"the model to calibrate: {', '.join(MODEL_NAMES)} (default: derived)",
+    )
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
@@ -468,7 +480,7 @@ def main(argv=None) -> int:
     try:
         args = build_parser().parse_args(argv)
         if getattr(args, "variant", None) not in (None, "both"):
-            check_choice("variant", args.variant, VARIANTS)
+            check_choice("--model", args.variant, VARIANTS)
         for name in ("na", "nf", "n_save"):
             if getattr(args, name, 2) < 2:
                 raise ParameterError(f"`{name}` must be an integer >= 2, got {getattr(args, name)}")

@@ -17,6 +17,8 @@ notebooks use is exported here; the underscored modules are implementation.
   `smc_chains`, `SmcError`, `SmcResult`.
 - Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
   `base_from`, `is_posterior`.
+- Predicting runs (`_predict`): `predict_trajectories`, `run_scores` (RMSE, band coverage and
+  width, CRPS), `log_predictive_density`.
 - Checks and reports: `posterior_draws`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
@@ -53,6 +55,7 @@ from ._meta import observation_times as observation_times
 from ._meta import runs_of as runs_of
 from ._model import DEFAULT_SOLVER as DEFAULT_SOLVER
 from ._model import FIT_PARAMS as FIT_PARAMS
+from ._model import MODEL_PARAMS as MODEL_PARAMS
 from ._model import NOISE_NAMES as NOISE_NAMES
 from ._model import REPORTED as REPORTED
 from ._model import SOLVER_SETTINGS as SOLVER_SETTINGS
@@ -69,6 +72,9 @@ from ._ppc import plot_ppc_plane as plot_ppc_plane
 from ._ppc import plot_run_bands as plot_run_bands
 from ._ppc import posterior_draws as posterior_draws
 from ._ppc import ppc_plane as ppc_plane
+from ._predict import log_predictive_density as log_predictive_density
+from ._predict import predict_trajectories as predict_trajectories
+from ._predict import run_scores as run_scores
 from ._report import fate_table as fate_table
 from ._report import fit_header as fit_header
 from ._report import loo_table as loo_table

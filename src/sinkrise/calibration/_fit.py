@@ -81,7 +81,7 @@ class FitSettings:
 
     def __post_init__(self):
         check_choice("sampler", self.sampler, SAMPLERS, ValueError)
-        check_choice("variant", self.variant, VARIANTS, ValueError)
+        check_choice("variant", self.variant, VARIANTS, ValueError)  # every registered model
         if not (0.0 < self.smc_ess < 1.0):
             raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
         check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)

@@ -63,6 +63,7 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
+from .._models import MODELS, resolve_model
 from .._params import Params, SaturatingVc
 from .._trajectory import trajectory
 from ..data import TrajectorySet
@@ -72,6 +73,7 @@ __all__ = [
     "FIT_PARAMS",
     "VAR_NAMES",
     "NOISE_NAMES",
+    "MODEL_PARAMS",
     "REPORTED",
     "LIKELIHOODS",
     "Batch",
@@ -87,7 +89,9 @@ __all__ = [
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 VAR_NAMES = [*FIT_PARAMS, "sigma_model"]  # every sampled quantity a fit reports
 NOISE_NAMES = ("sigma_model", "tau_noise")  # the error model's parameters (tau_noise: `"ou"` only)
-REPORTED = [*FIT_PARAMS, *NOISE_NAMES]  # what tables and diagnostics show, where the fit has it
+# the physics extensions' own parameters (`sinkrise._models`), sampled where the fitted model has them
+MODEL_PARAMS = tuple(dict.fromkeys(k for m in MODELS.values() for k in m.EXTRA))
+REPORTED = [*FIT_PARAMS, *MODEL_PARAMS, *NOISE_NAMES]  # what tables and diagnostics show, where the fit has it
 # Base densities of the sampling coordinates (any proper density works: it is divided out again);
 # their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
@@ -181,8 +185,10 @@ DEFAULT_SOLVER = "diffrax"
 def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int | None = None,
                  solver: str = DEFAULT_SOLVER):  # fmt: skip
     """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs), with the
-    likelihood's `solver` (`SOLVER_SETTINGS`; `n_grid` overrides its equilibrium scan)."""
+    likelihood's `solver` (`SOLVER_SETTINGS`; `n_grid` overrides its equilibrium scan). `variant`
+    is a model name or `Model`; its own parameters are taken from `theta` where it has them."""
     p = params_from(theta, base)
+    variant = resolve_model(variant).with_values(theta)
     opts = dict(SOLVER_SETTINGS[solver])
     if n_grid is not None:
         opts["n_grid"] = n_grid
@@ -304,6 +310,8 @@ def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, obs
     `tau_noise`, the errors' correlation time in s, with prior `tau_prior()`)."""
     pri = priors()
     theta = sample_theta()
+    physics = resolve_model(variant)
+    theta |= {k: numpyro.sample(k, prior) for k, prior in physics.priors().items()}
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
     tau_noise = numpyro.sample("tau_noise", tau_prior()) if likelihood == "ou" else None
     h_pred = predict_runs(theta, batch, base, variant, smooth, solver=solver)

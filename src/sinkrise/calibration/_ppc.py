@@ -8,10 +8,11 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
+from .._models import resolve_model
 from .._simulate import af_grid
 from .._trajectory import FATES, trajectory
 from ._meta import base_from, observation_times, runs_of
-from ._model import FIT_PARAMS, params_from
+from ._model import FIT_PARAMS, MODEL_PARAMS, params_from
 
 __all__ = ["posterior_draws", "ppc_plane", "plot_ppc_plane", "plot_run_bands"]
 
@@ -21,7 +22,7 @@ def posterior_draws(idata: az.InferenceData, n: int) -> dict:
     post = idata.posterior.stack(sample=("chain", "draw"))
     total = post.sizes["sample"]
     take = np.linspace(0, total - 1, min(n, total)).astype(int)
-    return {k: jnp.asarray(post[k].values[take]) for k in FIT_PARAMS}
+    return {k: jnp.asarray(post[k].values[take]) for k in (*FIT_PARAMS, *MODEL_PARAMS) if k in post}
 
 
 def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5, t1: float = 60.0,
@@ -42,9 +43,10 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5,
     @jax.jit
     def one_draw(theta):
         p = params_from(theta, base)
+        physics = resolve_model(variant).with_values(theta)
 
         def cell(a, ff):
-            tr = trajectory(a, ff, h0, p, variant, smooth, t1=t1, n_save=2)
+            tr = trajectory(a, ff, h0, p, physics, smooth, t1=t1, n_save=2)
             return tr.initial_velocity, tr.fate, tr.equilibrium_depth
 
         return jax.vmap(cell)(jnp.asarray(AA), jnp.asarray(FF))

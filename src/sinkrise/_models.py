@@ -1,0 +1,216 @@
+"""Sink-rise models as objects: each an `equinox.Module` with its per-stroke sink and rise (Eq. EoM)
+and its own parameters, registered by name in `MODELS`.
+
+Wherever the library takes a `variant` (simulate, phase diagram, calibrate, ppc, sensitivity,
+the CLI's `--model`), it takes a registered name or a `Model` instance. The physical parameters
+shared by all models stay in `Params`; a model's own parameters are its fields, with units,
+ranges and calibration priors in its `EXTRA` table.
+
+- `paper`: Eqs. Hsink, RiseHA and RiseHBC exactly as printed (`_sink.sink_paper`,
+  `_rise.rise_B_after_paper`; BI where gamma < sin w tau).
+- `derived`: re-derived from the paper's stated assumptions (docs/equations.md).
+- `speed`: `derived` with a resistance slope that grows with the stroke's speed,
+  C_eff = C (A w / v_ref)^n_speed, v_ref = 1 m/s (so C is the slope at 1 m/s). Physical argument:
+  the resistance of a dense granular flow grows with its inertial number I ~ v d / (h sqrt(p/rho))
+  (mu(I) rheology), and the lab DEM's peak force per depth grows with A w below fluidisation
+  (per-run medians 1840 N/m at 1.26 m/s to 4820 N/m at 5.0 m/s, `data/dem/lab-ao.nc`). C enters
+  every closed form only through F_R = C h (...), so each stays exact with C_eff in place of C.
+- `amplitude`: `derived` with a rise per stroke that grows with the stroke length: the jammed zone
+  ahead of the AO spans the distance it sweeps, so the cone that turns the horizontal resistance
+  into lift has a lever R + kappa A rather than R (Eq. LiftForce1 with R -> R + kappa A), and every
+  rise closed form is multiplied by (1 + kappa A / R). In the paper's model the rise per stroke does
+  not depend on A at all, against the DEM's 3.9, 11.0 and 13.1 cm/s at A = 0.05, 0.10, 0.15 m (4 Hz).
+- `speed-amplitude`: both.
+
+kappa = 0 and n_speed = 0 give `derived` exactly (tested); `paper` and `derived` are unchanged.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+
+from ._params import Params
+from ._resistance import lift_acceleration, resistance_force
+from ._rise import rise_A, rise_B_after_derived, rise_B_after_paper, rise_B_before
+from ._sink import sink_derived, sink_paper
+from ._stroke import Stroke
+
+__all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "MODELS",
+           "MODEL_NAMES", "resolve_model"]  # fmt: skip
+
+
+def _is_sharp(smooth) -> bool:
+    return smooth is None or (isinstance(smooth, (int, float)) and smooth == 0)
+
+
+class Model(eqx.Module):
+    """A sink-rise model. Subclasses set `name`, `forms` ("paper" or "derived": which closed forms
+    of the sinking and the after-window rise) and, for parameters of their own, `EXTRA`:
+    {field: (unit, low, high, prior)} with the allowed open interval (low, high)."""
+
+    name: ClassVar[str] = ""
+    forms: ClassVar[str] = "derived"
+    EXTRA: ClassVar[dict] = {}
+
+    # hooks of the extensions (identity in the paper's models)
+    def effective_params(self, params: Params, amplitude, omega) -> Params:
+        """The parameters the stroke sees at amplitude A (m) and angular frequency w (rad/s)."""
+        return params
+
+    def rise_factor(self, h, amplitude, params: Params):
+        """Multiplier of every rise closed form (1 in the paper's models)."""
+        return 1.0
+
+    # the model's rate, from the stroke geometry
+    def per_stroke(self, st: Stroke, h, amplitude, params: Params, smooth=None):
+        """(Delta h_sink, Delta h_rise) per stroke, m; `st` and `params` as from `effective_params`."""
+        if self.forms == "paper":
+            sink_b = sink_paper(h, amplitude, st, params)
+            after = rise_B_after_paper(st, params)
+            sink_switch = st.G - st.s * (1.0 - st.s)  # >= 0 <=> gamma >= sin(omega tau)
+        else:
+            sink_b = sink_derived(h, amplitude, st, params)
+            after = rise_B_after_derived(st, params)
+            sink_switch = None  # BI is empty in the derived forms
+        rise_b = rise_B_before(st, params) + after
+        if _is_sharp(smooth):
+            w_b = st.is_B.astype(rise_b.dtype)
+            w_sink = 1.0 if sink_switch is None else (sink_switch >= 0).astype(rise_b.dtype)
+        else:
+            w_b = jax.nn.sigmoid((1.0 - st.r) / smooth)
+            w_sink = 1.0 if sink_switch is None else jax.nn.sigmoid(sink_switch / smooth)
+        sink = w_b * w_sink * sink_b
+        rise = w_b * rise_b + (1.0 - w_b) * rise_A(st, params)
+        return sink, rise * self.rise_factor(h, amplitude, params)
+
+    def code(self, st: Stroke):
+        """Label of the smooth piece of the sharp dh/dt (A/B; and BI/BII in the paper's forms)."""
+        code = st.is_B.astype(jnp.int32)
+        if self.forms == "paper":
+            code = code + 2 * (st.paper_sinks & st.is_B).astype(jnp.int32)
+        return code
+
+    def regime(self, st: Stroke):
+        """Regime index (0 A, 1 BI, 2 BII, 3 BIII)."""
+        sinks = st.paper_sinks if self.forms == "paper" else jnp.ones_like(st.paper_sinks)
+        b = jnp.where(~sinks, 1, jnp.where(st.is_BIII, 3, 2))
+        return jnp.where(st.is_B, b, 0)
+
+    # the integrands whose integrals the closed forms are (tests, docs)
+    def resistance_force(self, t, h, amplitude, omega, params: Params):
+        """Eq. ResForce with this model's parameters, N."""
+        return resistance_force(t, h, amplitude, omega, self.effective_params(params, amplitude, omega))
+
+    def lift_acceleration(self, t, h, amplitude, omega, params: Params):
+        """F_z / M with this model's parameters and lever, m/s^2."""
+        p = self.effective_params(params, amplitude, omega)
+        return lift_acceleration(t, h, amplitude, omega, p) * self.rise_factor(h, amplitude, p)
+
+    # parameters of its own
+    def values(self) -> dict:
+        return {k: getattr(self, k) for k in self.EXTRA}
+
+    def with_values(self, values: dict) -> Model:
+        """This model with its own parameters replaced by `values` (extra keys are ignored)."""
+        keys = [k for k in self.EXTRA if k in values]
+        if not keys:
+            return self
+        return eqx.tree_at(lambda m: [getattr(m, k) for k in keys], self, [values[k] for k in keys])
+
+    def priors(self) -> dict:
+        return {k: spec[3]() for k, spec in self.EXTRA.items()}
+
+    def checks(self):
+        """(name, value, low, high, closed_high, unit) tuples, as `Params.checks`."""
+        return [(k, getattr(self, k), lo, hi, False, unit) for k, (unit, lo, hi, _) in self.EXTRA.items()]
+
+
+class Paper(Model):
+    """The paper's equations exactly as printed."""
+
+    name: ClassVar[str] = "paper"
+    forms: ClassVar[str] = "paper"
+
+
+class Derived(Model):
+    """Re-derived from the paper's stated assumptions (docs/equations.md)."""
+
+    name: ClassVar[str] = "derived"
+
+
+V_REF = 1.0  # m/s: the speed at which C_eff = C
+
+
+def _speed_prior():
+    import numpyro.distributions as dist  # numpyro only where a fit asks for priors
+
+    # centred on the lab DEM's force data (slope of log peak F/h on log A w, strokes below 5 m/s)
+    return dist.TruncatedNormal(0.46, 0.2, low=-1.0, high=2.0)  # within the model's range
+
+
+def _kappa_prior():
+    import numpyro.distributions as dist
+
+    # shrinks to the paper's lever R; kappa = 2 doubles it at A = R / 2
+    return dist.HalfNormal(2.0)
+
+
+class SpeedResistance(Derived):
+    """`derived` with C_eff = C (A w / v_ref)^n_speed, v_ref = 1 m/s.
+
+    **Fields:** `n_speed`: exponent of the resistance's speed dependence, 1 (0 = `derived`)."""
+
+    n_speed: float = 0.46
+    name: ClassVar[str] = "speed"
+    EXTRA: ClassVar[dict] = {"n_speed": ("1", -1.0, 2.0, _speed_prior)}
+
+    def effective_params(self, params, amplitude, omega):
+        factor = (amplitude * omega / V_REF) ** self.n_speed
+        return eqx.tree_at(lambda p: p.C, params, params.C * factor)
+
+
+class AmplitudeRise(Derived):
+    """`derived` with the lift's lever R + kappa A: every rise times (1 + kappa A / R).
+
+    **Fields:** `kappa`: growth of the lever with the amplitude, 1 (0 = `derived`)."""
+
+    kappa: float = 1.0
+    name: ClassVar[str] = "amplitude"
+    EXTRA: ClassVar[dict] = {"kappa": ("1", -0.2, math.inf, _kappa_prior)}  # 1 + kappa A / R > 0 to A = 0.3 m
+
+    def rise_factor(self, h, amplitude, params):
+        return 1.0 + self.kappa * amplitude / params.R
+
+
+class SpeedAmplitude(Derived):
+    """Both extensions: C_eff = C (A w / v_ref)^n_speed and the lever R + kappa A."""
+
+    n_speed: float = 0.46
+    kappa: float = 1.0
+    name: ClassVar[str] = "speed-amplitude"
+    EXTRA: ClassVar[dict] = {**SpeedResistance.EXTRA, **AmplitudeRise.EXTRA}
+
+    def effective_params(self, params, amplitude, omega):
+        return SpeedResistance.effective_params(self, params, amplitude, omega)
+
+    def rise_factor(self, h, amplitude, params):
+        return AmplitudeRise.rise_factor(self, h, amplitude, params)
+
+
+MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
+                                                 SpeedAmplitude())}  # fmt: skip
+MODEL_NAMES = tuple(MODELS)
+
+
+def resolve_model(variant) -> Model:
+    """A `Model` from a registered name (`MODEL_NAMES`) or a `Model` instance."""
+    if isinstance(variant, Model):
+        return variant
+    if isinstance(variant, str) and variant in MODELS:
+        return MODELS[variant]
+    raise ValueError(f"`model` must be one of {', '.join(MODEL_NAMES)} or a sinkrise.Model; got {variant!r}")

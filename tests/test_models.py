@@ -1,0 +1,142 @@
+"""Models as objects (`sinkrise._models`): the registry, the paper's two models unchanged, the
+physics extensions' closed forms against quadrature of their defining integrals, their limits,
+finite gradients across every regime boundary, and their use in simulate and calibration."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import integrate
+
+import sinkrise as sr
+from sinkrise._rise import rise_A, rise_B_after_derived, rise_B_before
+from sinkrise._sink import sink_derived
+
+EXTENSIONS = [sr.SpeedResistance(n_speed=0.6), sr.AmplitudeRise(kappa=1.5),
+              sr.SpeedAmplitude(n_speed=-0.3, kappa=0.7)]  # fmt: skip
+
+
+def quad(fun, a, b):
+    return integrate.quad(fun, a, b, epsabs=1e-14, epsrel=1e-12, limit=200)[0]
+
+
+def test_registry_names_and_resolution():
+    assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude")
+    assert sr.VARIANTS == sr.MODEL_NAMES
+    for name, m in sr.MODELS.items():
+        assert m.name == name and sr.resolve_model(name) is m
+    m = sr.SpeedResistance(n_speed=0.1)
+    assert sr.resolve_model(m) is m
+    with pytest.raises(ValueError, match="`model` must be one of paper, derived, speed"):
+        sr.resolve_model("printed")
+    with pytest.raises(sr.ParameterError, match=r"`speed.n_speed` must be in \(-1, 2\)"):
+        sr.simulate(0.1, 4.0, 0.3, variant=sr.SpeedResistance(n_speed=5.0))
+    with pytest.raises(sr.ParameterError, match="`amplitude.kappa` must be finite"):
+        sr.simulate(0.1, 4.0, 0.3, variant=sr.AmplitudeRise(kappa=float("nan")))
+
+
+def test_paper_and_derived_rates_are_unchanged(points_by_regime, paper):
+    """The registry's `paper` and `derived` are the closed forms as before, value for value."""
+    from sinkrise._rise import rise_B_after_paper
+    from sinkrise._sink import sink_paper
+
+    for k in (0, 2, 3):
+        for h, A, f in points_by_regime[k][:8]:
+            st = sr.stroke(h, A, 2 * np.pi * f, paper)
+            isB = bool(st.is_B)
+            rise_d = (
+                float(rise_B_before(st, paper) + rise_B_after_derived(st, paper)) if isB else float(rise_A(st, paper))
+            )
+            sink_d = float(sink_derived(h, A, st, paper)) if isB else 0.0
+            assert float(sr.depth_rate(h, A, f, paper, "derived")) == 2 * f * (sink_d - rise_d)
+            rise_p = (
+                float(rise_B_before(st, paper) + rise_B_after_paper(st, paper)) if isB else float(rise_A(st, paper))
+            )
+            sink_p = float(sink_paper(h, A, st, paper)) if isB and bool(st.paper_sinks) else 0.0
+            assert float(sr.depth_rate(h, A, f, paper, "paper")) == 2 * f * (sink_p - rise_p)
+
+
+@pytest.mark.parametrize("model", EXTENSIONS, ids=lambda m: m.name)
+def test_extension_closed_forms_are_their_integrals(points_by_regime, paper, model):
+    """Sink = C_sink <dE>/h with the model's resistance; each rise = double integral from rest of
+    the model's F_z / M over its window; summed as Eq. EoM."""
+    for k in (0, 2, 3):
+        for h, A, f in points_by_regime[k][:6]:
+            w = 2 * np.pi * f
+            p = model.effective_params(paper, A, w)
+            st = sr.stroke(h, A, w, p)
+            sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
+
+            def acc(t):
+                return float(model.lift_acceleration(t, h, A, w, paper))
+
+            def rest(t0, t1):
+                return quad(lambda t: (t1 - t) * acc(t), t0, t1)
+
+            T4, tau = np.pi / (2 * w), float(st.a) / w
+            if bool(st.is_B):
+                want_rise = rest(-T4, -tau) + rest(tau, T4)
+                theta = float(st.theta) / w
+
+                def dE(t):  # beta m v^2 / 2 minus the work of the model's resistance from -tau
+                    work = quad(
+                        lambda s: float(model.resistance_force(s, h, A, w, paper)) * A * w * np.cos(w * s), -tau, t
+                    )
+                    return float(p.beta * p.mass) * (A * w * np.cos(w * t)) ** 2 / 2 - work
+
+                want_sink = float(p.C_sink) * quad(dE, -tau, theta) / (theta + tau) / h
+                np.testing.assert_allclose(sink, want_sink, rtol=1e-7, atol=1e-14)
+            else:
+                want_rise = rest(-T4, T4)
+                assert sink == 0.0
+            np.testing.assert_allclose(rise, want_rise, rtol=1e-8, atol=1e-15)
+
+
+def test_extensions_reduce_to_derived_at_zero(paper, rng):
+    from conftest import random_points
+
+    h, A, f = random_points(rng, 200, paper)
+    ref = np.asarray(sr.depth_rate(h, A, f, paper, "derived"))
+    for m in (sr.SpeedResistance(n_speed=0.0), sr.AmplitudeRise(kappa=0.0), sr.SpeedAmplitude(n_speed=0.0, kappa=0.0)):
+        np.testing.assert_allclose(np.asarray(sr.depth_rate(h, A, f, paper, m)), ref, rtol=1e-13, atol=0)
+    # and the extensions do change the rate: the rise grows with A (amplitude) and with A w (speed)
+    base = float(sr.depth_rate(0.3, 0.1, 2.0, paper, "derived"))
+    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.AmplitudeRise(kappa=1.0))) < base < 0
+    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.SpeedResistance(n_speed=0.5))) < base
+
+
+@pytest.mark.parametrize("model", EXTENSIONS, ids=lambda m: m.name)
+def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model):
+    """d(dh/dt)/d(own parameter, C, A) at points on both sides of and at the A/B switch (sharp
+    and smooth), never NaN; against central differences away from the switch."""
+    field = next(iter(model.EXTRA))
+    w = 2 * np.pi * 4.0
+    vc = paper.vc  # v_c(h) = v_inf (1 - exp(-h / length)) = A w at the A/B switch
+    h_switch = float(-vc.length * np.log(1.0 - 0.1 * w / vc.v_inf))
+    for smooth in (None, 0.02):
+        for h in (h_switch - 0.02, h_switch, h_switch + 0.02):
+
+            def rate(x):
+                m = model.with_values({field: x[0]})
+                return sr.depth_rate(h, x[2], 4.0, sr.Params.paper(C=x[1]), m, smooth)
+
+            x = jnp.array([getattr(model, field), 1770.0, 0.1])
+            g = np.asarray(jax.grad(rate)(x))
+            assert np.all(np.isfinite(g)), (smooth, h, g)
+            if abs(h - h_switch) > 0.01:
+                for i, step in enumerate([1e-6, 1e-3, 1e-7]):
+                    e = jnp.zeros(3).at[i].set(step)
+                    fd = (float(rate(x + e)) - float(rate(x - e))) / (2 * step)
+                    assert g[i] == pytest.approx(fd, rel=1e-5, abs=1e-12)
+
+
+def test_extension_simulates_and_solvers_agree(paper):
+    m = sr.SpeedAmplitude(n_speed=0.4, kappa=1.0)
+    a = sr.simulate(0.1, 4.0, 0.3, paper, m, t1=10.0, n_save=41)
+    b = sr.simulate(0.1, 4.0, 0.3, paper, m, t1=10.0, n_save=41, solver="quadrature")
+    assert bool(a.solver_ok) and bool(b.solver_ok)
+    np.testing.assert_allclose(np.asarray(a.h), np.asarray(b.h), atol=2e-5)
+    assert float(a.initial_velocity) < float(sr.depth_rate(0.3, 0.1, 4.0, paper, "derived")) < 0  # faster rise
+    assert float(a.initial_velocity) == pytest.approx(float(sr.depth_rate(0.3, 0.1, 4.0, paper, m)), rel=1e-12)
+    by_name = sr.depth_rate(0.3, 0.1, 4.0, paper, "speed-amplitude")
+    assert float(by_name) == float(sr.depth_rate(0.3, 0.1, 4.0, paper, sr.SpeedAmplitude()))
