@@ -12,8 +12,9 @@ import sinkrise as sr
 from sinkrise._rise import rise_A, rise_B_after_derived, rise_B_before
 from sinkrise._sink import sink_derived
 
+HYBRID = sr.Hybrid(weights=np.array([[0.3, -0.4, 0.2], [0.5, 0.25, -0.6]]))
 EXTENSIONS = [sr.SpeedResistance(n_speed=0.6), sr.AmplitudeRise(kappa=1.5),
-              sr.SpeedAmplitude(n_speed=-0.3, kappa=0.7)]  # fmt: skip
+              sr.SpeedAmplitude(n_speed=-0.3, kappa=0.7), HYBRID]  # fmt: skip
 
 
 def quad(fun, a, b):
@@ -21,7 +22,7 @@ def quad(fun, a, b):
 
 
 def test_registry_names_and_resolution():
-    assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude")
+    assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "hybrid")
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -85,6 +86,7 @@ def test_extension_closed_forms_are_their_integrals(points_by_regime, paper, mod
                     return float(p.beta * p.mass) * (A * w * np.cos(w * t)) ** 2 / 2 - work
 
                 want_sink = float(p.C_sink) * quad(dE, -tau, theta) / (theta + tau) / h
+                want_sink *= float(model.sink_factor(st, h, A, p))  # 1 but for the hybrid's correction
                 np.testing.assert_allclose(sink, want_sink, rtol=1e-7, atol=1e-14)
             else:
                 want_rise = rest(-T4, T4)
@@ -97,7 +99,12 @@ def test_extensions_reduce_to_derived_at_zero(paper, rng):
 
     h, A, f = random_points(rng, 200, paper)
     ref = np.asarray(sr.depth_rate(h, A, f, paper, "derived"))
-    for m in (sr.SpeedResistance(n_speed=0.0), sr.AmplitudeRise(kappa=0.0), sr.SpeedAmplitude(n_speed=0.0, kappa=0.0)):
+    for m in (
+        sr.SpeedResistance(n_speed=0.0),
+        sr.AmplitudeRise(kappa=0.0),
+        sr.SpeedAmplitude(n_speed=0.0, kappa=0.0),
+        sr.Hybrid(),
+    ):
         np.testing.assert_allclose(np.asarray(sr.depth_rate(h, A, f, paper, m)), ref, rtol=1e-13, atol=0)
     # and the extensions do change the rate: the rise grows with A (amplitude) and with A w (speed)
     base = float(sr.depth_rate(0.3, 0.1, 2.0, paper, "derived"))
@@ -105,7 +112,7 @@ def test_extensions_reduce_to_derived_at_zero(paper, rng):
     assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.SpeedResistance(n_speed=0.5))) < base
 
 
-@pytest.mark.parametrize("model", EXTENSIONS, ids=lambda m: m.name)
+@pytest.mark.parametrize("model", EXTENSIONS[:3], ids=lambda m: m.name)
 def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model):
     """d(dh/dt)/d(own parameter, C, A) at points on both sides of and at the A/B switch (sharp
     and smooth), never NaN; against central differences away from the switch."""
@@ -140,3 +147,42 @@ def test_extension_simulates_and_solvers_agree(paper):
     assert float(a.initial_velocity) == pytest.approx(float(sr.depth_rate(0.3, 0.1, 4.0, paper, m)), rel=1e-12)
     by_name = sr.depth_rate(0.3, 0.1, 4.0, paper, "speed-amplitude")
     assert float(by_name) == float(sr.depth_rate(0.3, 0.1, 4.0, paper, sr.SpeedAmplitude()))
+
+
+def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper):
+    """d(dh/dt)/d(weights) at, below and above the A/B switch: the correction multiplies each half
+    of Eq. EoM by exp(w . phi), so d/dw = (half) x phi, known in closed form."""
+    w = 2 * np.pi * 4.0
+    h_switch = float(-paper.vc.length * np.log(1.0 - 0.07 * w / paper.vc.v_inf))
+    for smooth in (None, 0.02):
+        for h in (h_switch - 0.02, h_switch, h_switch + 0.02):
+            g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, sr.Hybrid(weights=W), smooth))(
+                jnp.asarray(HYBRID.weights)))  # fmt: skip
+            assert np.all(np.isfinite(g))
+            st = sr.stroke(h, 0.07, w, paper)
+            phi = np.asarray(HYBRID.features(st, h, 0.07, paper))
+            sink, rise = (float(x) for x in HYBRID.per_stroke(st, h, 0.07, paper, smooth))
+            np.testing.assert_allclose(g, 2 * 4.0 * np.stack([sink * phi, -rise * phi]), rtol=1e-10, atol=1e-16)
+
+
+def test_hybrid_prior_predictive_correction_is_centred_on_zero():
+    from numpyro.infer import Predictive
+
+    draws = Predictive(lambda: sr.Hybrid().sample_own(), num_samples=4000)(jax.random.PRNGKey(0))
+    w = np.asarray(draws["correction"])
+    assert w.shape == (4000, 2, 3)
+    np.testing.assert_allclose(w.mean(0), 0.0, atol=4 * w.std() / np.sqrt(4000))
+    # the log factor at every lab design point is symmetric about 0: the median correction is 1
+    paper = sr.Params.paper()
+    for A, f, h in [(0.05, 4.0, 0.3), (0.15, 12.0, 0.2), (0.1, 2.0, 0.45)]:
+        st = sr.stroke(h, A, 2 * np.pi * f, paper)
+        logf = w @ np.asarray(sr.Hybrid().features(st, h, A, paper))
+        assert abs(float(np.median(logf))) < 0.05 and abs(float(np.mean(logf > 0)) - 0.5) < 0.03
+
+
+def test_hybrid_weights_change_the_trajectory_and_non_finite_ones_are_rejected(paper):
+    a = sr.simulate(0.05, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [0.5, 0.0, 0.0]])), t1=5.0, n_save=11)
+    b = sr.simulate(0.05, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [0.9, 0.0, 0.0]])), t1=5.0, n_save=11)
+    assert float(b.h[-1]) > float(a.h[-1])  # a larger exponent of A/R below the centre: a smaller rise
+    with pytest.raises(sr.ParameterError, match=r"`hybrid.correction` must be finite and in \(-10, 10\)"):
+        sr.simulate(0.1, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [np.nan, 0.0, 0.0]])))

@@ -18,6 +18,7 @@ from ._models import MODEL_NAMES as MODEL_NAMES
 from ._models import MODELS as MODELS
 from ._models import AmplitudeRise as AmplitudeRise
 from ._models import Derived as Derived
+from ._models import Hybrid as Hybrid
 from ._models import Model as Model
 from ._models import Paper as Paper
 from ._models import SpeedAmplitude as SpeedAmplitude

@@ -21,6 +21,8 @@ ranges and calibration priors in its `EXTRA` table.
   rise closed form is multiplied by (1 + kappa A / R). In the paper's model the rise per stroke does
   not depend on A at all, against the DEM's 3.9, 11.0 and 13.1 cm/s at A = 0.05, 0.10, 0.15 m (4 Hz).
 - `speed-amplitude`: both.
+- `hybrid`: `derived` times a learned power-law correction of the sink and the rise per stroke in
+  the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
 
 kappa = 0 and n_speed = 0 give `derived` exactly (tested); `paper` and `derived` are unchanged.
 """
@@ -38,9 +40,9 @@ from ._params import Params
 from ._resistance import lift_acceleration, resistance_force
 from ._rise import rise_A, rise_B_after_derived, rise_B_after_paper, rise_B_before
 from ._sink import sink_derived, sink_paper
-from ._stroke import Stroke
+from ._stroke import Stroke, stroke
 
-__all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "MODELS",
+__all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "Hybrid", "MODELS",
            "MODEL_NAMES", "resolve_model"]  # fmt: skip
 
 
@@ -56,14 +58,19 @@ class Model(eqx.Module):
     name: ClassVar[str] = ""
     forms: ClassVar[str] = "derived"
     EXTRA: ClassVar[dict] = {}
+    SITES: ClassVar[tuple] = ()  # sample sites a fit reports beyond EXTRA (e.g. a prior's scale)
 
     # hooks of the extensions (identity in the paper's models)
     def effective_params(self, params: Params, amplitude, omega) -> Params:
         """The parameters the stroke sees at amplitude A (m) and angular frequency w (rad/s)."""
         return params
 
-    def rise_factor(self, h, amplitude, params: Params):
+    def rise_factor(self, st: Stroke, h, amplitude, params: Params):
         """Multiplier of every rise closed form (1 in the paper's models)."""
+        return 1.0
+
+    def sink_factor(self, st: Stroke, h, amplitude, params: Params):
+        """Multiplier of the sinking closed form (1 in the paper's models)."""
         return 1.0
 
     # the model's rate, from the stroke geometry
@@ -86,7 +93,7 @@ class Model(eqx.Module):
             w_sink = 1.0 if sink_switch is None else jax.nn.sigmoid(sink_switch / smooth)
         sink = w_b * w_sink * sink_b
         rise = w_b * rise_b + (1.0 - w_b) * rise_A(st, params)
-        return sink, rise * self.rise_factor(h, amplitude, params)
+        return sink * self.sink_factor(st, h, amplitude, params), rise * self.rise_factor(st, h, amplitude, params)
 
     def code(self, st: Stroke):
         """Label of the smooth piece of the sharp dh/dt (A/B; and BI/BII in the paper's forms)."""
@@ -109,7 +116,8 @@ class Model(eqx.Module):
     def lift_acceleration(self, t, h, amplitude, omega, params: Params):
         """F_z / M with this model's parameters and lever, m/s^2."""
         p = self.effective_params(params, amplitude, omega)
-        return lift_acceleration(t, h, amplitude, omega, p) * self.rise_factor(h, amplitude, p)
+        st = stroke(h, amplitude, omega, p)
+        return lift_acceleration(t, h, amplitude, omega, p) * self.rise_factor(st, h, amplitude, p)
 
     # parameters of its own
     def values(self) -> dict:
@@ -124,6 +132,13 @@ class Model(eqx.Module):
 
     def priors(self) -> dict:
         return {k: spec[3]() for k, spec in self.EXTRA.items()}
+
+    def sample_own(self) -> dict:
+        """Sample this model's own parameters in a numpyro model (their priors; a hierarchical
+        prior overrides this)."""
+        import numpyro
+
+        return {k: numpyro.sample(k, prior) for k, prior in self.priors().items()}
 
     def checks(self):
         """(name, value, low, high, closed_high, unit) tuples, as `Params.checks`."""
@@ -183,7 +198,7 @@ class AmplitudeRise(Derived):
     name: ClassVar[str] = "amplitude"
     EXTRA: ClassVar[dict] = {"kappa": ("1", -0.2, math.inf, _kappa_prior)}  # 1 + kappa A / R > 0 to A = 0.3 m
 
-    def rise_factor(self, h, amplitude, params):
+    def rise_factor(self, st, h, amplitude, params):
         return 1.0 + self.kappa * amplitude / params.R
 
 
@@ -198,12 +213,83 @@ class SpeedAmplitude(Derived):
     def effective_params(self, params, amplitude, omega):
         return SpeedResistance.effective_params(self, params, amplitude, omega)
 
-    def rise_factor(self, h, amplitude, params):
-        return AmplitudeRise.rise_factor(self, h, amplitude, params)
+    def rise_factor(self, st, h, amplitude, params):
+        return AmplitudeRise.rise_factor(self, st, h, amplitude, params)
+
+
+# the design centre of the lab runs, where the hybrid's correction features are 0
+_CENTRE = {"A_R": 0.1 / 0.06, "gamma": (2 * math.pi * 6.0) ** 2 * 0.1 / 9.81, "h_R": 0.3 / 0.06}
+CORRECTION_FEATURES = ("log(A/R)", "log(Gamma), Gamma = w^2 A / g", "log(h/R)")
+
+
+def _correction_scale_prior():
+    import numpyro.distributions as dist
+
+    return dist.HalfNormal(0.5)
+
+
+class Hybrid(Derived):
+    """`derived` times a learned correction of the per-stroke sink and rise:
+
+        Delta h_sink -> Delta h_sink exp(w_sink . phi),   Delta h_rise -> Delta h_rise exp(w_rise . phi),
+
+    phi = (log(A/R), log Gamma, log(h/R)) - their values at the lab design's centre (A = 0.1 m,
+    f = 6 Hz, h = 0.3 m), Gamma = w^2 A / g. The correction is a power law in the three
+    dimensionless groups, one for each half of Eq. EoM: it keeps each half's sign (a rise stays a
+    rise), vanishes at w = 0, and its weights are read as exponents (w_rise . phi = 0.5 log Gamma:
+    the rise grows as sqrt(Gamma) beyond the physics). In calibration the weights have a
+    shrinkage prior, w = lambda z, z ~ N(0, 1), lambda = `correction_scale` ~ HalfNormal(0.5): the
+    data must ask for a correction for lambda to leave zero.
+
+    **Fields:** `weights`: (2, 3) exponents, rows (sink, rise), columns `CORRECTION_FEATURES`, 1.
+    """
+
+    weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    name: ClassVar[str] = "hybrid"
+    EXTRA: ClassVar[dict] = {"correction": ("1", -10.0, 10.0, None)}
+    SITES: ClassVar[tuple] = ("correction_scale",)
+
+    def values(self) -> dict:
+        return {"correction": jnp.asarray(self.weights)}
+
+    def with_values(self, values: dict) -> Model:
+        if "correction" not in values:
+            return self
+        return Hybrid(weights=values["correction"])
+
+    def features(self, st, h, amplitude, params):
+        c = _CENTRE
+        return jnp.stack([jnp.log(amplitude / params.R / c["A_R"]),
+                          jnp.log(st.omega**2 * amplitude / params.g / c["gamma"]),
+                          jnp.log(h / params.R / c["h_R"])], axis=-1)  # fmt: skip
+
+    def _log_factor(self, row, st, h, amplitude, params):
+        w = jnp.asarray(self.weights)[row]
+        return jnp.sum(self.features(st, h, amplitude, params) * w, axis=-1)
+
+    def sink_factor(self, st, h, amplitude, params):
+        return jnp.exp(self._log_factor(0, st, h, amplitude, params))
+
+    def rise_factor(self, st, h, amplitude, params):
+        return jnp.exp(self._log_factor(1, st, h, amplitude, params))
+
+    def priors(self) -> dict:
+        raise NotImplementedError("the hybrid's prior is hierarchical: use `sample_own`")
+
+    def sample_own(self) -> dict:
+        import numpyro
+        import numpyro.distributions as dist
+
+        lam = numpyro.sample("correction_scale", _correction_scale_prior())
+        z = numpyro.sample("correction_z", dist.Normal(0.0, 1.0).expand((2, 3)).to_event(2))
+        return {"correction": numpyro.deterministic("correction", lam * z)}
+
+    def checks(self):
+        return [("correction", jnp.asarray(self.weights), -10.0, 10.0, False, "")]
 
 
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
-                                                 SpeedAmplitude())}  # fmt: skip
+                                                 SpeedAmplitude(), Hybrid())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 

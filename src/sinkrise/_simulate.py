@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import functools
 import warnings
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -40,12 +40,14 @@ _OPTIONS = ("variant", "smooth", "t1", "n_save", "rtol", "atol", "eq_tol", "max_
             "solver", "n_nodes", "n_newton")  # fmt: skip
 
 
-@functools.partial(jax.jit, static_argnames=_OPTIONS)
+# equinox's filter_jit: arrays are traced, everything else (the options, a model's Python-float
+# fields) is static; a model with array fields (the hybrid's weights) is traced too
+@eqx.filter_jit
 def _solve(amplitude, frequency, h0, params, **options) -> Trajectory:
     return trajectory(amplitude, frequency, h0, params, **options)
 
 
-@functools.partial(jax.jit, static_argnames=_OPTIONS)
+@eqx.filter_jit
 def _solve_batch(amplitude, frequency, h0, params, **options) -> Trajectory:
     def one(a, f, h):
         return trajectory(a, f, h, params, **options)

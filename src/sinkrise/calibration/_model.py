@@ -90,7 +90,7 @@ FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 VAR_NAMES = [*FIT_PARAMS, "sigma_model"]  # every sampled quantity a fit reports
 NOISE_NAMES = ("sigma_model", "tau_noise")  # the error model's parameters (tau_noise: `"ou"` only)
 # the physics extensions' own parameters (`sinkrise._models`), sampled where the fitted model has them
-MODEL_PARAMS = tuple(dict.fromkeys(k for m in MODELS.values() for k in m.EXTRA))
+MODEL_PARAMS = tuple(dict.fromkeys(k for m in MODELS.values() for k in (*m.EXTRA, *m.SITES)))
 REPORTED = [*FIT_PARAMS, *MODEL_PARAMS, *NOISE_NAMES]  # what tables and diagnostics show, where the fit has it
 # Base densities of the sampling coordinates (any proper density works: it is divided out again);
 # their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
@@ -311,7 +311,7 @@ def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, obs
     pri = priors()
     theta = sample_theta()
     physics = resolve_model(variant)
-    theta |= {k: numpyro.sample(k, prior) for k, prior in physics.priors().items()}
+    theta |= physics.sample_own()
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
     tau_noise = numpyro.sample("tau_noise", tau_prior()) if likelihood == "ou" else None
     h_pred = predict_runs(theta, batch, base, variant, smooth, solver=solver)

@@ -22,7 +22,8 @@ def posterior_draws(idata: az.InferenceData, n: int) -> dict:
     post = idata.posterior.stack(sample=("chain", "draw"))
     total = post.sizes["sample"]
     take = np.linspace(0, total - 1, min(n, total)).astype(int)
-    return {k: jnp.asarray(post[k].values[take]) for k in (*FIT_PARAMS, *MODEL_PARAMS) if k in post}
+    names = [k for k in (*FIT_PARAMS, *MODEL_PARAMS) if k in post]
+    return {k: jnp.asarray(post[k].transpose("sample", ...).values[take]) for k in names}
 
 
 def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5, t1: float = 60.0,
