@@ -186,3 +186,78 @@ def test_hybrid_weights_change_the_trajectory_and_non_finite_ones_are_rejected(p
     assert float(b.h[-1]) > float(a.h[-1])  # a larger exponent of A/R below the centre: a smaller rise
     with pytest.raises(sr.ParameterError, match=r"`hybrid.correction` must be finite and in \(-10, 10\)"):
         sr.simulate(0.1, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [np.nan, 0.0, 0.0]])))
+
+
+def test_speed_prior_is_what_the_dem_force_data_give():
+    """The `speed` model's prior on n_speed is the lab DEM's own force estimate (data/dem/lab-ao.nc)."""
+    from pathlib import Path
+
+    from sinkrise._models import N_SPEED_FORCE
+    from sinkrise.dem.analysis import ao_tables, speed_exponent
+
+    ao = Path(__file__).resolve().parents[1] / "data" / "dem" / "lab-ao.nc"
+    n, se, C1, runs = speed_exponent(ao_tables(ao))
+    assert (
+        runs == 7
+        and n == pytest.approx(N_SPEED_FORCE[0], abs=0.005)
+        and se == pytest.approx(N_SPEED_FORCE[1], abs=0.005)
+    )
+    assert 1000 < C1 < 4000  # N/m at 1 m/s
+    prior = sr.SpeedResistance().priors()["n_speed"]
+    assert float(prior.mean) == pytest.approx(n, abs=0.02)
+
+
+RECOVERY_RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5), (0.2, 4.0, 0.4), (0.08, 15.0, 0.3),
+                 (0.05, 4.0, 0.4), (0.2, 2.0, 0.5)]  # fmt: skip
+
+
+def _map_of(truth_model, name, steps=400):
+    from sinkrise.calibration import make_batch, map_fit, model, solver_errors_as_nan
+    from sinkrise.synthetic import make_synthetic
+
+    base = sr.Params.paper()
+    ts = make_synthetic(runs=RECOVERY_RUNS, variant=truth_model, seed=2)
+    with solver_errors_as_nan():
+        args = (make_batch(ts, base), base, name, 0.02, True, "quadrature", "iid")
+        return map_fit(model, args, jax.random.PRNGKey(0), steps=steps, n_starts=4, n_screen=64).values
+
+
+def test_speed_model_recovers_its_exponent_from_synthetic_runs():
+    """7 synthetic runs made with `speed` at n_speed = 0.9 (its force-data prior says 0.63 ± 0.18):
+    the MAP finds 0.9 and fits to the 2 mm noise."""
+    v = _map_of(sr.SpeedResistance(n_speed=0.9), "speed")
+    assert float(v["n_speed"]) == pytest.approx(0.9, abs=0.03)
+    assert float(v["sigma_model"]) < 0.003
+
+
+@pytest.mark.slow
+def test_hybrid_map_recovers_the_rise_exponent_and_fits_to_noise():
+    """Synthetic runs made with the hybrid (rise x (A/R)^0.8 Gamma^0.4 at the design centre): the
+    MAP recovers the amplitude exponent and fits to the 2 mm noise; the Gamma exponent trades
+    against C (measured: 0.55 and C = 2060 against 0.4 and 1600), so only the first is asserted."""
+    v = _map_of(sr.Hybrid(weights=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]])), "hybrid")
+    assert float(np.asarray(v["correction"])[1, 0]) == pytest.approx(0.8, abs=0.1)
+    assert float(v["sigma_model"]) < 0.004
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["speed", "hybrid"])
+def test_extension_posterior_covers_its_truth(name):
+    """NUTS (2 x (300 + 300)) on the synthetic runs of an extension: its own parameters' truths
+    inside the 94 % HDI, R-hat < 1.02."""
+    import arviz as az
+
+    from sinkrise.calibration import FitSettings, calibrate
+    from sinkrise.synthetic import make_synthetic
+
+    truth = {"speed": sr.SpeedResistance(n_speed=0.9),
+             "hybrid": sr.Hybrid(weights=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]]))}[name]  # fmt: skip
+    ts = make_synthetic(runs=RECOVERY_RUNS, variant=truth, seed=2)
+    settings = FitSettings(variant=name, chains=2, warmup=300, draws=300, seed=0, progress=False, solver="quadrature")
+    idata = calibrate(ts, settings)
+    hdi = az.hdi(idata, hdi_prob=0.94)
+    key = "n_speed" if name == "speed" else "correction"
+    lo, hi = np.asarray(hdi[key].values)[..., 0], np.asarray(hdi[key].values)[..., 1]
+    want = np.asarray(truth.values()[key])
+    assert np.all((lo <= want) & (want <= hi)), (lo, want, hi)
+    assert float(az.rhat(idata)[key].max()) < 1.02

@@ -10,8 +10,8 @@ from sinkrise import data
 ROOT = Path(__file__).resolve().parents[1]
 VALIDATION = ROOT / "data" / "dem" / "lab-validation-trajectories.nc"
 NAMES = ("lab-validation", "validation-records")
-# the one place allowed to read them: the prediction report's validation step (none exists yet)
-ALLOWED: set[str] = set()
+# the one place allowed to read them: the prediction report's validation step
+ALLOWED: set[str] = {"inference/predict_dem.py"}
 
 
 def test_no_fitting_code_reads_the_validation_runs():

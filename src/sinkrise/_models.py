@@ -13,7 +13,8 @@ ranges and calibration priors in its `EXTRA` table.
   C_eff = C (A w / v_ref)^n_speed, v_ref = 1 m/s (so C is the slope at 1 m/s). Physical argument:
   the resistance of a dense granular flow grows with its inertial number I ~ v d / (h sqrt(p/rho))
   (mu(I) rheology), and the lab DEM's peak force per depth grows with A w below fluidisation
-  (per-run medians 1840 N/m at 1.26 m/s to 4820 N/m at 5.0 m/s, `data/dem/lab-ao.nc`). C enters
+  (per-run medians 1840 N/m at 1.26 m/s to 4820 N/m at 5.0 m/s, `data/dem/lab-ao.nc`;
+  `dem.analysis.speed_exponent`: n = 0.63 +- 0.18, the prior of n_speed). C enters
   every closed form only through F_R = C h (...), so each stays exact with C_eff in place of C.
 - `amplitude`: `derived` with a rise per stroke that grows with the stroke length: the jammed zone
   ahead of the AO spans the distance it sweeps, so the cone that turns the horizontal resistance
@@ -159,13 +160,15 @@ class Derived(Model):
 
 
 V_REF = 1.0  # m/s: the speed at which C_eff = C
+N_SPEED_FORCE = (0.63, 0.18)  # n_speed and its standard error from the lab DEM's force data
 
 
 def _speed_prior():
     import numpyro.distributions as dist  # numpyro only where a fit asks for priors
 
-    # centred on the lab DEM's force data (slope of log peak F/h on log A w, strokes below 5 m/s)
-    return dist.TruncatedNormal(0.46, 0.2, low=-1.0, high=2.0)  # within the model's range
+    # the lab DEM's 1 kHz force: `dem.analysis.speed_exponent` on data/dem/lab-ao.nc gives
+    # n = 0.63 +- 0.18 over its 7 runs with A w <= 5.1 m/s (tested); truncated to the model's range
+    return dist.TruncatedNormal(N_SPEED_FORCE[0], N_SPEED_FORCE[1], low=-1.0, high=2.0)
 
 
 def _kappa_prior():
@@ -180,7 +183,7 @@ class SpeedResistance(Derived):
 
     **Fields:** `n_speed`: exponent of the resistance's speed dependence, 1 (0 = `derived`)."""
 
-    n_speed: float = 0.46
+    n_speed: float = 0.63
     name: ClassVar[str] = "speed"
     EXTRA: ClassVar[dict] = {"n_speed": ("1", -1.0, 2.0, _speed_prior)}
 
@@ -205,7 +208,7 @@ class AmplitudeRise(Derived):
 class SpeedAmplitude(Derived):
     """Both extensions: C_eff = C (A w / v_ref)^n_speed and the lever R + kappa A."""
 
-    n_speed: float = 0.46
+    n_speed: float = 0.63
     kappa: float = 1.0
     name: ClassVar[str] = "speed-amplitude"
     EXTRA: ClassVar[dict] = {**SpeedResistance.EXTRA, **AmplitudeRise.EXTRA}

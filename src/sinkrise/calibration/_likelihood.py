@@ -48,7 +48,8 @@ class OUResiduals(dist.Distribution):
     """Depths of one run, `loc` (the model) plus an OU error of stationary sd `scale` (m) and
     correlation time `tau` (s) plus independent per-point noise `obs_sd` (m), observed at times
     `t` (s, non-decreasing). Event shape (n_obs,); batch shape from broadcasting `loc[..., 0]`
-    with the others. `mask` (bool, like `loc`) drops padded points."""
+    with the others. `mask` (bool, like `loc`; kept as `obs_mask`, since `Distribution.mask` is a
+    method numpyro's handlers call) drops padded points."""
 
     arg_constraints = {"loc": constraints.real_vector, "obs_sd": constraints.independent(constraints.nonnegative, 1),
                        "scale": constraints.positive, "tau": constraints.positive}  # fmt: skip
@@ -58,7 +59,7 @@ class OUResiduals(dist.Distribution):
     def __init__(self, loc, obs_sd, scale, tau, t, mask=None, *, validate_args=None):
         mask = jnp.ones(jnp.shape(loc), bool) if mask is None else mask
         scale, tau = jnp.asarray(scale), jnp.asarray(tau)
-        self.loc, self.obs_sd, self.t, self.mask = jnp.broadcast_arrays(loc, obs_sd, t, mask)
+        self.loc, self.obs_sd, self.t, self.obs_mask = jnp.broadcast_arrays(loc, obs_sd, t, mask)
         batch_shape = jax.lax.broadcast_shapes(jnp.shape(self.loc)[:-1], jnp.shape(scale), jnp.shape(tau))
         self.scale, self.tau = promote_shapes(scale, tau, shape=batch_shape)
         self.scale = jnp.broadcast_to(self.scale, batch_shape)
@@ -80,7 +81,7 @@ class OUResiduals(dist.Distribution):
         def front(a):
             return jnp.moveaxis(jnp.broadcast_to(a, shape), -1, 0)
 
-        return front(rho), front(q), front(self.obs_sd), front(self.mask)
+        return front(rho), front(q), front(self.obs_sd), front(self.obs_mask)
 
     def log_prob(self, value):
         rho, q, sd, mask = self._steps()

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["stroke_table", "fit_C", "vc_estimates"]
+__all__ = ["stroke_table", "fit_C", "vc_estimates", "ao_tables", "speed_exponent", "force_estimates"]
 
 
 def _smooth(x, n):
@@ -97,3 +97,49 @@ def vc_estimates(tables, bins=(0.0, 0.15, 0.25, 0.35, 1.0)):
         med.append(float(np.median(v[sel])) if sel.any() else np.nan)
         n.append(int(sel.sum()))
     return np.array(centres), np.array(med), np.array(n)
+
+
+def ao_tables(ao_path) -> list[tuple[str, float, float, dict]]:
+    """(run id, A, f, `stroke_table`) of every run of an AO-series file (`*-ao.nc`)."""
+    import json
+
+    import xarray as xr
+
+    with xr.open_dataset(ao_path, engine="h5netcdf") as ds:
+        meta = json.loads(ds.attrs["meta"])
+        out = []
+        for i, rid in enumerate(str(x) for x in ds["run_id"].values):
+            sel = ds["run"].values == i
+            series = {k: ds[k].values[sel] for k in ("t", "fx", "depth")}
+            A, f = meta[rid]["A"], meta[rid]["f"]
+            out.append((rid, A, f, stroke_table(series, A, f)))
+    return out
+
+
+def speed_exponent(tables, v_max: float = 5.1) -> tuple[float, float, float, int]:
+    """The speed dependence of the peak resistance: ordinary least squares, over the runs with
+    A w <= `v_max` (m/s, below the lab runs' fluidisation), of each run's mean log(F_max / h) over
+    its strokes on log(A w). Returns (exponent n, its standard error, C at A w = 1 m/s in N/m,
+    number of runs): the `speed` model's n_speed and C as the force data give them."""
+    x, y = [], []
+    for _, A, f, tb in tables:
+        v = A * 2 * np.pi * f
+        ok = np.isfinite(tb["F_max"]) & (tb["depth"] > 0)
+        if v <= v_max and ok.any():
+            x.append(np.log(v))
+            y.append(float(np.mean(np.log(tb["F_max"][ok] / tb["depth"][ok]))))
+    x, y = np.asarray(x), np.asarray(y)
+    if x.size < 3:
+        raise ValueError(f"need at least 3 runs with A w <= {v_max} m/s, got {x.size}")
+    (n, c0), cov = np.polyfit(x, y, 1, cov=True)
+    return float(n), float(np.sqrt(cov[0, 0])), float(np.exp(c0)), int(x.size)
+
+
+def force_estimates(ao_path, bins=(0.0, 0.15, 0.25, 0.35, 0.6)):
+    """The DEM's own resistance estimates from an AO-series file: (C, its se, [(depth lo, hi,
+    median v_c, strokes)] per depth bin with data, number of strokes)."""
+    tables = [tb for *_, tb in ao_tables(ao_path)]
+    C, se = fit_C(tables)
+    _, med, n = vc_estimates(tables, bins=bins)
+    rows = [(lo, hi, m, k) for lo, hi, m, k in zip(bins[:-1], bins[1:], med, n) if k > 0]
+    return C, se, rows, sum(len(t["depth"]) for t in tables)

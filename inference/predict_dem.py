@@ -1,0 +1,365 @@
+"""Predict DEM runs that no fit has seen, for every model and likelihood; write docs/dem-prediction.md.
+
+    python inference/predict_dem.py [--models paper,derived,speed,amplitude,speed-amplitude,hybrid]
+                                    [--likelihoods iid,ou] [--chains 2 --warmup 200 --draws 200]
+                                    [--loro] [--seeds 0,1] [--out results/prediction] [--reuse]
+
+This is the validation step, the one place that reads the validation runs
+(data/dem/lab-validation-trajectories.nc, never fitted; tests/test_validation_data.py checks that
+nothing else reads them) and the finite-size control runs (data/dem/paper-finite-size-trajectories.nc,
+the paper's box). Every fit sees the 12 training runs (data/dem/lab-trajectories.nc) only.
+
+Per model x likelihood: a fit to all 12 training runs (NUTS; `sinkrise.calibration.calibrate`),
+its prediction of every validation and finite-size run (RMSE of the predictive median, shares
+inside the 50 % and 90 % bands, the 90 % band's mean width, CRPS, `calibration.run_scores`), the
+posterior physical parameters beside the DEM-measured C and v_c, and with `--loro` exact
+leave-one-run-out on the 12 training runs (one fit per run left out) with stacking weights from
+the leave-one-run-out predictive densities. `--seeds 0,1` refits the best model with a second
+seed and reports R-hat over the chains of both. Fits are saved under --out and reused with
+--reuse (the script resumes: a fit already on disk is read, not redone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import arviz as az
+import jax
+import numpy as np
+
+jax.config.update("jax_enable_x64", True)
+
+import matplotlib  # noqa: E402
+
+matplotlib.use("Agg")
+
+from sinkrise import MODELS, Params, source_commit  # noqa: E402
+from sinkrise.calibration import (  # noqa: E402
+    LIKELIHOODS,
+    FitSettings,
+    calibrate,
+    log_predictive_density,
+    predict_trajectories,
+    run_scores,
+    save_idata,
+    vc_at,
+)
+from sinkrise.data import TrajectorySet, load  # noqa: E402
+from sinkrise.dem.analysis import force_estimates  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+DEM = ROOT / "data" / "dem"
+TRAIN = DEM / "lab-trajectories.nc"
+VALIDATION = DEM / "lab-validation-trajectories.nc"  # read here and nowhere else
+FINITE_SIZE = DEM / "paper-finite-size-trajectories.nc"
+VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)
+TARGETS = {"in90_min": 0.8, "in50_pooled": (0.4, 0.6), "rmse_median": 0.015, "width90_mean": 0.05, "noise": 0.01,
+           "C_factor": 1.5, "rhat": 1.01}  # fmt: skip
+
+
+def stacking_weights(lpd: np.ndarray, iters: int = 2000) -> np.ndarray:
+    """Stacking of predictive distributions (Yao et al. 2018): the weights on the simplex that
+    maximise sum_runs log sum_k w_k exp(lpd[k, run]), from the exact leave-one-run-out log
+    predictive densities `lpd` (model, run). Exponentiated-gradient ascent (a concave problem)."""
+    lpd = np.asarray(lpd, float)
+    p = np.exp(lpd - lpd.max(0, keepdims=True))  # per run, common scale (cancels in the argmax)
+    w = np.full(lpd.shape[0], 1.0 / lpd.shape[0])
+    for _ in range(iters):
+        mix = w @ p
+        grad = (p / mix).mean(1)
+        w = w * grad
+        w /= w.sum()
+    return w
+
+
+def rise_speed(t, h, t_end=2.0):
+    """Mean rise speed over the first `t_end` s (m/s, positive = rising), from a depth series."""
+    t, h = np.asarray(t), np.asarray(h)
+    k = min(int(np.searchsorted(t, t_end)), len(t) - 1)
+    return float((h[0] - h[k]) / max(t[k] - t[0], 1e-9))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--models", default=",".join(MODELS))
+    ap.add_argument("--likelihoods", default=",".join(LIKELIHOODS))
+    ap.add_argument("--chains", type=int, default=2)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--draws", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seeds", default="", help="e.g. 0,1: refit the best model with these seeds (R-hat over both)")
+    ap.add_argument("--loro", action="store_true", help="exact leave-one-run-out on the training runs")
+    ap.add_argument("--n-pred", type=int, default=200, help="posterior draws per prediction")
+    ap.add_argument("--out", default=str(ROOT / "results" / "prediction"))
+    ap.add_argument("--doc", default=str(ROOT / "docs" / "dem-prediction.md"))
+    ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
+    ap.add_argument("--reuse", action="store_true", help="read fits already saved under --out")
+    ap.add_argument("--fits-only", action="store_true", help="make the fits, write no report")
+    args = ap.parse_args(argv)
+    models = [m for m in args.models.split(",") if m]
+    liks = [x for x in args.likelihoods.split(",") if x]
+    for m in models:
+        if m not in MODELS:
+            raise SystemExit(f"--models: unknown model {m!r}; known: {', '.join(MODELS)}")
+    for x in liks:
+        if x not in LIKELIHOODS:
+            raise SystemExit(f"--likelihoods: unknown likelihood {x!r}; known: {', '.join(LIKELIHOODS)}")
+    train = load(TRAIN)
+    base = Params.paper()
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    pad = max(len(r.t) for r in train.runs)
+
+    def fit(runs, model, lik, name, seed=args.seed):
+        path = out / f"{name}.nc"
+        if path.exists() and args.reuse:
+            return az.from_netcdf(str(path))
+        settings = FitSettings(variant=model, likelihood=lik, chains=args.chains, warmup=args.warmup,
+                               draws=args.draws, seed=seed, map_starts=8, progress=False)  # fmt: skip
+        t0 = time.perf_counter()
+        idata = calibrate(TrajectorySet(runs, train.attrs).validate(), settings, base, data_files=[str(TRAIN)],
+                          pad_to=pad)  # fmt: skip
+        save_idata(idata, path, force=True)
+        print(f"fitted {name} in {time.perf_counter() - t0:.0f} s", flush=True)
+        return idata
+
+    fits = {(m, x): fit(train.runs, m, x, f"{m}-{x}") for m in models for x in liks}
+    loro = {}
+    if args.loro:
+        for m, x in fits:
+            lpd, scores = [], []
+            for k, r in enumerate(train.runs):
+                others = [q for j, q in enumerate(train.runs) if j != k]
+                idk = fit(others, m, x, f"{m}-{x}-without-{r.run_id}")
+                pred = predict_trajectories(idk, TrajectorySet([r], train.attrs).validate(), n_draws=args.n_pred)
+                lpd.append(float(log_predictive_density(pred)[0]))
+                scores.append(run_scores(pred)[0])
+            loro[(m, x)] = {"lpd": lpd, "scores": scores}
+    if args.fits_only:
+        return
+    write_report(args, fits, loro, train, base, fit)
+
+
+def _pooled(scores):
+    n = np.array([s["n"] for s in scores], float)
+    return {k: float(np.sum(n * [s[k] for s in scores]) / n.sum()) for k in ("in50", "in90", "width90", "crps")}
+
+
+def write_report(args, fits, loro, train, base, fit):
+    from sinkrise.plotting import plt
+
+    val = load(VALIDATION)
+    finite = load(FINITE_SIZE) if FINITE_SIZE.exists() else None
+    sets = {"validation": val, **({"finite-size": finite} if finite is not None else {})}
+    preds = {}
+    for key, idata in fits.items():
+        for name, ts in sets.items():
+            preds[key, name] = predict_trajectories(idata, ts, n_draws=args.n_pred)
+    scores = {k: run_scores(p) for k, p in preds.items()}
+    C_dem, C_se, vc_rows, n_strokes = force_estimates(DEM / "lab-ao.nc", bins=VC_BINS)
+    label = {k: f"{k[0]} / {k[1]}" for k in fits}
+    L = ["# Predicting DEM runs that no fit has seen", "",
+         f"Generated by `python inference/predict_dem.py` at commit {source_commit()} (do not edit).", "",
+         f"Every fit sees the {len(train.runs)} training runs of `{TRAIN.name}` only; the {len(val.runs)} validation "
+         f"runs of `{VALIDATION.name}` (lab box, new (A, f) points) and the finite-size control runs of "
+         f"`{FINITE_SIZE.name}` (the paper's box, {len(finite.runs) if finite else 0} runs) are predicted, never "
+         "fitted. Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
+                                            "seed": args.seed, "predictive draws": args.n_pred}) + ".", ""]  # fmt: skip
+    # summary per model
+    L += ["## Summary: prediction of the validation runs", "",
+          "Per model and likelihood, over the validation runs: median RMSE of the predictive median, the smallest "
+          "per-run share inside the 90 % band, the pooled shares inside the 50 % and 90 % bands, the mean 90 % band "
+          "width, mean CRPS; the noise scale (sigma_model, and for `ou` the innovation at the data's 0.05 s "
+          "spacing); posterior C against the DEM force data.", "",
+          "| model / likelihood | median RMSE (m) | min in 90 % | pooled in 50 % | pooled in 90 % | mean 90 % width (m) "
+          "| CRPS (m) | sigma_model (m) | innovation (m) | C (N/m) | C / C_DEM | max R-hat |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    summary = {}
+    for key, idata in fits.items():
+        sc = scores[key, "validation"]
+        pooled = _pooled(sc)
+        post = idata.posterior
+        sig = float(post["sigma_model"].median())
+        innov = sig
+        if "tau_noise" in post:
+            tau = post["tau_noise"].values.ravel()
+            innov = float(np.median(post["sigma_model"].values.ravel() * np.sqrt(-np.expm1(-2 * 0.05 / tau))))
+        C = float(post["C"].median())
+        rhat = float(az.rhat(idata).to_array().max())
+        row = {"rmse": float(np.median([s["rmse"] for s in sc])), "in90_min": min(s["in90"] for s in sc), **pooled,
+               "sigma": sig, "innov": innov, "C": C, "C_ratio": C / C_dem, "rhat": rhat}  # fmt: skip
+        summary[key] = row
+        L.append(f"| {label[key]} | {row['rmse']:.4f} | {row['in90_min']:.2f} | {row['in50']:.2f} | {row['in90']:.2f} | "
+                 f"{row['width90']:.4f} | {row['crps']:.4f} | {sig:.4f} | {innov:.4f} | {C:.0f} | {C / C_dem:.2f} | "
+                 f"{rhat:.3f} |")  # fmt: skip
+    best = min(summary, key=lambda k: summary[k]["crps"])
+    L += ["", f"Best by mean CRPS on the validation runs: **{label[best]}**.", ""]
+    # targets
+    b = summary[best]
+    checks = [
+        ("every validation run ≥ 80 % inside the 90 % band", b["in90_min"] >= 0.8, f"min {b['in90_min']:.2f}"),
+        ("pooled 40–60 % inside the 50 % band", 0.4 <= b["in50"] <= 0.6, f"{b['in50']:.2f}"),
+        ("median RMSE ≤ 1.5 cm", b["rmse"] <= 0.015, f"{100 * b['rmse']:.1f} cm"),
+        ("mean 90 % band width ≤ 5 cm", b["width90"] <= 0.05, f"{100 * b['width90']:.1f} cm"),
+        ("noise or innovation scale ≤ 1 cm", b["innov"] <= 0.01, f"{100 * b['innov']:.2f} cm"),
+        ("C within a factor 1.5 of the DEM's", 1 / 1.5 <= b["C_ratio"] <= 1.5, f"C / C_DEM = {b['C_ratio']:.2f}"),
+    ]
+    L += ["## Targets for the best model", "", "| target | met | value |", "|---|---|---|"]
+    L += [f"| {t} | {'yes' if ok else '**no**'} | {v} |" for t, ok, v in checks]
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    if len(seeds) >= 2:
+        extra = [fits[best] if s == args.seed else fit(train.runs, best[0], best[1], f"{best[0]}-{best[1]}-seed{s}", s)
+                 for s in seeds]  # fmt: skip
+        post = [e.posterior for e in extra]
+        import xarray as xr
+
+        names = [v for v in post[0].data_vars if post[0][v].ndim == 2]
+        joined = xr.concat([p[names] for p in post], dim="chain")
+        joined = joined.assign_coords(chain=np.arange(joined.sizes["chain"]))
+        r = az.rhat(joined)
+        rmax = float(max(float(r[v].max()) for v in names))
+        L.append(f"| two fits with seeds {seeds} agree (R-hat < 1.01 over both) | {'yes' if rmax < 1.01 else '**no**'} "
+                 f"| max R-hat {rmax:.3f} |")  # fmt: skip
+    else:
+        L.append("| two fits with different seeds agree (R-hat < 1.01) | not run | rerun with `--seeds 0,1` |")
+    L.append("")
+    # misses of every model
+    L += ["## How far each model misses the targets (validation runs)", "",
+          "| model / likelihood | min in 90 % (≥ 0.80) | pooled in 50 % (0.40–0.60) | median RMSE (≤ 0.015 m) "
+          "| mean 90 % width (≤ 0.05 m) | noise (≤ 0.01 m) | C / C_DEM (0.67–1.5) |",
+          "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for key, r in summary.items():
+        L.append(f"| {label[key]} | {r['in90_min']:.2f} | {r['in50']:.2f} | {r['rmse']:.3f} | {r['width90']:.3f} | "
+                 f"{r['innov']:.3f} | {r['C_ratio']:.2f} |")  # fmt: skip
+    L.append("")
+    # per run
+    for name, ts in sets.items():
+        L += [f"## Per run: {name}", "",
+              "RMSE (m) / share inside the 90 % band / CRPS (m) of each model's prediction.", "",
+              "| run | A (m) | f (Hz) | DEM rise speed, first 2 s (cm/s) | " + " | ".join(label[k] for k in fits) + " |",
+              "|---|---|---|---|" + "---|" * len(fits)]  # fmt: skip
+        for j, r in enumerate(ts.runs):
+            cells = [f"{scores[k, name][j]['rmse']:.3f} / {scores[k, name][j]['in90']:.2f} / "
+                     f"{scores[k, name][j]['crps']:.3f}" for k in fits]  # fmt: skip
+            L.append(
+                f"| {r.run_id} | {r.A:g} | {r.f:g} | {100 * rise_speed(r.t, r.h):.1f} | " + " | ".join(cells) + " |"
+            )
+        L.append("")
+    if finite is not None:
+        lab_by_af = {(round(r.A, 4), round(r.f, 4)): r for r in train.runs}
+        L += ["## Finite size: the paper's box against the lab box", "",
+              "Mean rise speed over the first 2 s at the same (A, f); the paper-box runs start deeper "
+              "(their settled bed stands higher, docs/dem.md), so box and depth are confounded.", "",
+              "| (A, f) | paper box h0 (m) | paper box (cm/s) | lab box h0 (m) | lab box (cm/s) | best model's 90 % band of "
+              "the paper-box rise speed (cm/s) |", "|---|---|---|---|---|---|"]  # fmt: skip
+        pb = preds[best, "finite-size"]
+        for j, r in enumerate(finite.runs):
+            lab = lab_by_af.get((round(r.A, 4), round(r.f, 4)))
+            m = np.asarray(pb["batch"].mask[j])
+            tt = np.asarray(pb["batch"].t[j])[m]
+            sp = [rise_speed(tt, d[j][m]) for d in pb["noisy"]]
+            lo, hi = np.quantile(sp, [0.05, 0.95])
+            L.append(f"| ({r.A:g}, {r.f:g}) | {r.h0:.3f} | {100 * rise_speed(r.t, r.h):.1f} | "
+                     + (f"{lab.h0:.3f} | {100 * rise_speed(lab.t, lab.h):.1f}" if lab else "– | –")
+                     + f" | [{100 * lo:.1f}, {100 * hi:.1f}] |")  # fmt: skip
+        L.append("")
+    # LORO and stacking
+    if loro:
+        keys = list(loro)
+        lpd = np.array([loro[k]["lpd"] for k in keys])
+        w = stacking_weights(lpd)
+        L += ["## Leave one run out (training runs) and stacking", "",
+              "Each training run left out in turn, the model fitted to the other 11 and the left-out run predicted; "
+              "elpd = sum of the exact leave-one-run-out log predictive densities (whole trajectories under each "
+              "fit's own error model); stacking weights maximise the pooled leave-one-run-out predictive density.", "",
+              "| model / likelihood | elpd (LORO) | median RMSE (m) | pooled in 90 % | pooled in 50 % | stacking weight |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+        for i, k in enumerate(keys):
+            sc = loro[k]["scores"]
+            pooled = _pooled(sc)
+            L.append(f"| {label[k]} | {lpd[i].sum():.1f} | {np.median([s['rmse'] for s in sc]):.4f} | "
+                     f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} |")  # fmt: skip
+        L.append("")
+    else:
+        L += ["## Leave one run out", "", "Not run in this report (rerun with `--loro`: 12 fits per model and "
+              "likelihood).", ""]  # fmt: skip
+    # parameters against the DEM's force data
+    L += ["## Posterior physical parameters beside the DEM's force data", "",
+          f"DEM (1 kHz contact force, {n_strokes} strokes): C = {C_dem:.0f} ± {C_se:.0f} N/m; v_c by depth: "
+          + "; ".join(f"{lo:.2f}–{hi:.2f} m: {m:.2f} m/s ({n} strokes)" for lo, hi, m, n in vc_rows) + ".", "",
+          "| model / likelihood | C (N/m) [94 %] | v_c(0.3 m) (m/s) [94 %] | own parameters (median) |",
+          "|---|---|---|---|"]  # fmt: skip
+    for key, idata in fits.items():
+        post = idata.posterior
+        C = post["C"].values.ravel()
+        v3 = vc_at(idata, 0.3)
+        own = []
+        for v in MODELS[key[0]].EXTRA:
+            if v in post:
+                own.append(
+                    f"{v} = {np.round(np.median(post[v].values.reshape(-1, *post[v].shape[2:]), 0), 3).tolist()}"
+                )
+        L.append(f"| {label[key]} | {np.median(C):.0f} [{np.quantile(C, 0.03):.0f}, {np.quantile(C, 0.97):.0f}] | "
+                 f"{v3[0]:.2f} [{v3[1]:.2f}, {v3[2]:.2f}] | {'; '.join(own) or '–'} |")  # fmt: skip
+    L.append("")
+    # rise-speed map of the best model with the DEM runs on the same colour scale
+    fig_dir = Path(args.figures)
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    fig = rise_map(fits[best], best[0], train, val, plt)
+    fig.savefig(fig_dir / "dem-prediction-rise-map.png", dpi=100)
+    L += ["## Predicted mean rise speed over the (A, f) plane", "",
+          f"Posterior mean of the rise speed over the first 2 s from h0 = {train.runs[0].h0:.3f} m, best model "
+          f"({label[best]}); circles: training runs, squares: validation runs, coloured on the same scale by the "
+          "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
+    Path(args.doc).write_text("\n".join(L))
+    print("wrote", args.doc)
+
+
+def rise_map(idata, model, train, val, plt, n_draws: int = 20):
+    import jax.numpy as jnp
+
+    from sinkrise import resolve_model, trajectory
+    from sinkrise.calibration import params_from, posterior_draws
+
+    at = idata.posterior.attrs
+    smooth = None if at.get("smooth", "none") == "none" else float(at["smooth"])
+    A = np.linspace(0.05, 0.2, 16)
+    f = np.linspace(2.0, 16.0, 15)
+    AA, FF = np.meshgrid(A, f, indexing="ij")
+    h0 = float(train.runs[0].h0)
+    draws = posterior_draws(idata, n_draws)
+
+    @jax.jit
+    def speeds(theta):
+        p = params_from(theta, Params.paper())
+        m = resolve_model(model).with_values(theta)
+
+        def cell(a, ff):
+            tr = trajectory(a, ff, h0, p, m, smooth, save_times=jnp.array([0.0, 2.0]))
+            return (tr.h[0] - tr.h[1]) / 2.0
+
+        return jax.vmap(cell)(jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel()))
+
+    v = np.asarray(jax.lax.map(speeds, draws)).mean(0).reshape(AA.shape)
+    obs = [(r.A, r.f, rise_speed(r.t, r.h), "o") for r in train.runs] + [
+        (r.A, r.f, rise_speed(r.t, r.h), "s") for r in val.runs
+    ]
+    lim = max(np.nanmax(np.abs(v)), max(abs(o[2]) for o in obs))
+    fig, ax = plt.subplots(figsize=(7, 5))
+    mesh = ax.pcolormesh(f, A, 100 * v, cmap="RdBu", vmin=-100 * lim, vmax=100 * lim, shading="nearest")
+    for a, ff, s, mk in obs:
+        ax.scatter([ff], [a], c=[100 * s], cmap="RdBu", vmin=-100 * lim, vmax=100 * lim, marker=mk, s=90,
+                   edgecolors="k")  # fmt: skip
+    fig.colorbar(mesh, ax=ax, label="mean rise speed over the first 2 s (cm/s, positive = rising)")
+    ax.set_xlabel("f (Hz)")
+    ax.set_ylabel("A (m)")
+    ax.set_title(f"predicted ({model}) and DEM rise speed")
+    fig.tight_layout()
+    return fig
+
+
+if __name__ == "__main__":
+    main()
