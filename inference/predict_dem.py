@@ -45,6 +45,7 @@ from sinkrise.calibration import (  # noqa: E402
     predict_trajectories,
     run_scores,
     save_idata,
+    stacking_weights,
     vc_at,
 )
 from sinkrise.data import TrajectorySet, load  # noqa: E402
@@ -58,21 +59,6 @@ FINITE_SIZE = DEM / "paper-finite-size-trajectories.nc"
 VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)
 TARGETS = {"in90_min": 0.8, "in50_pooled": (0.4, 0.6), "rmse_median": 0.015, "width90_mean": 0.05, "noise": 0.01,
            "C_factor": 1.5, "rhat": 1.01}  # fmt: skip
-
-
-def stacking_weights(lpd: np.ndarray, iters: int = 2000) -> np.ndarray:
-    """Stacking of predictive distributions (Yao et al. 2018): the weights on the simplex that
-    maximise sum_runs log sum_k w_k exp(lpd[k, run]), from the exact leave-one-run-out log
-    predictive densities `lpd` (model, run). Exponentiated-gradient ascent (a concave problem)."""
-    lpd = np.asarray(lpd, float)
-    p = np.exp(lpd - lpd.max(0, keepdims=True))  # per run, common scale (cancels in the argmax)
-    w = np.full(lpd.shape[0], 1.0 / lpd.shape[0])
-    for _ in range(iters):
-        mix = w @ p
-        grad = (p / mix).mean(1)
-        w = w * grad
-        w /= w.sum()
-    return w
 
 
 def rise_speed(t, h, t_end=2.0):

@@ -110,6 +110,9 @@ def test_cli_rejects_an_unknown_likelihood(tmp_path, capsys):
     code = main(["calibrate", "data/dem/lab-trajectories.nc", "--likelihood", "gp", "--out", str(tmp_path / "p.nc")])
     err = capsys.readouterr().err
     assert code == 2 and "--likelihood" in err and "iid, ou" in err and not (tmp_path / "p.nc").exists()
+    code = main(["calibrate", "data/dem/lab-trajectories.nc", "--model", "nope", "--out", str(tmp_path / "p.nc")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "`--model` must be one of paper, derived" in err[0] and "hybrid" in err[0]
 
 
 def _idata_at_truth(base, likelihood, n=4):
@@ -154,3 +157,18 @@ def test_predictions_of_unseen_runs_scores_and_densities(likelihood):
     lpd = log_predictive_density(pred)
     one = trajectory_likelihood(likelihood, jnp.asarray(pred["model"][0]), batch, 0.002, 0.5).log_prob(batch.h)
     np.testing.assert_allclose(lpd, np.asarray(one), rtol=1e-10)
+
+
+def test_stacking_weights():
+    from sinkrise.calibration import stacking_weights
+
+    # one model better on every run: all weight on it
+    w = stacking_weights(np.array([[-1.0, -2.0, -1.5], [-5.0, -6.0, -4.0]]))
+    assert w[0] > 0.99 and w.sum() == pytest.approx(1.0)
+    # each model right on half of the runs and hopeless on the rest: an even mixture
+    lpd = np.array([[0.0, 0.0, -30.0, -30.0], [-30.0, -30.0, 0.0, 0.0]])
+    np.testing.assert_allclose(stacking_weights(lpd), [0.5, 0.5], atol=1e-6)
+    # a duplicated model shares the weight the pair earns (the objective only sees the mixture)
+    lpd3 = np.array([[0.0, 0.0, -30.0, -30.0], [0.0, 0.0, -30.0, -30.0], [-30.0, -30.0, 0.0, 0.0]])
+    w3 = stacking_weights(lpd3)
+    assert w3[0] + w3[1] == pytest.approx(0.5, abs=1e-6) and w3[2] == pytest.approx(0.5, abs=1e-6)

@@ -22,7 +22,7 @@ from ._meta import base_from
 from ._model import make_batch, predict_runs
 from ._ppc import posterior_draws
 
-__all__ = ["predict_trajectories", "run_scores", "log_predictive_density"]
+__all__ = ["predict_trajectories", "run_scores", "log_predictive_density", "stacking_weights"]
 
 
 def _noise_draws(idata, n):
@@ -110,3 +110,18 @@ def log_predictive_density(pred: dict) -> np.ndarray:
 
     ll = np.asarray(jax.vmap(one)(jnp.asarray(pred["model"]), noise["sigma_model"], tau))  # (draws, run)
     return logsumexp(ll, axis=0) - np.log(ll.shape[0])
+
+
+def stacking_weights(lpd: np.ndarray, iters: int = 2000) -> np.ndarray:
+    """Stacking of predictive distributions (Yao et al. 2018): the weights on the simplex that
+    maximise sum_runs log sum_k w_k exp(lpd[k, run]), from the exact leave-one-run-out log
+    predictive densities `lpd` (model, run). Exponentiated-gradient ascent (a concave problem)."""
+    lpd = np.asarray(lpd, float)
+    p = np.exp(lpd - lpd.max(0, keepdims=True))  # per run, common scale (cancels in the argmax)
+    w = np.full(lpd.shape[0], 1.0 / lpd.shape[0])
+    for _ in range(iters):
+        mix = w @ p
+        grad = (p / mix).mean(1)
+        w = w * grad
+        w /= w.sum()
+    return w
