@@ -78,6 +78,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--seeds", default="", help="e.g. 0,1: refit the best model with these seeds (R-hat over both)")
     ap.add_argument("--loro", action="store_true", help="exact leave-one-run-out on the training runs")
+    ap.add_argument("--loro-warmup", type=int, default=150, help="NUTS warmup of each leave-one-run-out fit")
+    ap.add_argument("--loro-draws", type=int, default=150, help="NUTS draws of each leave-one-run-out fit")
     ap.add_argument("--n-pred", type=int, default=200, help="posterior draws per prediction")
     ap.add_argument("--out", default=str(ROOT / "results" / "prediction"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "dem-prediction.md"))
@@ -99,12 +101,13 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     pad = max(len(r.t) for r in train.runs)
 
-    def fit(runs, model, lik, name, seed=args.seed):
+    def fit(runs, model, lik, name, seed=args.seed, loro=False):
         path = out / f"{name}.nc"
         if path.exists() and args.reuse:
             return az.from_netcdf(str(path))
-        settings = FitSettings(variant=model, likelihood=lik, chains=args.chains, warmup=args.warmup,
-                               draws=args.draws, seed=seed, map_starts=8, progress=False)  # fmt: skip
+        warmup, draws = (args.loro_warmup, args.loro_draws) if loro else (args.warmup, args.draws)
+        settings = FitSettings(variant=model, likelihood=lik, chains=args.chains, warmup=warmup, draws=draws,
+                               seed=seed, map_starts=8, progress=False)  # fmt: skip
         t0 = time.perf_counter()
         idata = calibrate(TrajectorySet(runs, train.attrs).validate(), settings, base, data_files=[str(TRAIN)],
                           pad_to=pad)  # fmt: skip
@@ -119,7 +122,7 @@ def main(argv=None):
             lpd, scores = [], []
             for k, r in enumerate(train.runs):
                 others = [q for j, q in enumerate(train.runs) if j != k]
-                idk = fit(others, m, x, f"{m}-{x}-without-{r.run_id}")
+                idk = fit(others, m, x, f"{m}-{x}-without-{r.run_id}", loro=True)
                 pred = predict_trajectories(idk, TrajectorySet([r], train.attrs).validate(), n_draws=args.n_pred)
                 lpd.append(float(log_predictive_density(pred)[0]))
                 scores.append(run_scores(pred)[0])
@@ -153,7 +156,9 @@ def write_report(args, fits, loro, train, base, fit):
          f"runs of `{VALIDATION.name}` (lab box, new (A, f) points) and the finite-size control runs of "
          f"`{FINITE_SIZE.name}` (the paper's box, {len(finite.runs) if finite else 0} runs) are predicted, never "
          "fitted. Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
-                                            "seed": args.seed, "predictive draws": args.n_pred}) + ".", ""]  # fmt: skip
+                                            "seed": args.seed, "predictive draws": args.n_pred,
+                                            "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
+         + ".", ""]  # fmt: skip
     # summary per model
     L += ["## Summary: prediction of the validation runs", "",
           "Per model and likelihood, over the validation runs: median RMSE of the predictive median, the smallest "
