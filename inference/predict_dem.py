@@ -142,7 +142,7 @@ def write_report(args, fits, loro, train, base, fit):
 
     val = load(VALIDATION)
     finite = load(FINITE_SIZE) if FINITE_SIZE.exists() else None
-    sets = {"validation": val, **({"finite-size": finite} if finite is not None else {})}
+    sets = {"validation": val, **({"finite-size": finite} if finite is not None else {}), "training": train}
     preds = {}
     for key, idata in fits.items():
         for name, ts in sets.items():
@@ -226,18 +226,40 @@ def write_report(args, fits, loro, train, base, fit):
         L.append(f"| {label[key]} | {r['in90_min']:.2f} | {r['in50']:.2f} | {r['rmse']:.3f} | {r['width90']:.3f} | "
                  f"{r['innov']:.3f} | {r['C_ratio']:.2f} |")  # fmt: skip
     L.append("")
+    # residual structure in sample: why a likelihood that respects trajectories
+    L += ["## Residuals of the fitted runs", "",
+          "Lag-1 autocorrelation (at the data's 0.05 s spacing) of the residuals of each training run against its "
+          "fit's posterior predictive median: median and range over the 12 runs. Independent errors would give ≈ 0.", "",
+          "| model / likelihood | median lag-1 autocorrelation | min | max |", "|---|---|---|---|"]  # fmt: skip
+    for key in fits:
+        pr = preds[key, "training"]
+        med = np.median(pr["model"], 0)
+        ac = []
+        for j in range(med.shape[0]):
+            m = np.asarray(pr["batch"].mask[j])
+            r = np.asarray(pr["batch"].h[j])[m] - med[j][m]
+            r = r - r.mean()
+            ac.append(float(np.sum(r[1:] * r[:-1]) / np.sum(r * r)))
+        L.append(f"| {label[key]} | {np.median(ac):.2f} | {min(ac):.2f} | {max(ac):.2f} |")
+    L.append("")
     # per run
     for name, ts in sets.items():
+        if name == "training":
+            continue
         L += [f"## Per run: {name}", "",
               "RMSE (m) / share inside the 90 % band / CRPS (m) of each model's prediction.", "",
-              "| run | A (m) | f (Hz) | DEM rise speed, first 2 s (cm/s) | " + " | ".join(label[k] for k in fits) + " |",
-              "|---|---|---|---|" + "---|" * len(fits)]  # fmt: skip
+              "The DEM's own numbers first: its mean rise speed over the first 2 s, and its depth change over the "
+              "first 0.3 s (the AO starts from rest in a static bed; a positive value is an initial sinking "
+              "transient no model here has).", "",
+              "| run | A (m) | f (Hz) | DEM rise speed, first 2 s (cm/s) | DEM h(0.3 s) − h0 (cm) | "
+              + " | ".join(label[k] for k in fits) + " |",
+              "|---|---|---|---|---|" + "---|" * len(fits)]  # fmt: skip
         for j, r in enumerate(ts.runs):
             cells = [f"{scores[k, name][j]['rmse']:.3f} / {scores[k, name][j]['in90']:.2f} / "
                      f"{scores[k, name][j]['crps']:.3f}" for k in fits]  # fmt: skip
-            L.append(
-                f"| {r.run_id} | {r.A:g} | {r.f:g} | {100 * rise_speed(r.t, r.h):.1f} | " + " | ".join(cells) + " |"
-            )
+            k03 = min(int(np.searchsorted(r.t, 0.3)), len(r.t) - 1)
+            L.append(f"| {r.run_id} | {r.A:g} | {r.f:g} | {100 * rise_speed(r.t, r.h):.1f} | "
+                     f"{100 * (r.h[k03] - r.h[0]):.1f} | " + " | ".join(cells) + " |")  # fmt: skip
         L.append("")
     if finite is not None:
         lab_by_af = {(round(r.A, 4), round(r.f, 4)): r for r in train.runs}
