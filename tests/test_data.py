@@ -100,11 +100,26 @@ GOOD_SAMPLES = "run_id,t [s],h [m]\nr1,0,0.5\nr1,1,0.45\n"
         (GOOD_RUNS, GOOD_SAMPLES.replace("r1,1,0.45", "r1,0,0.45"), r"field `t` must increase strictly"),
         (GOOD_RUNS, GOOD_SAMPLES.replace("r1,1,0.45", "r1,1"), r"samples.csv: row 3: expected 3 fields, got 2"),
         (GOOD_RUNS + "r1,0.1,4,0.5,0.06,5000\n", GOOD_SAMPLES, r"run_id 'r1' appears more than once"),
+        # an observed depth below the bed's floor (5 m in a 0.6 m bed): the sample's row, the field, the range
+        (
+            GOOD_RUNS.replace("rho_m [kg/m^3]", "rho_m [kg/m^3],H [m]").replace(",5000\n", ",5000,0.6\n"),
+            GOOD_SAMPLES.replace("r1,1,0.45", "r1,1,5"),
+            r"samples.csv: row 3: field `h` must be a finite number in \(0, 0.6\), got 5",
+        ),
     ],
 )
 def test_csv_loader_errors(tmp_path, runs, samples, match):
     with pytest.raises(data.DataError, match=match):
         data.load(write_csv(tmp_path, runs, samples))
+
+
+def test_depth_outside_the_bed_is_rejected_in_memory_too():
+    import dataclasses
+
+    r = small_set().runs[0]
+    bad = dataclasses.replace(r, H=0.6, h=np.where(np.arange(len(r.h)) == 2, 5.0, np.minimum(r.h, 0.5)))
+    with pytest.raises(data.DataError, match=r"field `h` must be a depth in \(0, H = 0.6\) m \(sample 3: 5 m\)"):
+        data.TrajectorySet([bad], {}).validate()
 
 
 def test_missing_and_malformed_files(tmp_path):

@@ -125,3 +125,10 @@ def test_cli_phase_diagram_small(tmp_path, capsys):
         assert (out / f"phase-{v}.png").exists()
     assert main(args) == 2  # existing outputs are not overwritten
     assert main([*args, "--force"]) == 0
+
+
+def test_cli_version():
+    import sinkrise
+
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and proc.stdout.strip() == f"sinkrise {sinkrise.__version__}"

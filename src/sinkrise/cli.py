@@ -351,6 +351,9 @@ def cmd_sensitivity(args):
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sinkrise", description=__doc__.splitlines()[0])
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"sinkrise {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     s = sub.add_parser("simulate", help="one trajectory h(t)")

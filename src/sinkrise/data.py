@@ -149,6 +149,10 @@ def _check_run(r: Run, where: str, row="-"):
     if not np.all(np.isfinite(h)) or np.any(h <= 0):
         k = int(np.argmax(~np.isfinite(h) | (h <= 0)))
         raise DataError(f"{where}: run {r.run_id!r}: field `h` must be a finite depth > 0 m (sample {k + 1}: {h[k]!r})")
+    if math.isfinite(r.H) and np.any(h >= r.H):
+        k = int(np.argmax(h >= r.H))
+        raise DataError(f"{where}: run {r.run_id!r}: field `h` must be a depth in (0, H = {r.H:g}) m "
+                        f"(sample {k + 1}: {h[k]:g} m)")  # fmt: skip
     if r.sigma is not None:
         s = np.asarray(r.sigma, float)
         if s.shape != t.shape or not np.all(np.isfinite(s)) or np.any(s <= 0):
@@ -226,8 +230,9 @@ def _load_csv(directory: Path) -> TrajectorySet:
         recs = by_run.get(rec["run_id"], [])
         if not recs:
             raise DataError(f"{runs_path}: row {i}: run {rec['run_id']!r} has no samples in {samples_path.name}")
+        H = rec.get("H", math.nan)
         for j, s in recs:
-            _check_value(samples_path, j, "h", s["h"])
+            _check_value(samples_path, j, "h", s["h"], high=H if math.isfinite(H) else math.inf)
             _check_value(samples_path, j, "t", s["t"], closed_low=True)
             if "sigma" in s:
                 _check_value(samples_path, j, "sigma", s["sigma"], allow_nan=False)
