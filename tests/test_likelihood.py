@@ -172,3 +172,31 @@ def test_stacking_weights():
     lpd3 = np.array([[0.0, 0.0, -30.0, -30.0], [0.0, 0.0, -30.0, -30.0], [-30.0, -30.0, 0.0, 0.0]])
     w3 = stacking_weights(lpd3)
     assert w3[0] + w3[1] == pytest.approx(0.5, abs=1e-6) and w3[2] == pytest.approx(0.5, abs=1e-6)
+
+
+def test_ppc_plane_is_drawn_in_the_fitted_runs_own_setup(tmp_path):
+    """A fit to runs in a 0.6 m bed from h0 = 0.3 m gets its PPC plane there (not in the paper's
+    1 m bed from 0.5 m) unless told otherwise; observed initial slopes are measured from the data."""
+    import arviz as az
+
+    from sinkrise.calibration import constant_data, data_setup, observed_rise, ppc_plane
+
+    base = sr.Params.paper()
+    lab = sr.Params.paper(H=0.6)
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.3), (0.1, 12.0, 0.3)], n_obs=11, seed=1, base=lab, t1=4.0)
+    batch = make_batch(ts, base)
+    post = {k: np.full((1, 2), float(v)) for k, v in TRUTH.items()} | {"sigma_model": np.full((1, 2), 0.002)}
+    idata = az.from_dict(posterior=post, observed_data={"h": np.asarray(batch.h)}, dims={"h": ["run", "obs"]})
+    idata.add_groups(constant_data=constant_data(base, batch, [r.run_id for r in ts.runs]))
+    idata.posterior.attrs.update(variant="derived", smooth=0.02, likelihood="iid")
+    assert data_setup(idata) == {"h0": 0.3, "R": 0.06, "rho_m": 5000.0, "H": 0.6}
+    slopes = observed_rise(idata)
+    want = [float(np.polyfit(r.t[:3], r.h[:3], 1)[0]) for r in ts.runs]  # 0.4 s spacing: the first 3 points
+    np.testing.assert_allclose(slopes, want)
+    ds = ppc_plane(idata, [0.1], [3.0], t1=2.0, n_draws=2)
+    assert (ds.attrs["h0"], ds.attrs["H"]) == (0.3, 0.6)
+    v_lab = float(ds["v_median"].values[0, 0])
+    assert v_lab == pytest.approx(float(sr.depth_rate(0.3, 0.1, 3.0, sr.calibration.params_from(
+        {k: jnp.asarray(v) for k, v in TRUTH.items()}, lab), "derived", 0.02)), rel=1e-9)  # fmt: skip
+    other = ppc_plane(idata, [0.1], [3.0], h0=0.5, t1=2.0, n_draws=2, setup={"H": 1.0})
+    assert (other.attrs["h0"], other.attrs["H"]) == (0.5, 1.0)

@@ -258,7 +258,7 @@ def cmd_ppc(args):
     import arviz as az
     import numpy as np
 
-    from .calibration import is_posterior, plot_ppc_plane, plot_run_bands, ppc_plane, runs_of
+    from .calibration import is_posterior, observed_rise, plot_ppc_plane, plot_run_bands, ppc_plane, runs_of
 
     src = Path(args.posterior)
     if not src.exists():
@@ -274,10 +274,13 @@ def cmd_ppc(args):
     except Exception as e:  # noqa: BLE001 -- a file that is not a sinkrise posterior
         raise UserError(f"{src}: not a sinkrise posterior ({type(e).__name__}: {e})") from None
     out.mkdir(parents=True, exist_ok=True)
+    setup = {} if args.bed_depth is None else {"H": args.bed_depth}
     ds = ppc_plane(idata, np.linspace(args.amin, args.amax, args.na), np.linspace(args.fmin, args.fmax, args.nf),
-                   h0=args.h0, t1=args.t1, n_draws=args.draws)  # fmt: skip
+                   h0=args.h0, t1=args.t1, n_draws=args.draws, setup=setup)  # fmt: skip
     ds.to_netcdf(targets[0], engine="h5netcdf")
     runs = runs_of(idata)
+    if runs:
+        runs = [dict(r, v_obs=v) for r, v in zip(runs, observed_rise(idata))]
     plot_ppc_plane(ds, runs).savefig(targets[1], dpi=110)
     plot_run_bands(idata).savefig(targets[2], dpi=110)
     print(f"wrote {', '.join(map(str, targets))}")
@@ -419,7 +422,15 @@ def build_parser() -> argparse.ArgumentParser:
     q = sub.add_parser("ppc", help="posterior predictive checks over (A, f) and per run")
     q.add_argument("posterior")
     q.add_argument("--out", default="ppc")
-    q.add_argument("--h0", type=_finite("h0"), default=0.5)
+    q.add_argument("--h0", type=_finite("h0"), default=None,
+                   help="initial depth of the plane's trajectories, m (default: the fitted runs' median h0; 0.5 m "
+                        "for a claims fit)")  # fmt: skip
+    q.add_argument(
+        "--bed-depth",
+        type=_finite("bed-depth"),
+        default=None,
+        help="bed depth H of the plane, m (default: the fitted runs' own)",
+    )
     q.add_argument("--t1", type=_finite("t1"), default=60.0)
     _add_grid_args(q, na=21, nf=20)
     q.add_argument("--draws", type=int, default=50)

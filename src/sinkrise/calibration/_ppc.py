@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import arviz as az
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -14,7 +15,7 @@ from .._trajectory import FATES, trajectory
 from ._meta import base_from, observation_times, runs_of
 from ._model import FIT_PARAMS, MODEL_PARAMS, params_from
 
-__all__ = ["posterior_draws", "ppc_plane", "plot_ppc_plane", "plot_run_bands"]
+__all__ = ["posterior_draws", "data_setup", "observed_rise", "ppc_plane", "plot_ppc_plane", "plot_run_bands"]
 
 
 def posterior_draws(idata: az.InferenceData, n: int) -> dict:
@@ -26,16 +27,49 @@ def posterior_draws(idata: az.InferenceData, n: int) -> dict:
     return {k: jnp.asarray(post[k].transpose("sample", ...).values[take]) for k in names}
 
 
-def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5, t1: float = 60.0,
-              n_draws: int = 50, variant: str | None = None, smooth="from-fit") -> xr.Dataset:  # fmt: skip
+def data_setup(idata: az.InferenceData) -> dict:
+    """The experiment the fitted runs describe: the median over the runs of h0 (m), R (m), rho_m
+    (kg/m^3) and H (m); empty for a fit without runs (the paper's claims)."""
+    runs = runs_of(idata)
+    if not runs:
+        return {}
+    return {k: float(np.median([r[k] for r in runs])) for k in ("h0", "R", "rho_m", "H")}
+
+
+def observed_rise(idata: az.InferenceData, t_end: float = 1.0) -> list[float]:
+    """Per fitted run, the observed initial dh/dt (m/s, positive = sinking): the least-squares
+    slope of the observed depths over the first `t_end` s (at least its first 3 points), the
+    quantity the PPC map's initial velocity predicts."""
+    t, mask = observation_times(idata)
+    h = np.asarray(idata.observed_data["h"].values, float)
+    out = []
+    for k in range(t.shape[0]):
+        tk, hk = t[k][mask[k]], h[k][mask[k]]
+        n = max(3, int(np.searchsorted(tk, t_end)))
+        out.append(float(np.polyfit(tk[:n], hk[:n], 1)[0]))
+    return out
+
+
+def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None = None, t1: float = 60.0,
+              n_draws: int = 50, variant: str | None = None, smooth="from-fit", setup: dict | None = None
+              ) -> xr.Dataset:  # fmt: skip
     """Posterior predictive over (A, f): the initial velocity (median, 5 % and 95 %), the fate
-    probabilities and the equilibrium depth (median over draws that equilibrate, and 90 % interval)."""
+    probabilities and the equilibrium depth (median over draws that equilibrate, and 90 % interval).
+
+    The plane is drawn in the fitted runs' own set-up (`data_setup`: their h0, R, rho_m and bed
+    depth H) unless `setup` (a dict with any of those keys) or `h0` says otherwise; a fit without
+    runs uses its fixed parameters and h0 = 0.5 m."""
     attrs = idata.posterior.attrs
     variant = variant or attrs.get("variant", "derived")
     if smooth == "from-fit":
         sm = attrs.get("smooth", "none")
         smooth = None if sm == "none" else float(sm)
-    base = base_from(idata)
+    chosen = data_setup(idata) | (setup or {})
+    if h0 is not None:
+        chosen["h0"] = float(h0)
+    h0 = float(chosen.get("h0", 0.5))
+    base = eqx.tree_at(lambda p: [p.R, p.rho_m, p.H], base_from(idata),
+                       [chosen.get(k, getattr(base_from(idata), k)) for k in ("R", "rho_m", "H")])  # fmt: skip
     draws = posterior_draws(idata, n_draws)
     A = np.asarray(amplitudes, float)
     f = np.asarray(frequencies, float)
@@ -78,6 +112,9 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5,
         attrs={
             "variant": variant,
             "h0": h0,
+            "R": float(base.R),
+            "rho_m": float(base.rho_m),
+            "H": float(base.H),
             "t1": t1,
             "n_draws": shape[0],
             "smooth": "none" if smooth is None else smooth,
@@ -85,9 +122,15 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float = 0.5,
     )
 
 
-def _overlay(ax, runs):
+def _overlay(ax, runs, cmap=None, vmin=None, vmax=None):
+    """The observed runs as stars; where a run has `v_obs` and a colour scale is given, filled on
+    that scale (the panel's own)."""
     for r in runs:
-        ax.plot(r["f"], r["A"], "k*", ms=9, mec="w")
+        if cmap is not None and r.get("v_obs") is not None:
+            ax.scatter([r["f"]], [r["A"]], c=[r["v_obs"]], cmap=cmap, vmin=vmin, vmax=vmax, marker="*", s=220,
+                       edgecolors="k", linewidths=0.8, zorder=3)  # fmt: skip
+        else:
+            ax.plot(r["f"], r["A"], "k*", ms=9, mec="w")
 
 
 def plot_ppc_plane(ds: xr.Dataset, runs=()):
@@ -112,15 +155,21 @@ def plot_ppc_plane(ds: xr.Dataset, runs=()):
             kw = {"vmin": -lim, "vmax": lim}
         m = ax.pcolormesh(f, A, values, cmap=cmap, shading="nearest", **kw)
         fig.colorbar(m, ax=ax)
-        _overlay(ax, runs)
+        if name == "v_median":
+            _overlay(ax, runs, cmap, kw["vmin"], kw["vmax"])
+        else:
+            _overlay(ax, runs)
+        if not np.isfinite(values).any():
+            ax.text(0.5, 0.5, "no equilibrium anywhere" if (name or "").startswith("h_eq") else "no data",
+                    transform=ax.transAxes, ha="center", va="center", fontsize=11)  # fmt: skip
         ax.set_title(title, fontsize=10)
     for ax in axes[-1]:
         ax.set_xlabel("f (Hz)")
     for ax in axes[:, 0]:
         ax.set_ylabel("A (m)")
-    fig.suptitle(
-        f"posterior predictive ({ds.attrs['variant']}, h0 = {ds.attrs['h0']} m, {ds.attrs['n_draws']} draws); ★ observed runs"
-    )
+    setup = f"h0 = {ds.attrs['h0']:.3g} m" + (f", bed H = {ds.attrs['H']:.3g} m" if "H" in ds.attrs else "")
+    fig.suptitle(f"posterior predictive ({ds.attrs['variant']}, {setup}, {ds.attrs['n_draws']} draws); "
+                 "★ observed runs (on the dh/dt map: coloured by their observed initial dh/dt)")  # fmt: skip
     fig.tight_layout()
     return fig
 
