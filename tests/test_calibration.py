@@ -366,6 +366,11 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     assert list(idata.log_likelihood.data_vars) == ["h"]  # trajectories only: what LOO should see
     assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
     assert idata.log_likelihood["h"].shape == (2, 1000, len(ts))
+    # every draw's posterior predictive, by chain: arviz's LOO-PIT runs on it
+    assert idata.posterior_predictive["h"].shape[:3] == (2, 1000, len(ts))
+    pit = az.loo_pit(**sr.calibration.loo_pit_inputs(idata))
+    assert pit.shape == (sum(len(r.t) for r in ts.runs),) and 0.25 < float(np.mean(pit)) < 0.75
+    az.plot_loo_pit(**sr.calibration.loo_pit_inputs(idata))
     np.testing.assert_allclose(idata.observed_data["h"].values[0, : len(ts.runs[0].t)], ts.runs[0].h)
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
     assert idata.posterior.attrs["source_commit"] == sr.source_commit()  # which code made it

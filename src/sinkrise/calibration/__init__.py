@@ -19,7 +19,7 @@ notebooks use is exported here; the underscored modules are implementation.
   `base_from`, `is_posterior`.
 - Predicting runs (`_predict`): `predict_trajectories`, `run_scores` (RMSE, band coverage and
   width, CRPS), `log_predictive_density`, `stacking_weights`.
-- Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
+- Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
   `fate_check`, `FATE_NAMES`.
@@ -69,6 +69,7 @@ from ._model import priors as priors
 from ._model import sample_theta as sample_theta
 from ._model import sampling_values as sampling_values
 from ._ppc import data_setup as data_setup
+from ._ppc import loo_pit_inputs as loo_pit_inputs
 from ._ppc import observed_rise as observed_rise
 from ._ppc import plot_ppc_plane as plot_ppc_plane
 from ._ppc import plot_run_bands as plot_run_bands

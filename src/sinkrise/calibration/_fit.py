@@ -72,7 +72,7 @@ class FitSettings:
     map_starts: int = 16
     dense_mass: bool = True
     init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
-    ppc_draws: int = 100
+    ppc_draws: int | None = None  # posterior predictive draws; None: every draw, by chain (LOO-PIT needs it)
     progress: bool = True
     solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
     likelihood: str = "iid"  # the error model: "iid" or "ou" (errors correlated in time; `_likelihood`)
@@ -126,16 +126,20 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     mcmc, fit, timing = run_sampler(model, (*args, True, settings.solver, settings.likelihood), settings, k_fit)
     samples = mcmc.get_samples()
     n = len(samples["C"])
-    take = np.linspace(0, n - 1, min(settings.ppc_draws, n)).astype(int)
+    every = settings.ppc_draws is None or settings.ppc_draws >= n
+    take = np.arange(n) if every else np.linspace(0, n - 1, settings.ppc_draws).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    pp = programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)
+    pp = np.asarray(
+        programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
+    )
+    # every draw: shaped (chain, draw) like the posterior, so that arviz pairs it with the
+    # log-likelihood (LOO-PIT); a thinned set is one pseudo-chain
+    pp = pp.reshape(mcmc.get_samples(group_by_chain=True)["C"].shape[:2] + pp.shape[1:]) if every else pp[None]
     run_ids = [r.run_id for r in data.runs]
     # the prior and support factors are not data: LOO sees the trajectories only
     idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)}, coords={"run": run_ids},
                                    dims={"h": ["run", "obs"]})  # fmt: skip
-    idata.add_groups(
-        posterior_predictive={"h": np.asarray(pp["h"])[None]}, coords={"run": run_ids}, dims={"h": ["run", "obs"]}
-    )
+    idata.add_groups(posterior_predictive={"h": pp}, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
     idata.add_groups(constant_data=constant_data(base, batch, run_ids))
     losses, starts = fit.losses, fit.start_losses
     prov = fit_provenance(settings, fit, timing, base, data_files)

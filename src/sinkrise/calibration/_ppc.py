@@ -15,7 +15,8 @@ from .._trajectory import FATES, trajectory
 from ._meta import base_from, observation_times, runs_of
 from ._model import FIT_PARAMS, MODEL_PARAMS, params_from
 
-__all__ = ["posterior_draws", "data_setup", "observed_rise", "ppc_plane", "plot_ppc_plane", "plot_run_bands"]
+__all__ = ["posterior_draws", "data_setup", "observed_rise", "loo_pit_inputs", "ppc_plane", "plot_ppc_plane",
+           "plot_run_bands"]  # fmt: skip
 
 
 def posterior_draws(idata: az.InferenceData, n: int) -> dict:
@@ -48,6 +49,24 @@ def observed_rise(idata: az.InferenceData, t_end: float = 1.0) -> list[float]:
         n = max(3, int(np.searchsorted(tk, t_end)))
         out.append(float(np.polyfit(tk[:n], hk[:n], 1)[0]))
     return out
+
+
+def loo_pit_inputs(idata: az.InferenceData) -> dict:
+    """`y`, `y_hat` and `log_weights` for arviz's `az.loo_pit(**...)` and `az.plot_loo_pit(**...)`
+    on a trajectory fit: the log-likelihood has one value per run (a trajectory is one observation
+    for LOO), so each run's Pareto-smoothed leave-one-run-out weights (`az.psislw`) apply to
+    every depth of that run; padded observations are dropped. Needs the posterior predictive of
+    every draw (`FitSettings.ppc_draws=None`, the default)."""
+    ll = idata.log_likelihood["h"].stack(__sample__=("chain", "draw")).transpose("run", "__sample__")
+    pp = idata.posterior_predictive["h"].stack(__sample__=("chain", "draw")).transpose("run", "obs", "__sample__")
+    if pp.sizes["__sample__"] != ll.sizes["__sample__"]:
+        raise ValueError(f"the posterior predictive holds {pp.sizes['__sample__']} draws and the log-likelihood "
+                         f"{ll.sizes['__sample__']}: refit with `FitSettings(ppc_draws=None)` for LOO-PIT")  # fmt: skip
+    lw, _ = az.psislw(-ll.values)
+    _, mask = observation_times(idata)
+    lw = np.broadcast_to(np.asarray(lw)[:, None, :], pp.shape)
+    y = np.asarray(idata.observed_data["h"].values)
+    return {"y": y[mask], "y_hat": pp.values[mask], "log_weights": lw[mask]}
 
 
 def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None = None, t1: float = 60.0,
