@@ -327,8 +327,55 @@ def write_report(args, fits, loro, train, base, fit):
           f"Posterior mean of the rise speed over the first 2 s from h0 = {train.runs[0].h0:.3f} m, best model "
           f"({label[best]}); circles: training runs, squares: validation runs, coloured on the same scale by the "
           "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
+    for key in [k for k in fits if k[0] == "hybrid"]:
+        L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     Path(args.doc).write_text("\n".join(L))
     print("wrote", args.doc)
+
+
+def correction_section(idata, key, name, train, val, fig_dir, plt):
+    """The hybrid's learned correction: posterior of its exponents and maps of its sink and rise
+    factors exp(w . phi) over the (A, f) plane at the runs' h0."""
+    from sinkrise import CORRECTION_FEATURES, Hybrid, stroke
+
+    post = idata.posterior
+    w = post["correction"].values.reshape(-1, 2, 3)
+    lam = post["correction_scale"].values.ravel()
+    rows = ["| half | " + " | ".join(f"exponent of {f}" for f in CORRECTION_FEATURES) + " |", "|---|---|---|---|"]
+    for i, half in enumerate(("sink", "rise")):
+        cells = [f"{np.median(w[:, i, j]):.2f} [{np.quantile(w[:, i, j], 0.03):.2f}, {np.quantile(w[:, i, j], 0.97):.2f}]"
+                 for j in range(3)]  # fmt: skip
+        rows.append(f"| {half} | " + " | ".join(cells) + " |")
+    A = np.linspace(0.05, 0.2, 16)
+    f = np.linspace(2.0, 16.0, 15)
+    h0 = float(train.runs[0].h0)
+    base = Params.paper()
+    AA, FF = np.meshgrid(A, f, indexing="ij")
+    st = stroke(h0, AA, 2 * np.pi * FF, base)
+    phi = np.asarray(Hybrid().features(st, h0, AA, base))  # (A, f, 3)
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
+    for i, (ax, half) in enumerate(zip(axes, ("sink", "rise"))):
+        factor = np.median(np.exp(np.einsum("afk,sk->saf", phi, w[:, i, :])), 0)
+        lim = float(np.max(np.abs(np.log10(factor)))) or 1.0
+        m = ax.pcolormesh(f, A, np.log10(factor), cmap="PuOr", vmin=-lim, vmax=lim, shading="nearest")
+        fig.colorbar(m, ax=ax, label=f"log10 of the {half} factor exp(w·φ)")
+        for r in train.runs:
+            ax.plot(r.f, r.A, "ko", ms=6, mfc="none")
+        for r in val.runs:
+            ax.plot(r.f, r.A, "ks", ms=6, mfc="none")
+        ax.set_xlabel("f (Hz)")
+        ax.set_ylabel("A (m)")
+        ax.set_title(f"{half} per stroke: learned factor at h = {h0:.2f} m")
+    fig.tight_layout()
+    path = fig_dir / f"dem-prediction-correction-{key[1]}.png"
+    fig.savefig(path, dpi=100)
+    return ["## The hybrid's learned correction" + f" ({name})", "",
+            f"Posterior median [94 %] of the exponents (0 = the physics of `derived`); shrinkage scale "
+            f"correction_scale = {np.median(lam):.2f} [{np.quantile(lam, 0.03):.2f}, {np.quantile(lam, 0.97):.2f}] "
+            "(prior HalfNormal(0.5)).", "", *rows, "",
+            "Where in the plane the correction is large: the posterior median factor on each half of Eq. EoM at the "
+            "runs' h0 (circles: training runs, squares: validation runs).", "",
+            f"![hybrid correction](figures/{path.name})", ""]  # fmt: skip
 
 
 def rise_map(idata, model, train, val, plt, n_draws: int = 20):

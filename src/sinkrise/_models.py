@@ -262,9 +262,10 @@ class Hybrid(Derived):
 
     def features(self, st, h, amplitude, params):
         c = _CENTRE
-        return jnp.stack([jnp.log(amplitude / params.R / c["A_R"]),
-                          jnp.log(st.omega**2 * amplitude / params.g / c["gamma"]),
-                          jnp.log(h / params.R / c["h_R"])], axis=-1)  # fmt: skip
+        groups = jnp.broadcast_arrays(jnp.log(amplitude / params.R / c["A_R"]),
+                                      jnp.log(st.omega**2 * amplitude / params.g / c["gamma"]),
+                                      jnp.log(h / params.R / c["h_R"]))  # fmt: skip
+        return jnp.stack(groups, axis=-1)
 
     def _log_factor(self, row, st, h, amplitude, params):
         w = jnp.asarray(self.weights)[row]
