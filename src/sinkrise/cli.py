@@ -313,18 +313,52 @@ def cmd_dem_run(args):
 
 
 def cmd_dem_campaign(args):
-    from .dem.campaign import run_campaign
+    from .dem.campaign import CampaignFailed, load_spec, run_campaign
     from .dem.dataset import build_dataset
+    from .dem.engine import connect
 
     def rebuild(records):
         paths = build_dataset(records, args.out, name=args.name)
         print(f"dataset updated: {', '.join(map(str, paths))}", flush=True)
 
+    if args.cores < 1:
+        raise UserError(f"`--cores` must be an integer >= 1, got {args.cores}")
+    spec = load_spec(args.spec)  # a bad spec is an error before any engine starts
     records = Path(args.records) if args.records else Path(args.workdir) / "records"
-    done = run_campaign(args.spec, args.workdir, cores=args.cores, log=sys.stdout, on_record=rebuild, records=records)
+    nprocs = int(spec.get("nprocs", 1))
+    client, close = connect(args.scheduler, args.cluster, args.cluster_config, n_workers=max(1, args.cores // nprocs))
+    try:
+        done = run_campaign(args.spec, args.workdir, cores=args.cores, log=sys.stdout, on_record=rebuild,
+                            records=records, client=client, progress_bar=not args.quiet)  # fmt: skip
+    except CampaignFailed as e:
+        print(f"sinkrise: campaign incomplete: {e}", file=sys.stderr)
+        return 1
+    finally:
+        close()
     if done:
         rebuild(records)
     print(f"{len(done)} runs finished")
+    return 0
+
+
+def cmd_dem_status(args):
+    from .dem.campaign import campaign_status
+
+    records = Path(args.records)
+    if not records.is_dir():
+        raise UserError(f"{records}: no such records folder")
+    st = campaign_status(records, args.spec)
+    if args.json:
+        print(json.dumps(st, indent=1))
+        return 0
+    print(f"done ({len(st['done'])}): {', '.join(st['done']) or '-'}")
+    for rid, info in st["running"]:
+        flag = " (stale: its process is gone; the next campaign takes it over)" if info.get("stale") else ""
+        print(f"running: {rid} on {info.get('host')} pid {info.get('pid')}{flag}")
+    for rid, reason in st["failed"]:
+        print(f"failed: {rid}: {reason}")
+    if args.spec:
+        print(f"pending ({len(st['pending'])}): {', '.join(st['pending']) or '-'}")
     return 0
 
 
@@ -458,7 +492,18 @@ def build_parser() -> argparse.ArgumentParser:
     dc.add_argument("--name", default="lab")
     dc.add_argument("--cores", type=int, default=2)
     dc.add_argument("--records", help="where finished runs are kept (default WORKDIR/records)")
+    dc.add_argument("--scheduler", default="local",
+                    help="local (default: a Dask LocalCluster of CORES // nprocs workers), none (serial, in this "
+                         "process), or the address of a running Dask scheduler (tcp://host:8786)")  # fmt: skip
+    dc.add_argument("--cluster", help="start a cluster through dask-jobqueue: slurm or pbs (needs --cluster-config)")
+    dc.add_argument("--cluster-config", help="TOML file: queue, cores, memory, walltime, jobs, ranks_per_run")
+    dc.add_argument("--quiet", action="store_true", help="no progress bar")
     dc.set_defaults(func=cmd_dem_campaign)
+    ds = dsub.add_parser("status", help="a campaign's runs: done, running, failed (and pending with --spec)")
+    ds.add_argument("records", help="the campaign's records folder")
+    ds.add_argument("--spec", help="the campaign spec, to list the runs not started")
+    ds.add_argument("--json", action="store_true")
+    ds.set_defaults(func=cmd_dem_status)
 
     z = sub.add_parser("sensitivity", help="derivatives and elasticities over (A, f) by autodiff")
     z.add_argument("--out", default="sensitivity")
