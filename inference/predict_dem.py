@@ -39,17 +39,18 @@ matplotlib.use("Agg")
 from sinkrise import MODELS, Params, source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402
     LIKELIHOODS,
+    FitJob,
     FitSettings,
-    calibrate,
     log_predictive_density,
     predict_trajectories,
+    run_fit_job,
     run_scores,
-    save_idata,
     stacking_weights,
     vc_at,
 )
 from sinkrise.data import TrajectorySet, load  # noqa: E402
 from sinkrise.dem.analysis import force_estimates  # noqa: E402
+from sinkrise.engine import SCHEDULER_HELP, connect, fan_out  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DEM = ROOT / "data" / "dem"
@@ -86,6 +87,8 @@ def main(argv=None):
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
     ap.add_argument("--reuse", action="store_true", help="read fits already saved under --out")
     ap.add_argument("--fits-only", action="store_true", help="make the fits, write no report")
+    ap.add_argument("--scheduler", default="local", help="where the fits run: " + SCHEDULER_HELP)
+    ap.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: the CPU count)")
     args = ap.parse_args(argv)
     models = [m for m in args.models.split(",") if m]
     liks = [x for x in args.likelihoods.split(",") if x]
@@ -101,35 +104,49 @@ def main(argv=None):
     out.mkdir(parents=True, exist_ok=True)
     pad = max(len(r.t) for r in train.runs)
 
-    def fit(runs, model, lik, name, seed=args.seed, loro=False):
-        path = out / f"{name}.nc"
-        if path.exists() and args.reuse:
-            return az.from_netcdf(str(path))
+    def job(model, lik, name, seed=args.seed, leave_out=None):
+        loro = leave_out is not None
         warmup, draws = (args.loro_warmup, args.loro_draws) if loro else (args.warmup, args.draws)
         settings = FitSettings(variant=model, likelihood=lik, chains=args.chains, warmup=warmup, draws=draws,
                                seed=seed, map_starts=8, progress=False)  # fmt: skip
-        t0 = time.perf_counter()
-        idata = calibrate(TrajectorySet(runs, train.attrs).validate(), settings, base, data_files=[str(TRAIN)],
-                          pad_to=pad)  # fmt: skip
-        save_idata(idata, path, force=True)
-        print(f"fitted {name} in {time.perf_counter() - t0:.0f} s", flush=True)
-        return idata
+        ids = tuple(r.run_id for r in train.runs if r.run_id != leave_out)
+        return FitJob(data=str(TRAIN), out=str(out / f"{name}.nc"), settings=settings, run_ids=ids, pad_to=pad)
 
-    fits = {(m, x): fit(train.runs, m, x, f"{m}-{x}") for m in models for x in liks}
-    loro = {}
-    if args.loro:
-        for m, x in fits:
-            lpd, scores = [], []
-            for k, r in enumerate(train.runs):
-                others = [q for j, q in enumerate(train.runs) if j != k]
-                idk = fit(others, m, x, f"{m}-{x}-without-{r.run_id}", loro=True)
-                pred = predict_trajectories(idk, TrajectorySet([r], train.attrs).validate(), n_draws=args.n_pred)
-                lpd.append(float(log_predictive_density(pred)[0]))
-                scores.append(run_scores(pred)[0])
-            loro[(m, x)] = {"lpd": lpd, "scores": scores}
-    if args.fits_only:
-        return
-    write_report(args, fits, loro, train, base, fit)
+    def fit_all(jobs: dict):
+        """Every job not on disk (all of them without --reuse), fanned out on the engine."""
+        todo = [j for j in jobs.values() if not (args.reuse and Path(j.out).exists())]
+        for j in todo:
+            Path(j.out).unlink(missing_ok=True)
+        t0 = time.perf_counter()
+        fan_out(run_fit_job, todo, client, progress=True, desc="fits")
+        if todo:
+            print(f"{len(todo)} fits in {time.perf_counter() - t0:.0f} s", flush=True)
+        return {k: az.from_netcdf(j.out) for k, j in jobs.items()}
+
+    def fit(runs, model, lik, name, seed=args.seed):  # one more fit (the second seed of the best model)
+        return fit_all({0: job(model, lik, name, seed)})[0]
+
+    client, close = connect(args.scheduler, n_workers=args.workers)
+    try:
+        fits = fit_all({(m, x): job(m, x, f"{m}-{x}") for m in models for x in liks})
+        loro = {}
+        if args.loro:
+            jobs = {(m, x, r.run_id): job(m, x, f"{m}-{x}-without-{r.run_id}", leave_out=r.run_id)
+                    for m, x in fits for r in train.runs}  # fmt: skip
+            held = fit_all(jobs)
+            for m, x in fits:
+                lpd, scores = [], []
+                for r in train.runs:
+                    pred = predict_trajectories(held[m, x, r.run_id], TrajectorySet([r], train.attrs).validate(),
+                                                n_draws=args.n_pred)  # fmt: skip
+                    lpd.append(float(log_predictive_density(pred)[0]))
+                    scores.append(run_scores(pred)[0])
+                loro[(m, x)] = {"lpd": lpd, "scores": scores}
+        if args.fits_only:
+            return
+        write_report(args, fits, loro, train, base, fit)
+    finally:
+        close()
 
 
 def _pooled(scores):

@@ -142,3 +142,45 @@ def test_campaign_on_a_local_cluster_survives_a_killed_worker(tmp_path):
         meta = json.loads((work / "rec" / f"{rid}.json").read_text())
         assert meta["made_by"]["worker"] != "serial" and meta["made_by"]["host"]
         assert not (work / "rec" / f"{rid}.lock").exists()
+
+
+@pytest.mark.slow
+def test_fit_fan_out_on_a_local_cluster_equals_serial_fits(tmp_path):
+    """Two fits (different seeds) as picklable jobs: on a 2-worker LocalCluster they give the
+    same posteriors as the same jobs run serially, bit for bit (same code, seeds and float64 on
+    the same CPU); a finished job's output is not redone. Slow (280 s on the 2-core machine: every
+    worker process compiles the fit's programs again): `python -m pytest -m slow`."""
+    import arviz as az
+    from distributed import Client, LocalCluster
+
+    from sinkrise import data
+    from sinkrise.calibration import FitJob, FitSettings, run_fit_job
+    from sinkrise.engine import fan_out
+    from sinkrise.synthetic import make_synthetic
+
+    src = str(data.save(make_synthetic(runs=[(0.1, 3.0, 0.5), (0.1, 12.0, 0.5)], n_obs=9, seed=1), tmp_path / "s.nc"))
+
+    def jobs(folder):
+        return [FitJob(data=src, out=str(tmp_path / folder / f"fit{s}.nc"), run_ids=(),
+                       settings=FitSettings(chains=1, warmup=15, draws=15, seed=s, map_starts=2, map_steps=20,
+                                            progress=False, solver="quadrature"))
+                for s in (0, 1)]  # fmt: skip
+
+    for folder in ("serial", "dask"):
+        (tmp_path / folder).mkdir()
+    serial = fan_out(run_fit_job, jobs("serial"), None, progress=False)
+    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
+    client = Client(cluster)
+    try:
+        distributed = fan_out(run_fit_job, jobs("dask"), client, progress=False)
+    finally:
+        client.close()
+        cluster.close()
+    assert [p.replace("serial", "dask") for p in serial] == distributed
+    for a, b in zip(serial, distributed):
+        pa, pb = az.from_netcdf(a).posterior, az.from_netcdf(b).posterior
+        for k in ("C", "v_inf", "C_sink", "beta", "sigma_model"):
+            np.testing.assert_array_equal(pa[k].values, pb[k].values, err_msg=k)
+    before = os.path.getmtime(serial[0])
+    assert fan_out(run_fit_job, jobs("serial")[:1], None, progress=False) == serial[:1]
+    assert os.path.getmtime(serial[0]) == before  # not redone

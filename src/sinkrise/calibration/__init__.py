@@ -5,6 +5,7 @@ and simulation-based calibration. Everything the CLI, `inference/`, `benchmarks/
 notebooks use is exported here; the underscored modules are implementation.
 
 - Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`,
+  `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
   `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
   `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
@@ -35,9 +36,11 @@ from ._claims import fate_check as fate_check
 from ._claims import load_claims as load_claims
 from ._diagnostics import diagnostics as diagnostics
 from ._diagnostics import optima_outside_draws as optima_outside_draws
+from ._fit import FitJob as FitJob
 from ._fit import FitSettings as FitSettings
 from ._fit import calibrate as calibrate
 from ._fit import fit_provenance as fit_provenance
+from ._fit import run_fit_job as run_fit_job
 from ._io import file_sha256 as file_sha256
 from ._io import save_idata as save_idata
 from ._likelihood import LIKELIHOODS as LIKELIHOODS

@@ -36,6 +36,8 @@ from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler, solver_errors
 __all__ = [
     "FitSettings",
     "calibrate",
+    "FitJob",
+    "run_fit_job",
     "fit_provenance",
     # re-exported from the modules they live in
     "MapResult",
@@ -151,3 +153,33 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)
     return idata
+
+
+@dataclasses.dataclass(frozen=True)
+class FitJob:
+    """One fit as a self-contained, picklable task (for `sinkrise.engine.fan_out` on a cluster):
+    the runs `run_ids` of the dataset file `data` (all when empty), `settings`, and where the
+    posterior goes. `pad_to` as `calibrate`."""
+
+    data: str
+    out: str
+    settings: FitSettings
+    run_ids: tuple = ()
+    pad_to: int | None = None
+
+
+def run_fit_job(job: FitJob) -> str:
+    """Run `job` (in any process: float64 is switched on here) unless its output exists; returns
+    the output path."""
+    from pathlib import Path
+
+    from ..data import load
+
+    if Path(job.out).exists():
+        return job.out
+    jax.config.update("jax_enable_x64", True)
+    ts = load(job.data)
+    runs = [r for r in ts.runs if not job.run_ids or r.run_id in job.run_ids]
+    idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), job.settings, data_files=[job.data], pad_to=job.pad_to)
+    save_idata(idata, job.out)
+    return job.out

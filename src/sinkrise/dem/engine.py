@@ -1,10 +1,7 @@
-"""Where a campaign's runs execute, and the locks that keep two campaigns off the same run.
+"""The locks that keep two campaigns off the same run, and who made a record. Where runs
+execute is `sinkrise.engine` (`connect`, re-exported here): serially, on a Dask LocalCluster of
+`cores // nprocs` workers, a running scheduler, or a SLURM/PBS cluster.
 
-- `connect(scheduler, cluster, config)`: `"none"` runs serially in this process; `"local"` (the
-  default) starts a Dask `LocalCluster` sized to the machine (one single-threaded worker process
-  per `cores // nprocs`); an address (`tcp://host:8786`) connects to a running scheduler;
-  `cluster="slurm"` or `"pbs"` starts one through dask-jobqueue from a TOML config file
-  (docs/dem.md, "Cluster").
 - `RunLock`: a run's lock file `records/<run_id>.lock` (host, pid, heartbeat). Taking it fails
   with a clear message while another live process holds it; a lock whose process is gone (same
   host) or whose heartbeat is older than `stale_after` s (another host) is taken over, which is
@@ -22,13 +19,9 @@ import socket
 import time
 from pathlib import Path
 
+from ..engine import CLUSTER_KINDS, EngineError, connect
+
 __all__ = ["EngineError", "RunLocked", "RunLock", "connect", "CLUSTER_KINDS", "worker_identity"]
-
-CLUSTER_KINDS = ("slurm", "pbs")
-
-
-class EngineError(ValueError):
-    """The execution engine cannot be reached or set up (one line, names what is wrong)."""
 
 
 class RunLocked(RuntimeError):
@@ -120,56 +113,3 @@ def worker_identity() -> dict:
     except (ImportError, ValueError):
         out["worker"] = "serial"
     return out
-
-
-def _cluster_from_config(kind: str, config: str | os.PathLike | None):
-    if kind not in CLUSTER_KINDS:
-        raise EngineError(f"`--cluster` must be one of {', '.join(CLUSTER_KINDS)}; got {kind!r}")
-    if config is None:
-        raise EngineError(f"`--cluster {kind}` needs `--cluster-config FILE` (a TOML file; docs/dem.md, Cluster)")
-    path = Path(config)
-    if not path.exists():
-        raise EngineError(f"cluster config {path}: file not found")
-    import tomllib
-
-    try:
-        cfg = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise EngineError(f"cluster config {path}: invalid TOML ({e})") from None
-    need = ("queue", "cores", "memory", "walltime")
-    missing = [k for k in need if k not in cfg]
-    if missing:
-        raise EngineError(f"cluster config {path}: missing {', '.join(missing)} (needs {', '.join(need)})")
-    import dask_jobqueue
-
-    cls = dask_jobqueue.SLURMCluster if kind == "slurm" else dask_jobqueue.PBSCluster
-    ranks = int(cfg.get("ranks_per_run", 1))
-    cluster = cls(queue=cfg["queue"], cores=int(cfg["cores"]), processes=max(1, int(cfg["cores"]) // ranks),
-                  memory=str(cfg["memory"]), walltime=str(cfg["walltime"]),
-                  job_script_prologue=list(cfg.get("prologue", [])), job_extra_directives=list(cfg.get("extra", [])))  # fmt: skip
-    cluster.scale(jobs=int(cfg.get("jobs", 1)))
-    return cluster
-
-
-def connect(scheduler: str = "local", cluster: str | None = None, config=None, n_workers: int | None = None):
-    """(client, close) for `scheduler` (`"none"`: (None, no-op)). See the module docstring."""
-    if cluster is not None:
-        cl = _cluster_from_config(cluster, config)
-        from distributed import Client
-
-        client = Client(cl)
-        return client, lambda: (client.close(), cl.close())
-    if scheduler == "none":
-        return None, lambda: None
-    from distributed import Client, LocalCluster
-
-    if scheduler == "local":
-        n = max(1, int(n_workers or os.cpu_count() or 1))
-        cl = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0")
-        client = Client(cl)
-        return client, lambda: (client.close(), cl.close())
-    try:
-        client = Client(scheduler, timeout="5s")
-    except (OSError, TimeoutError) as e:
-        raise EngineError(f"cannot reach the Dask scheduler at {scheduler} ({type(e).__name__}: {e})") from None
-    return client, client.close
