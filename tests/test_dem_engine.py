@@ -184,3 +184,25 @@ def test_fit_fan_out_on_a_local_cluster_equals_serial_fits(tmp_path):
     before = os.path.getmtime(serial[0])
     assert fan_out(run_fit_job, jobs("serial")[:1], None, progress=False) == serial[:1]
     assert os.path.getmtime(serial[0]) == before  # not redone
+
+
+def test_slurm_config_makes_the_documented_job_script(tmp_path):
+    """The docs' SLURM config (jobs = 0 here, so nothing is submitted): 16 cores per job, 4 MPI
+    ranks per run -> 4 single-threaded worker processes per job, the partition, memory, walltime,
+    prologue and extra directives in the script."""
+    from sinkrise.engine import _cluster_from_config
+
+    cfg = tmp_path / "slurm.toml"
+    cfg.write_text('queue = "compute"\ncores = 16\nmemory = "32GB"\nwalltime = "24:00:00"\njobs = 0\n'
+                   'ranks_per_run = 4\nprologue = ["module load openmpi"]\nextra = ["--account=granular"]\n')  # fmt: skip
+    cluster = _cluster_from_config("slurm", cfg)
+    try:
+        script = cluster.job_script()
+    finally:
+        cluster.close()
+    for needle in ("#SBATCH -p compute", "#SBATCH --cpus-per-task=16", "#SBATCH -t 24:00:00", "--account=granular",
+                   "module load openmpi", "--nthreads 1", "--nworkers 4"):  # fmt: skip
+        assert needle in script, (needle, script)
+    cfg.write_text(cfg.read_text().replace("ranks_per_run = 4", "ranks_per_run = 32"))
+    with pytest.raises(engine.EngineError, match=r"`ranks_per_run` must be in \[1, cores = 16\], got 32"):
+        _cluster_from_config("slurm", cfg)

@@ -45,10 +45,13 @@ def _cluster_from_config(kind: str, config: str | os.PathLike | None):
     import dask_jobqueue
 
     cls = dask_jobqueue.SLURMCluster if kind == "slurm" else dask_jobqueue.PBSCluster
-    ranks = int(cfg.get("ranks_per_run", 1))
-    cluster = cls(queue=cfg["queue"], cores=int(cfg["cores"]), processes=max(1, int(cfg["cores"]) // ranks),
-                  memory=str(cfg["memory"]), walltime=str(cfg["walltime"]),
-                  job_script_prologue=list(cfg.get("prologue", [])), job_extra_directives=list(cfg.get("extra", [])))  # fmt: skip
+    cores, ranks = int(cfg["cores"]), int(cfg.get("ranks_per_run", 1))
+    if ranks < 1 or cores < ranks:
+        raise EngineError(f"cluster config {path}: `ranks_per_run` must be in [1, cores = {cores}], got {ranks}")
+    slots = cores // ranks  # DEM runs at once per job: one single-threaded worker process each
+    cluster = cls(queue=cfg["queue"], cores=slots, processes=slots, job_cpu=cores, memory=str(cfg["memory"]),
+                  walltime=str(cfg["walltime"]), job_script_prologue=list(cfg.get("prologue", [])),
+                  job_extra_directives=list(cfg.get("extra", [])))  # fmt: skip
     cluster.scale(jobs=int(cfg.get("jobs", 1)))
     return cluster
 
