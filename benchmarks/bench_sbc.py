@@ -21,6 +21,7 @@ files are consecutive pieces of one sequence and reports them together.
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from pathlib import Path
 
@@ -32,6 +33,7 @@ jax.config.update("jax_enable_x64", True)
 
 from sinkrise.calibration import DEFAULT_SOLVER, FitSettings, rank_uniformity, sbc  # noqa: E402
 from sinkrise.data import atomic_path  # noqa: E402
+from sinkrise.engine import SCHEDULER_HELP, connect, fan_out  # noqa: E402
 
 RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5)]
 T_OBS = np.linspace(0.0, 10.0, 11)
@@ -118,6 +120,8 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", help="ranks file (sampling: default sbc.npz; --merge: optional merged copy)")
     ap.add_argument("--resume", action="store_true", help="continue the replicates saved in --out")
+    ap.add_argument("--scheduler", default="local", help="where the replicates run: " + SCHEDULER_HELP)
+    ap.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: the CPU count)")
     ap.add_argument("--first", type=int, default=0, help="first replicate of the sequence that --out holds")
     ap.add_argument("--merge", nargs="+", metavar="NPZ", help="report consecutive pieces together (no sampling)")
     args = ap.parse_args()
@@ -142,7 +146,7 @@ def main():
         acc = load(args.out)
     start = acc["first"] + len(acc["divergences"])
 
-    def progress(i, record):
+    def keep(record, i):
         for k, v in record["ranks"].items():
             acc["ranks"].setdefault(k, []).append(v)
             acc["truths"].setdefault(k, []).append(record["truths"][k])
@@ -154,10 +158,33 @@ def main():
               f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}, "
               f"missed modes {record['missed_modes']}", flush=True)  # fmt: skip
 
-    sbc(args.n, RUNS, T_OBS, settings, n_rank=args.n_rank, seed=args.seed, progress=progress, start=start)
+    # one task per replicate (replicate i is the same in any process); saved in sequence order, so
+    # an interrupted run resumes after its last contiguous replicate
+    done, pending = {}, [start]
+
+    def on_done(j, record):
+        done[start + j] = record
+        while pending[0] in done:
+            keep(done.pop(pending[0]), pending[0])
+            pending[0] += 1
+
+    client, close = connect(args.scheduler, n_workers=args.workers)
+    try:
+        task = functools.partial(one_replicate, settings=settings, n_rank=args.n_rank, seed=args.seed)
+        fan_out(task, range(start, args.n), client, progress=False, desc="replicates", on_done=on_done)
+    finally:
+        close()
     shape = (f"SMC, {args.chains} populations x {args.draws} particles" if args.sampler == "smc"
              else f"{args.chains} chains x ({args.warmup} + {args.draws})")  # fmt: skip
     report(acc, args.n_rank, f"{shape}; wall {time.perf_counter() - t0:.0f} s; ")
+
+
+def one_replicate(i, settings, n_rank, seed):
+    """Replicate `i` of the SBC sequence of `seed`, alone (a task for `sinkrise.engine.fan_out`)."""
+    jax.config.update("jax_enable_x64", True)
+    out = {}
+    sbc(i + 1, RUNS, T_OBS, settings, n_rank=n_rank, seed=seed, progress=lambda _, r: out.update(r), start=i)
+    return out
 
 
 if __name__ == "__main__":

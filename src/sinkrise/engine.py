@@ -80,10 +80,12 @@ def connect(scheduler: str = "local", cluster: str | None = None, config=None, n
     return client, client.close
 
 
-def fan_out(func, items, client=None, progress: bool = True, desc: str = "tasks", retries: int = 1) -> list:
+def fan_out(func, items, client=None, progress: bool = True, desc: str = "tasks", retries: int = 1,
+            on_done=None) -> list:  # fmt: skip
     """[func(item) for item in items], serially (`client=None`) or as one Dask task per item on
     `client` (resubmitted `retries` times if its worker dies), in the order of `items`, with a
-    progress bar over finished tasks."""
+    progress bar over finished tasks. `on_done(index, result)` is called as each task finishes
+    (in completion order on a cluster), e.g. to save results as they come."""
     from tqdm.auto import tqdm
 
     items = list(items)
@@ -91,14 +93,19 @@ def fan_out(func, items, client=None, progress: bool = True, desc: str = "tasks"
     try:
         if client is None:
             out = []
-            for item in items:
+            for i, item in enumerate(items):
                 out.append(func(item))
+                if on_done is not None:
+                    on_done(i, out[-1])
                 bar.update(1)
             return out
         from distributed import as_completed
 
         futures = [client.submit(func, item, pure=False, retries=retries) for item in items]
-        for _ in as_completed(futures):
+        index = {f.key: i for i, f in enumerate(futures)}
+        for fut in as_completed(futures):
+            if on_done is not None:
+                on_done(index[fut.key], fut.result())
             bar.update(1)
         return client.gather(futures)
     finally:
