@@ -132,3 +132,21 @@ def test_cli_version():
 
     proc = run_cli("--version")
     assert proc.returncode == 0 and proc.stdout.strip() == f"sinkrise {sinkrise.__version__}"
+
+
+def test_cli_demo_tiny(tmp_path):
+    """The main job at a tiny size: every promised file, a page that links them and states the
+    diagnostics, and no overwrite of an existing folder."""
+    from sinkrise.cli import main
+
+    out = tmp_path / "demo"
+    args = ["demo", str(out), "--chains", "1", "--warmup", "10", "--draws", "10", "--na", "2", "--nf", "2",
+            "--ppc-draws", "2", "--quiet"]  # fmt: skip
+    assert main(args) == 0
+    for name in ("posterior.nc", "ppc-plane.png", "ppc-runs.png", "sensitivity.png", "trace.png", "pair.png",
+                 "loo-pit.png", "index.html"):  # fmt: skip
+        assert (out / name).stat().st_size > 0, name
+    page = (out / "index.html").read_text()
+    assert "Diagnostics:" in page and all(f'src="{n}"' in page for n in ("ppc-plane.png", "loo-pit.png"))
+    assert "h0 = 0.305 m, bed depth H = 0.6" in page  # the maps are drawn in the runs' own set-up
+    assert main(args) == 2  # an existing folder is not overwritten

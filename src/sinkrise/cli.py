@@ -386,6 +386,19 @@ def cmd_sensitivity(args):
     return 0
 
 
+def cmd_demo(args):
+    from .demo import run_demo
+
+    for name in ("chains", "draws", "warmup"):
+        if getattr(args, name) < 1:
+            raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
+    with _sampler_failure_as_user_error():
+        run_demo(args.out, model=args.variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
+                 seed=args.seed, grid=(args.na, args.nf), ppc_draws=args.ppc_draws, progress=not args.quiet,
+                 force=args.force)  # fmt: skip
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="sinkrise", description=__doc__.splitlines()[0])
     from . import __version__
@@ -452,6 +465,28 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--force", action="store_true")
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_calibrate)
+
+    from ._models import MODEL_NAMES
+
+    m = sub.add_parser("demo", help="the main job: calibrate a model to the bundled DEM runs and write a report")
+    m.add_argument("out", help="output folder (refused if it exists, unless --force)")
+    m.add_argument(
+        "--model",
+        dest="variant",
+        metavar="NAME",
+        default="derived",
+        help=f"the model: {', '.join(MODEL_NAMES)} (default: derived)",
+    )
+    m.add_argument("--chains", type=int, default=2, help="NUTS chains (default 2)")
+    m.add_argument("--warmup", type=int, default=150, help="NUTS warmup per chain (default 150)")
+    m.add_argument("--draws", type=int, default=150, help="NUTS draws per chain (default 150)")
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--na", type=int, default=9, help="amplitudes of the maps (default 9)")
+    m.add_argument("--nf", type=int, default=10, help="frequencies of the maps (default 10)")
+    m.add_argument("--ppc-draws", type=int, default=20, help="posterior draws per map cell (default 20)")
+    m.add_argument("--quiet", action="store_true", help="no progress bars")
+    m.add_argument("--force", action="store_true", help="write into an existing folder")
+    m.set_defaults(func=cmd_demo)
 
     q = sub.add_parser("ppc", help="posterior predictive checks over (A, f) and per run")
     q.add_argument("posterior")
