@@ -134,9 +134,11 @@ def test_cli_version():
     assert proc.returncode == 0 and proc.stdout.strip() == f"sinkrise {sinkrise.__version__}"
 
 
+@pytest.mark.slow
 def test_cli_demo_tiny(tmp_path):
     """The main job at a tiny size: every promised file, a page that links them and states the
-    diagnostics, and no overwrite of an existing folder."""
+    diagnostics, and no overwrite of an existing folder. Slow for now (372 s with two other jobs
+    on the 2-core machine: the 12-run fit, PPC and sensitivity programs compile): passed, 2026-12-15."""
     from sinkrise.cli import main
 
     out = tmp_path / "demo"
