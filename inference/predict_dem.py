@@ -87,9 +87,16 @@ def main(argv=None):
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
     ap.add_argument("--reuse", action="store_true", help="read fits already saved under --out")
     ap.add_argument("--fits-only", action="store_true", help="make the fits, write no report")
+    ap.add_argument(
+        "--available",
+        action="store_true",
+        help="report only the model x likelihood fits already saved under --out (implies --reuse)",
+    )
     ap.add_argument("--scheduler", default="local", help="where the fits run: " + SCHEDULER_HELP)
     ap.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: the CPU count)")
     args = ap.parse_args(argv)
+    args.reuse = args.reuse or args.available
+    args.missing = []
     models = [m for m in args.models.split(",") if m]
     liks = [x for x in args.likelihoods.split(",") if x]
     for m in models:
@@ -128,7 +135,14 @@ def main(argv=None):
 
     client, close = connect(args.scheduler, n_workers=args.workers)
     try:
-        fits = fit_all({(m, x): job(m, x, f"{m}-{x}") for m in models for x in liks})
+        grid = {(m, x): job(m, x, f"{m}-{x}") for m in models for x in liks}
+        if args.available:
+            missing = [f"{m}/{x}" for (m, x), j in grid.items() if not Path(j.out).exists()]
+            grid = {k: j for k, j in grid.items() if Path(j.out).exists()}
+            if missing:
+                print(f"--available: reporting without {', '.join(missing)} (not fitted yet)", flush=True)
+            args.missing = missing
+        fits = fit_all(grid)
         loro = {}
         if args.loro:
             jobs = {(m, x, r.run_id): job(m, x, f"{m}-{x}-without-{r.run_id}", leave_out=r.run_id)
@@ -176,6 +190,9 @@ def write_report(args, fits, loro, train, base, fit):
                                             "seed": args.seed, "predictive draws": args.n_pred,
                                             "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
          + ".", ""]  # fmt: skip
+    if args.missing:
+        L += [f"**Partial report**: not yet fitted, so absent from every table: {', '.join(args.missing)} "
+              "(the fits run one after another and the report is regenerated when they are done).", ""]  # fmt: skip
     # summary per model
     L += ["## Summary: prediction of the validation runs", "",
           "Per model and likelihood, over the validation runs: median RMSE of the predictive median, the smallest "
