@@ -35,11 +35,10 @@ from sinkrise.calibration import (  # noqa: E402
     diagnostics,
     fit_header,
     loo_table,
-    make_batch,
     plot_run_bands,
-    posterior_draws,
     posterior_table,
-    predict_runs,
+    predict_trajectories,
+    run_scores,
     save_idata,
     vc_at,
 )
@@ -53,22 +52,8 @@ VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)  # depth bins (m) of the DEM's v_c estima
 def predictive_check(idata, ts: TrajectorySet, base: Params, n_draws: int = 100):
     """Per run of `ts`: RMSE of the posterior predictive median and the share of observations
     inside the 90 % predictive band (noise included). Returns a list of (rmse, coverage)."""
-    draws = posterior_draws(idata, n_draws)
-    sig_all = idata.posterior["sigma_model"].stack(sample=("chain", "draw")).values
-    sig = sig_all[np.linspace(0, sig_all.size - 1, len(draws["C"])).astype(int)]  # the draws' own indices
-    batch = make_batch(ts, base)
-    variant, smooth = idata.posterior.attrs["variant"], float(idata.posterior.attrs["smooth"])
-    pred = np.asarray(jax.lax.map(lambda th: predict_runs(th, batch, base, variant, smooth), draws))
-    rng = np.random.default_rng(0)
-    sd = np.sqrt(sig[:, None, None] ** 2 + np.asarray(batch.sigma)[None] ** 2)
-    noisy = pred + sd * rng.standard_normal(pred.shape)
-    m = np.asarray(batch.mask)
-    obs = np.asarray(batch.h)
-    med = np.median(pred, 0)
-    lo, hi = np.quantile(noisy, [0.05, 0.95], axis=0)
-    inside = (obs >= lo) & (obs <= hi)
-    return [(float(np.sqrt(np.mean((med[k] - obs[k])[m[k]] ** 2))), float(np.mean(inside[k][m[k]])))
-            for k in range(len(ts.runs))]  # fmt: skip
+    scores = run_scores(predict_trajectories(idata, ts, n_draws=n_draws, base=base))
+    return [(s["rmse"], s["in90"]) for s in scores]
 
 
 def main(argv=None):

@@ -41,6 +41,8 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     from ._models import resolve_model
     from ._params import Params
     from .calibration import (
+        FIT_PARAMS,
+        VAR_NAMES,
         FitSettings,
         calibrate,
         diagnostics,
@@ -86,17 +88,17 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
 
     t0 = _step(log, "[3/5] sensitivity at the posterior median")
     post = idata.posterior
-    theta = {k: jnp.asarray(float(post[k].median())) for k in ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")}
+    theta = {k: jnp.asarray(float(post[k].median())) for k in FIT_PARAMS}
     setup = {k: ds.attrs[k] for k in ("R", "rho_m", "H")}
     p = params_from(theta, Params.paper(**setup))
-    sens = sensitivity_grid(p, A, f, h0=float(ds.attrs["h0"]), variant=model if isinstance(model, str) else "derived",
+    sens = sensitivity_grid(p, A, f, h0=float(ds.attrs["h0"]), variant=model,
                             smooth=0.02, t1=20.0)  # fmt: skip
     plot_elasticities(sens, "initial_velocity").savefig(out / "sensitivity.png", dpi=90)
     plt.close("all")
     timings["sensitivity"] = time.perf_counter() - t0
 
     t0 = _step(log, "[4/5] arviz: trace, pair and LOO-PIT plots")
-    names = [k for k in ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta", "sigma_model") if k in post]
+    names = [k for k in VAR_NAMES if k in post]
     with warnings.catch_warnings():
         # arviz 0.23 calls a matplotlib API that matplotlib 3.11 deprecates; not this code's
         warnings.filterwarnings("ignore", message=".*alias_mapping to normalize_kwargs", category=DeprecationWarning)

@@ -22,7 +22,8 @@ import xarray as xr
 from .._params import FIELD_UNITS, Params
 from ..data import RUN_FIELDS
 
-__all__ = ["RUN_UNITS", "BASE_UNITS", "constant_data", "runs_of", "observation_times", "base_from", "is_posterior"]
+__all__ = ["RUN_UNITS", "BASE_UNITS", "constant_data", "runs_of", "observation_times", "base_from", "is_posterior",
+           "fitted_model"]  # fmt: skip
 
 RUN_UNITS = {k: RUN_FIELDS[k][0] for k in ("A", "f", "h0", "R", "rho_m", "H")}  # as in the data format
 BASE_UNITS = {k: FIELD_UNITS[k] for k in ("R", "rho_m", "rho_b", "H", "g", "eta")}  # fixed in every fit
@@ -66,6 +67,13 @@ def observation_times(idata: az.InferenceData) -> tuple[np.ndarray, np.ndarray]:
         return np.asarray(cd["t"].values, float), np.asarray(cd["mask"].values).astype(bool)
     at = idata.posterior.attrs
     return np.array(json.loads(at["obs_times"]), float), np.array(json.loads(at["mask"]), bool)
+
+
+def fitted_model(idata: az.InferenceData) -> tuple:
+    """(model name, smooth width or None, likelihood name) recorded by the fit."""
+    at = idata.posterior.attrs
+    sm = at.get("smooth", "none")
+    return at.get("variant", "derived"), (None if sm == "none" else float(sm)), at.get("likelihood", "iid")
 
 
 def base_from(idata: az.InferenceData) -> Params:

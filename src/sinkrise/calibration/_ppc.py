@@ -12,19 +12,20 @@ import xarray as xr
 from .._models import resolve_model
 from .._simulate import af_grid
 from .._trajectory import FATES, trajectory
-from ._meta import base_from, observation_times, runs_of
-from ._model import FIT_PARAMS, MODEL_PARAMS, params_from
+from ._meta import base_from, fitted_model, observation_times, runs_of
+from ._model import FIT_PARAMS, MODEL_PARAMS, NOISE_NAMES, params_from
 
 __all__ = ["posterior_draws", "data_setup", "observed_rise", "loo_pit_inputs", "ppc_plane", "plot_ppc_plane",
            "plot_run_bands"]  # fmt: skip
 
 
 def posterior_draws(idata: az.InferenceData, n: int) -> dict:
-    """`n` draws spread evenly over all chains and draws, as {name: array(n)}."""
+    """`n` draws spread evenly over all chains and draws, as {name: array(n, ...)}: the physical
+    parameters, the model's own and the error model's (where the fit has them)."""
     post = idata.posterior.stack(sample=("chain", "draw"))
     total = post.sizes["sample"]
     take = np.linspace(0, total - 1, min(n, total)).astype(int)
-    names = [k for k in (*FIT_PARAMS, *MODEL_PARAMS) if k in post]
+    names = [k for k in (*FIT_PARAMS, *MODEL_PARAMS, *NOISE_NAMES) if k in post]
     return {k: jnp.asarray(post[k].transpose("sample", ...).values[take]) for k in names}
 
 
@@ -78,17 +79,18 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
     The plane is drawn in the fitted runs' own set-up (`data_setup`: their h0, R, rho_m and bed
     depth H) unless `setup` (a dict with any of those keys) or `h0` says otherwise; a fit without
     runs uses its fixed parameters and h0 = 0.5 m."""
-    attrs = idata.posterior.attrs
-    variant = variant or attrs.get("variant", "derived")
+    fit_variant, fit_smooth, _ = fitted_model(idata)
+    variant = variant or fit_variant
     if smooth == "from-fit":
-        sm = attrs.get("smooth", "none")
-        smooth = None if sm == "none" else float(sm)
+        smooth = fit_smooth
     chosen = data_setup(idata) | (setup or {})
     if h0 is not None:
         chosen["h0"] = float(h0)
     h0 = float(chosen.get("h0", 0.5))
-    base = eqx.tree_at(lambda p: [p.R, p.rho_m, p.H], base_from(idata),
-                       [chosen.get(k, getattr(base_from(idata), k)) for k in ("R", "rho_m", "H")])  # fmt: skip
+    fixed = base_from(idata)
+    base = eqx.tree_at(
+        lambda p: [p.R, p.rho_m, p.H], fixed, [chosen.get(k, getattr(fixed, k)) for k in ("R", "rho_m", "H")]
+    )
     draws = posterior_draws(idata, n_draws)
     A = np.asarray(amplitudes, float)
     f = np.asarray(frequencies, float)

@@ -18,27 +18,11 @@ from scipy.special import logsumexp
 from .._params import Params
 from ..data import TrajectorySet
 from ._likelihood import trajectory_likelihood
-from ._meta import base_from
-from ._model import make_batch, predict_runs
+from ._meta import base_from, fitted_model
+from ._model import NOISE_NAMES, make_batch, predict_runs
 from ._ppc import posterior_draws
 
 __all__ = ["predict_trajectories", "run_scores", "log_predictive_density", "stacking_weights"]
-
-
-def _noise_draws(idata, n):
-    post = idata.posterior.stack(sample=("chain", "draw"))
-    total = post.sizes["sample"]
-    take = np.linspace(0, total - 1, min(n, total)).astype(int)
-    out = {"sigma_model": jnp.asarray(post["sigma_model"].values[take])}
-    if "tau_noise" in post:
-        out["tau_noise"] = jnp.asarray(post["tau_noise"].values[take])
-    return out
-
-
-def _fit_settings(idata):
-    at = idata.posterior.attrs
-    sm = at.get("smooth", "none")
-    return at.get("variant", "derived"), (None if sm == "none" else float(sm)), at.get("likelihood", "iid")
 
 
 def predict_trajectories(idata: az.InferenceData, ts: TrajectorySet, n_draws: int = 200, seed: int = 0,
@@ -50,10 +34,10 @@ def predict_trajectories(idata: az.InferenceData, ts: TrajectorySet, n_draws: in
     from ._model import DEFAULT_SOLVER
 
     base = base_from(idata) if base is None else base
-    variant, smooth, likelihood = _fit_settings(idata)
+    variant, smooth, likelihood = fitted_model(idata)
     batch = make_batch(ts, base)
     draws = posterior_draws(idata, n_draws)
-    noise = _noise_draws(idata, n_draws)
+    noise = {k: draws[k] for k in NOISE_NAMES if k in draws}
     solver = solver or DEFAULT_SOLVER
     pred = jax.jit(lambda th: jax.lax.map(lambda x: predict_runs(x, batch, base, variant, smooth, solver=solver), th))(
         draws
