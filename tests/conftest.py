@@ -11,9 +11,29 @@ import os
 import tempfile
 from pathlib import Path
 
-import jax
-import numpy as np
-import pytest
+# Compile fast, run a little slower: the suite's time is XLA compiling many small fitting programs
+# once each (a tiny fit of one DEM run spends ~100 of its ~140 s compiling). With LLVM's backend
+# optimisation off, one such fit compiled 2.5-3x faster and a likelihood gradient ran 1.6x slower
+# (2026-12-15, /tmp measurements quoted in benchmarks/README.md). Results do not depend on it (no
+# fast-math either way). Set only where the caller has not chosen XLA flags; inherited by the CLI
+# subprocesses and the notebook kernels.
+FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+if "XLA_FLAGS" not in os.environ:
+    os.environ["XLA_FLAGS"] = FAST_COMPILE
+
+
+def full_optimisation_env() -> dict:
+    """The environment for a subprocess whose time is running compiled code, not compiling it
+    (the shared recovery fit: 2 x 1300 NUTS draws took 541 s with FAST_COMPILE, ~300 s without)."""
+    env = dict(os.environ)
+    if env.get("XLA_FLAGS") == FAST_COMPILE:
+        del env["XLA_FLAGS"]
+    return env
+
+
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 
 def _compilation_cache_dir() -> Path:

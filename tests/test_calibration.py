@@ -2,6 +2,8 @@
 from synthetic data with fixed keys (slow: run with `python -m pytest -m slow`)."""
 
 import json
+import subprocess
+import sys
 
 import arviz as az
 import jax
@@ -9,6 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import numpyro.distributions as dist
 import pytest
+from conftest import full_optimisation_env
 from numpyro import handlers
 
 import sinkrise as sr
@@ -173,13 +176,21 @@ def test_sampling_coordinates_keep_the_documented_priors(direct_C):
     mcmc.run(jax.random.PRNGKey(3))
     s = mcmc.get_samples()
     pri = sr.calibration.priors()
+
+    def independent(x):
+        """Thinned to about one draw per effective sample: the KS test assumes independent draws, and
+        a chain thinned by a fixed 4 failed it by chance (p = 0.0025, beta) when the floating-point
+        details changed."""
+        x = np.asarray(x)
+        return x[:: max(1, int(np.ceil(len(x) / float(az.ess(x)))))]
+
     for k in FIT_PARAMS:
-        x = np.asarray(s[k])[::4]  # thinned towards independent draws
+        x = independent(s[k])
         ref = np.asarray(pri[k].sample(jax.random.PRNGKey(4), (20000,)))
-        assert stats.ks_2samp(x, ref).pvalue > 0.01, k
+        assert len(x) >= 300 and stats.ks_2samp(x, ref).pvalue > 0.01, (k, len(x))
     # and a wrong prior is detected by the same test (it has power at this sample size)
     wrong = np.asarray(dist.LogNormal(np.log(1770.0 * 1.15), 0.5).sample(jax.random.PRNGKey(5), (20000,)))
-    assert stats.ks_2samp(np.asarray(s["C"])[::4], wrong).pvalue < 0.01
+    assert stats.ks_2samp(independent(s["C"]), wrong).pvalue < 0.01
 
 
 def test_calibrate_cli_errors(tmp_path, synthetic):
@@ -213,7 +224,11 @@ def recovery_fit(tmp_path_factory):
     src = data.save(ts, tmp / "syn.nc")
     post = tmp / "post.nc"
     args = ["calibrate", str(src), *RECOVERY_SETTINGS, "--quiet", "--out", str(post)]
-    assert main(args) == 0
+    # in a subprocess at XLA's full optimisation: this fit's time is running NUTS, not compiling
+    run = [sys.executable, "-c", "import sys; from sinkrise.cli import main; sys.exit(main(sys.argv[1:]))", *args]
+    done = subprocess.run([*run, "--json"], env=full_optimisation_env(), check=True, capture_output=True, text=True)
+    summary = json.loads(done.stdout)  # --json: stdout is one JSON object
+    assert summary["posterior"] == str(post) and set(summary["quantiles_5_50_95"]) >= set(FIT_PARAMS)
     return ts, args, post
 
 

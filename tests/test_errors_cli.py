@@ -124,7 +124,34 @@ def test_cli_phase_diagram_small(tmp_path, capsys):
         ds.close()
         assert (out / f"phase-{v}.png").exists()
     assert main(args) == 2  # existing outputs are not overwritten
-    assert main([*args, "--force"]) == 0
+    capsys.readouterr()
+    assert main([*args, "--force", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)  # one JSON object, nothing else on stdout
+    assert set(summary) == {"paper", "derived"} and sum(summary["paper"]["fates"].values()) == 20
+
+
+def test_every_option_says_what_it_is():
+    """--help of every command: each option has a help text, and one with a default shows it."""
+    import argparse
+
+    from sinkrise.cli import build_parser
+
+    def parsers(p, name="sinkrise"):
+        yield name, p
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction):
+                for n, sub in a.choices.items():
+                    yield from parsers(sub, f"{name} {n}")
+
+    for name, p in parsers(build_parser()):
+        text = p.format_help()
+        for a in p._actions:
+            if isinstance(a, argparse._SubParsersAction) or a.dest == "help":
+                continue
+            assert a.help, f"{name}: {a.option_strings or a.dest} has no help"
+            if a.option_strings and a.default not in (None, False, []) and a.default is not argparse.SUPPRESS:
+                assert "default" in p._get_formatter()._get_help_string(a), (name, a.option_strings)
+        assert "usage:" in text
 
 
 def test_cli_version():

@@ -20,7 +20,23 @@ class UserError(Exception):
     """An error caused by the user's input; reported as one line, exit status 2."""
 
 
+class _HelpFormatter(argparse.HelpFormatter):
+    """Every option's help ends with its default (where it has one and does not say it already)."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        default = action.default
+        shown = default is not None and default is not False and default != [] and default is not argparse.SUPPRESS
+        if shown and "default" not in text and action.option_strings:
+            text += " (default: %(default)s)"
+        return text
+
+
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *args, **kwargs):
+        kwargs.setdefault("formatter_class", _HelpFormatter)
+        super().__init__(*args, **kwargs)
+
     def error(self, message):  # one line, exit 2 (argparse's default prints the usage too)
         raise UserError(f"{self.prog}: {message}")
 
@@ -68,7 +84,8 @@ def _add_param_args(p, default_variant="derived"):
     p.add_argument("--model", "--variant", dest="variant", metavar="NAME", default=default_variant,
                    help=f"the model: {', '.join(MODEL_NAMES)}{' or both (paper and derived)' if default_variant == 'both' else ''} "
                         f"(default: {default_variant}; `--variant` is the old name)")  # fmt: skip
-    p.add_argument("--smooth", type=_finite("smooth"), default=None, help="logistic width of regime switches")
+    p.add_argument("--smooth", type=_finite("smooth"), default=None,
+                   help="logistic width of the regime switches, in units of the switch variable (default: sharp)")  # fmt: skip
 
 
 def _add_grid_args(p, na, nf):
@@ -158,12 +175,17 @@ def cmd_phase_diagram(args):
     out.mkdir(parents=True, exist_ok=True)
     A = np.linspace(args.amin, args.amax, args.na)
     f = np.linspace(args.fmin, args.fmax, args.nf)
+    summary = {}
     for v in variants:
         ds = phase_diagram(params, v, A, f, h0=args.h0, t1=args.t1, smooth=args.smooth)
         ds.to_netcdf(out / f"phase-{v}.nc", engine="h5netcdf")
         plot_phase_diagram(ds).savefig(out / f"phase-{v}.png", dpi=120)
         counts = {name: int((ds["fate"].values == k).sum()) for k, name in enumerate(ds.attrs["fates"].split(","))}
-        print(f"{v}: wrote {out / f'phase-{v}.nc'} and .png; fates {counts}")
+        summary[v] = {"files": [str(out / f"phase-{v}.nc"), str(out / f"phase-{v}.png")], "fates": counts}
+        if not args.json:
+            print(f"{v}: wrote {out / f'phase-{v}.nc'} and .png; fates {counts}")
+    if args.json:
+        print(json.dumps(summary))
     return 0
 
 
@@ -219,6 +241,10 @@ def cmd_calibrate(args):
         raise UserError("`--likelihood` applies to trajectory data; a claims fit has its own likelihood")
     if args.sampler == "smc" and args.draws < 2:
         raise UserError(f"`--draws` (SMC particles per population) must be an integer >= 2, got {args.draws}")
+
+    def say(text):  # with --json, stdout holds the JSON object only
+        print(text, file=sys.stderr if args.json else sys.stdout)
+
     settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
                            warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
                            solver=args.solver, likelihood=args.likelihood)  # fmt: skip
@@ -226,7 +252,7 @@ def cmd_calibrate(args):
         from .calibration import calibrate_claims, fate_check, load_claims
 
         claims = load_claims(args.claims)
-        print(
+        say(
             f"calibrating to the claims in {args.claims} ({args.variant} variant, {args.chains} chains x {args.draws} draws)"
         )
         with _sampler_failure_as_user_error():
@@ -241,14 +267,21 @@ def cmd_calibrate(args):
                                f"bottom {r['p_bottom']:.2f}, moving {r['p_moving']:.2f})" for r in rows)  # fmt: skip
     else:
         data = _load_data(args.data)
-        print(f"calibrating {len(data)} runs ({args.variant} variant, {args.chains} chains x {args.draws} draws)")
+        say(f"calibrating {len(data)} runs ({args.variant} variant, {args.chains} chains x {args.draws} draws)")
         with _sampler_failure_as_user_error():
             idata = calibrate(data, settings, data_files=args.data)
         passed, text, _ = diagnostics(idata)
     save_idata(idata, out, force=args.force)
     report.write_text(text + "\n")
-    print(text)
-    print(f"wrote {out} and {report}")
+    if args.json:
+        post = idata.posterior
+        q = {k: [float(x) for x in post[k].quantile([0.05, 0.5, 0.95]).values] for k in post.data_vars
+             if post[k].ndim == 2}  # fmt: skip
+        print(json.dumps({"posterior": str(out), "report": str(report), "diagnostics_passed": bool(passed),
+                          "quantiles_5_50_95": q}))  # fmt: skip
+    else:
+        print(text)
+        print(f"wrote {out} and {report}")
     if not passed:
         print("sinkrise: WARNING: the fit failed its diagnostics; do not trust this posterior", file=sys.stderr)
     return 0
@@ -409,8 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("simulate", help="one trajectory h(t)")
     s.add_argument("--amplitude", "-A", type=_finite("amplitude"), required=True, help="A (m)")
     s.add_argument("--frequency", "-f", type=_finite("frequency"), required=True, help="f (Hz)")
-    s.add_argument("--h0", type=_finite("h0"), default=0.5, help="initial depth (m), default 0.5")
-    s.add_argument("--t1", type=_finite("t1"), default=60.0, help="end time (s), default 60")
+    s.add_argument("--h0", type=_finite("h0"), default=0.5, help="initial depth (m)")
+    s.add_argument("--t1", type=_finite("t1"), default=60.0, help="end time (s)")
     s.add_argument("--n-save", dest="n_save", type=int, default=301, help="save points (default 301)")
     s.add_argument(
         "--solver",
@@ -426,8 +459,9 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("phase-diagram", help="initial velocity and fate over (A, f)")
     p.add_argument("--out", default="results", help="output directory (default: results)")
-    p.add_argument("--h0", type=_finite("h0"), default=0.5)
-    p.add_argument("--t1", type=_finite("t1"), default=60.0)
+    p.add_argument("--h0", type=_finite("h0"), default=0.5, help="initial depth of every trajectory (m)")
+    p.add_argument("--t1", type=_finite("t1"), default=60.0, help="end time of every trajectory (s)")
+    p.add_argument("--json", action="store_true", help="print one JSON object: files written and fate counts")
     _add_grid_args(p, na=41, nf=39)
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     _add_param_args(p, default_variant="both")
@@ -457,12 +491,14 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--likelihood", default="iid",
                    help="error model of a trajectory: iid (independent, default) or ou (errors correlated in "
                         "time, an Ornstein-Uhlenbeck process with fitted correlation time tau_noise)")  # fmt: skip
-    c.add_argument("--chains", type=int, default=4)
-    c.add_argument("--draws", type=int, default=500)
-    c.add_argument("--warmup", type=int, default=500)
-    c.add_argument("--seed", type=int, default=0)
+    c.add_argument("--chains", type=int, default=4, help="NUTS chains (SMC: particle populations)")
+    c.add_argument("--draws", type=int, default=500, help="draws per chain after warm-up (SMC: particles)")
+    c.add_argument("--warmup", type=int, default=500, help="NUTS warm-up (adaptation) steps per chain")
+    c.add_argument("--seed", type=int, default=0, help="random seed of the MAP starts and the sampler")
     c.add_argument("--out", required=True, help="posterior InferenceData (.nc); a .txt report goes beside it")
-    c.add_argument("--force", action="store_true")
+    c.add_argument("--force", action="store_true", help="overwrite an existing posterior and report")
+    c.add_argument("--json", action="store_true",
+                   help="print one JSON object: files, diagnostics passed, posterior medians and 90 %% intervals")  # fmt: skip
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_calibrate)
 
@@ -480,7 +516,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--chains", type=int, default=2, help="NUTS chains (default 2)")
     m.add_argument("--warmup", type=int, default=150, help="NUTS warmup per chain (default 150)")
     m.add_argument("--draws", type=int, default=150, help="NUTS draws per chain (default 150)")
-    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--seed", type=int, default=0, help="random seed of the fit")
     m.add_argument("--na", type=int, default=9, help="amplitudes of the maps (default 9)")
     m.add_argument("--nf", type=int, default=10, help="frequencies of the maps (default 10)")
     m.add_argument("--ppc-draws", type=int, default=20, help="posterior draws per map cell (default 20)")
@@ -489,8 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.set_defaults(func=cmd_demo)
 
     q = sub.add_parser("ppc", help="posterior predictive checks over (A, f) and per run")
-    q.add_argument("posterior")
-    q.add_argument("--out", default="ppc")
+    q.add_argument("posterior", help="a posterior written by `sinkrise calibrate` (.nc)")
+    q.add_argument("--out", default="ppc", help="output folder")
     q.add_argument("--h0", type=_finite("h0"), default=None,
                    help="initial depth of the plane's trajectories, m (default: the fitted runs' median h0; 0.5 m "
                         "for a claims fit)")  # fmt: skip
@@ -500,32 +536,34 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="bed depth H of the plane, m (default: the fitted runs' own)",
     )
-    q.add_argument("--t1", type=_finite("t1"), default=60.0)
+    q.add_argument("--t1", type=_finite("t1"), default=60.0, help="end time of the plane's trajectories (s)")
     _add_grid_args(q, na=21, nf=20)
-    q.add_argument("--draws", type=int, default=50)
-    q.add_argument("--force", action="store_true")
+    q.add_argument("--draws", type=int, default=50, help="posterior draws per map cell")
+    q.add_argument("--force", action="store_true", help="overwrite existing outputs")
     q.set_defaults(func=cmd_ppc)
 
     d = sub.add_parser("dem", help="LIGGGHTS DEM runs")
     dsub = d.add_subparsers(dest="dem_command", required=True, parser_class=_Parser)
     dr = dsub.add_parser("run", help="one DEM run (settles a bed first, resumes an interrupted run)")
-    dr.add_argument("--preset", default="lab")
-    dr.add_argument("--amplitude", "-A", type=_finite("amplitude"), required=True)
-    dr.add_argument("--frequency", "-f", type=_finite("frequency"), required=True)
-    dr.add_argument("--duration", type=_finite("duration"), default=8.0)
+    dr.add_argument(
+        "--preset", default="lab", help="box and grains: lab (0.8 x 0.25 m, bed 0.6 m) or paper (1 x 0.5 m, bed 1 m)"
+    )
+    dr.add_argument("--amplitude", "-A", type=_finite("amplitude"), required=True, help="A (m)")
+    dr.add_argument("--frequency", "-f", type=_finite("frequency"), required=True, help="f (Hz)")
+    dr.add_argument("--duration", type=_finite("duration"), default=8.0, help="simulated time (s)")
     dr.add_argument("--np", type=int, default=1, help="MPI ranks")
     dr.add_argument("--chunk", type=_finite("chunk"), default=0.5, help="restart chunk length (s)")
     dr.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="override a preset field")
-    dr.add_argument("--workdir", default="dem-work")
+    dr.add_argument("--workdir", default="dem-work", help="LIGGGHTS working folder (restart files, logs)")
     dr.add_argument("--out", help="write the trajectory (sinkrise data format, .nc or CSV directory)")
-    dr.add_argument("--force", action="store_true")
+    dr.add_argument("--force", action="store_true", help="overwrite an existing --out")
     dr.set_defaults(func=cmd_dem_run)
     dc = dsub.add_parser("campaign", help="run a campaign spec (JSON), resumable")
-    dc.add_argument("spec")
-    dc.add_argument("--workdir", default="dem-work")
-    dc.add_argument("--out", default="data/dem")
-    dc.add_argument("--name", default="lab")
-    dc.add_argument("--cores", type=int, default=2)
+    dc.add_argument("spec", help="campaign spec (JSON: preset, runs, duration; see data/dem/campaign-lab.json)")
+    dc.add_argument("--workdir", default="dem-work", help="LIGGGHTS working folder (beds, restart chunks)")
+    dc.add_argument("--out", default="data/dem", help="folder of the packaged dataset files")
+    dc.add_argument("--name", default="lab", help="dataset name: NAME-trajectories.nc and NAME-ao.nc")
+    dc.add_argument("--cores", type=int, default=2, help="cores to use (runs at once = CORES // nprocs)")
     dc.add_argument("--records", help="where finished runs are kept (default WORKDIR/records)")
     dc.add_argument("--scheduler", default="local",
                     help="local (default: a Dask LocalCluster of CORES // nprocs workers), none (serial, in this "
@@ -537,21 +575,21 @@ def build_parser() -> argparse.ArgumentParser:
     ds = dsub.add_parser("status", help="a campaign's runs: done, running, failed (and pending with --spec)")
     ds.add_argument("records", help="the campaign's records folder")
     ds.add_argument("--spec", help="the campaign spec, to list the runs not started")
-    ds.add_argument("--json", action="store_true")
+    ds.add_argument("--json", action="store_true", help="print one JSON object")
     ds.set_defaults(func=cmd_dem_status)
 
     z = sub.add_parser("sensitivity", help="derivatives and elasticities over (A, f) by autodiff")
-    z.add_argument("--out", default="sensitivity")
-    z.add_argument("--h0", type=_finite("h0"), default=0.5)
-    z.add_argument("--t1", type=_finite("t1"), default=60.0)
+    z.add_argument("--out", default="sensitivity", help="output folder")
+    z.add_argument("--h0", type=_finite("h0"), default=0.5, help="initial depth (m)")
+    z.add_argument("--t1", type=_finite("t1"), default=60.0, help="end time (s)")
     _add_grid_args(z, na=9, nf=10)
-    z.add_argument("--force", action="store_true")
+    z.add_argument("--force", action="store_true", help="overwrite existing outputs")
     _add_param_args(z)
     z.set_defaults(func=cmd_sensitivity)
 
     r = sub.add_parser("report", help="regenerate the reproduction report (docs/reproduction.md)")
-    r.add_argument("path", nargs="?", default="docs/reproduction.md")
-    r.add_argument("--force", action="store_true")
+    r.add_argument("path", nargs="?", default="docs/reproduction.md", help="where to write the report")
+    r.add_argument("--force", action="store_true", help="overwrite an existing report")
     r.set_defaults(func=cmd_report)
     return parser
 

@@ -1,0 +1,119 @@
+"""Every command shown in the README and the hand-written docs is checked, and the cheap ones run.
+
+Commands are the lines of ```bash blocks and the indented `sinkrise ...` / `python ...` lines of
+README.md and docs/*.md (continuations joined, comments dropped). Each `sinkrise` command is parsed
+by the CLI's own parser (the command and every option exist, values have the right type); those
+that take seconds (`simulate`, `phase-diagram`, `sensitivity`, `dem status`, `--version`) are run at
+tiny sizes in a temporary folder. The expensive ones are run by their own tests at tiny sizes:
+`calibrate` + `ppc` (test_calibration.py::test_calibrate_and_ppc_end_to_end, ..._smc, the claims
+CLI tests), `demo` (test_errors_cli.py::test_cli_demo_tiny, slow), `dem run` / `dem campaign`
+(test_dem.py, test_dem_engine.py). Each `python SCRIPT` command names a script that exists and
+options that the script defines. docs/cli.md is the parser's own help, regenerated and compared."""
+
+from __future__ import annotations
+
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+RUN = {"simulate", "phase-diagram", "sensitivity", "status", "--version"}
+SMALL = {"--na": "2", "--nf": "2", "--t1": "10", "--draws": "4", "--warmup": "4", "--chains": "1"}
+
+
+def commands():
+    out = []
+    for doc in DOCS:
+        text = doc.read_text()
+        lines, fenced, cont = [], False, False
+        for line in text.splitlines():
+            if line.startswith("```"):
+                fenced = line.strip() == "```bash" if not fenced else False
+                continue
+            s = line.strip()
+            if fenced or cont or (line.startswith("    ") and re.match(r"(sinkrise|python) ", s)):
+                lines.append(s)
+                cont = s.endswith("\\")
+            else:
+                cont = False
+        joined, buf = [], ""
+        for s in lines:
+            buf += s[:-1] + " " if s.endswith("\\") else s
+            if not s.endswith("\\"):
+                joined.append(buf)
+                buf = ""
+        for cmd in joined:
+            cmd = re.split(r"\s+#\s", cmd, maxsplit=1)[0].strip()
+            for part in cmd.split("&&"):
+                part = part.strip()
+                if part.startswith(("sinkrise ", "python ")) and not part.startswith("python -"):
+                    out.append((doc.name, part))
+    return out
+
+
+COMMANDS = commands()
+
+
+def test_docs_show_commands():
+    names = {d for d, _ in COMMANDS}
+    assert {"README.md", "dem.md", "calibration.md"} <= names, names
+    assert len(COMMANDS) >= 20
+
+
+@pytest.mark.parametrize("doc,cmd", COMMANDS, ids=[f"{d}:{c[:60]}" for d, c in COMMANDS])
+def test_documented_command(doc, cmd, tmp_path, monkeypatch):
+    argv = shlex.split(cmd.replace("$USER", "user"))
+    if argv[0] == "python":
+        script = ROOT / argv[1]
+        assert script.is_file(), f"{doc}: {argv[1]} does not exist"
+        source = script.read_text()
+        for opt in (a.split("=")[0] for a in argv[2:] if a.startswith("--")):
+            assert f'"{opt}"' in source, f"{doc}: {argv[1]} has no option {opt}"
+        return
+    from sinkrise.cli import build_parser, main
+
+    argv = argv[1:]
+    build_parser().parse_args(argv)  # raises UserError (one line) on an unknown command or option
+    if not RUN & set(argv[:2]) or (argv[:2] == ["dem", "status"] and not (ROOT / argv[2]).is_dir()):
+        return
+    small = []
+    for k, a in enumerate(argv):  # tiny sizes; data files of the repository by absolute path
+        prev = argv[k - 1] if k else ""
+        small.append(
+            SMALL.get(prev, a) if prev in SMALL else (str(ROOT / a) if (ROOT / a).exists() and "/" in a else a)
+        )
+    if argv[0] in ("phase-diagram", "sensitivity"):
+        small += [x for k, v in SMALL.items() if k in ("--na", "--nf", "--t1") and k not in argv for x in (k, v)]
+    monkeypatch.chdir(tmp_path)
+    if argv[0] == "--version":
+        with pytest.raises(SystemExit) as e:
+            main(small)
+        assert e.value.code == 0
+        return
+    assert main(small) == 0, f"{doc}: {' '.join(small)}"
+
+
+def test_cli_reference_is_current():
+    from sinkrise._cli_reference import reference_markdown
+
+    assert (ROOT / "docs" / "cli.md").read_text() == reference_markdown(), (
+        "docs/cli.md is stale: python -m sinkrise._cli_reference docs/cli.md"
+    )
+
+
+def test_data_format_example_loads(tmp_path):
+    """The CSV example of docs/data-format.md is a valid dataset."""
+    from sinkrise import data
+
+    text = (ROOT / "docs" / "data-format.md").read_text()
+    block = text.split("    runs.csv")[1].split("\n\n")[0].splitlines()[1:]
+    col = len("    runs.csv                                   ") - 4
+    left = [ln[4:][:col].rstrip() for ln in block if ln[4:][:col].strip()]
+    right = [ln[4:][col:].strip() for ln in block if ln[4:][col:].strip()]
+    (tmp_path / "runs.csv").write_text("\n".join(left) + "\n")
+    (tmp_path / "samples.csv").write_text("\n".join(right) + "\n")
+    ts = data.load(tmp_path)
+    assert ts.runs[0].run_id == "slow" and list(ts.runs[0].h) == [0.5, 0.47]
