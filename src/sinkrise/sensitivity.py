@@ -15,6 +15,8 @@ from ._trajectory import FATES, trajectory
 
 __all__ = ["SENS_PARAMS", "OUTPUTS", "sensitivity_grid", "plot_elasticities"]
 
+from .plotting import plot_elasticities  # noqa: E402  (drawn in the plotting module; re-exported here)
+
 SENS_PARAMS = ("R", "rho_m", "rho_b", "C", "C_sink", "alpha", "beta", "eta", "v_inf", "vc_length")
 OUTPUTS = ("initial_velocity", "equilibrium_depth", "event_time")
 
@@ -85,25 +87,3 @@ def sensitivity_grid(params: Params | None = None, amplitudes=GRID_A, frequencie
             E[:, k, :].reshape(shape + (len(SENS_PARAMS),)),
         )
     return ds
-
-
-def plot_elasticities(ds: xr.Dataset, output: str = "initial_velocity"):
-    """One map per parameter of the elasticity d ln y / d ln theta of `output`."""
-    from .plotting import plt
-
-    names = list(ds["parameter"].values)
-    fig, axes = plt.subplots(2, 5, figsize=(17, 6), sharex=True, sharey=True)
-    f, A = ds["frequency"].values, ds["amplitude"].values
-    E = ds[f"elasticity_{output}"].values
-    lim = float(np.nanquantile(np.abs(E), 0.95)) if np.isfinite(E).any() else 1.0
-    for k, ax in enumerate(axes.ravel()):
-        m = ax.pcolormesh(f, A, E[..., k], cmap="PuOr", vmin=-lim, vmax=lim, shading="nearest")
-        ax.set_title(names[k], fontsize=10)
-        fig.colorbar(m, ax=ax)
-    for ax in axes[-1]:
-        ax.set_xlabel("f (Hz)")
-    for ax in axes[:, 0]:
-        ax.set_ylabel("A (m)")
-    fig.suptitle(f"elasticity d ln({output}) / d ln(theta), {ds.attrs['variant']} variant, h0 = {ds.attrs['h0']} m")
-    fig.tight_layout()
-    return fig

@@ -27,6 +27,8 @@ notebooks use is exported here; the underscored modules are implementation.
 - Simulation-based calibration: `sbc`, `design_batch`, `simulate_design`, `rank_uniformity`.
 """
 
+from ..plotting import plot_ppc_plane as plot_ppc_plane
+from ..plotting import plot_run_bands as plot_run_bands
 from . import _programs as programs  # noqa: F401 (public: `sinkrise.calibration.programs`)
 from ._claims import FATE_NAMES as FATE_NAMES
 from ._claims import calibrate_claims as calibrate_claims
@@ -74,8 +76,6 @@ from ._model import sampling_values as sampling_values
 from ._ppc import data_setup as data_setup
 from ._ppc import loo_pit_inputs as loo_pit_inputs
 from ._ppc import observed_rise as observed_rise
-from ._ppc import plot_ppc_plane as plot_ppc_plane
-from ._ppc import plot_run_bands as plot_run_bands
 from ._ppc import posterior_draws as posterior_draws
 from ._ppc import ppc_plane as ppc_plane
 from ._predict import log_predictive_density as log_predictive_density

@@ -15,8 +15,7 @@ from .._trajectory import FATES, trajectory
 from ._meta import base_from, fitted_model, observation_times, runs_of
 from ._model import FIT_PARAMS, MODEL_PARAMS, NOISE_NAMES, params_from
 
-__all__ = ["posterior_draws", "data_setup", "observed_rise", "loo_pit_inputs", "ppc_plane", "plot_ppc_plane",
-           "plot_run_bands"]  # fmt: skip
+__all__ = ["posterior_draws", "data_setup", "observed_rise", "loo_pit_inputs", "ppc_plane"]
 
 
 def posterior_draws(idata: az.InferenceData, n: int) -> dict:
@@ -141,85 +140,3 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
             "smooth": "none" if smooth is None else smooth,
         },
     )
-
-
-def _overlay(ax, runs, cmap=None, vmin=None, vmax=None):
-    """The observed runs as stars; where a run has `v_obs` and a colour scale is given, filled on
-    that scale (the panel's own)."""
-    for r in runs:
-        if cmap is not None and r.get("v_obs") is not None:
-            ax.scatter([r["f"]], [r["A"]], c=[r["v_obs"]], cmap=cmap, vmin=vmin, vmax=vmax, marker="*", s=220,
-                       edgecolors="k", linewidths=0.8, zorder=3)  # fmt: skip
-        else:
-            ax.plot(r["f"], r["A"], "k*", ms=9, mec="w")
-
-
-def plot_ppc_plane(ds: xr.Dataset, runs=()):
-    """Maps: initial velocity (median and 90 % width), P(surface), P(equilibrium), P(bottom), h_eq."""
-    from ..plotting import plt
-
-    f, A = ds["frequency"].values, ds["amplitude"].values
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), sharex=True, sharey=True)
-    panels = [
-        ("v_median", "median initial dh/dt (m/s)", "RdBu_r"),
-        (None, "90 % width of initial dh/dt (m/s)", "viridis"),
-        ("h_eq_median", "median equilibrium depth (m)", "cividis"),
-        ("p_surface", "P(surface)", "Blues"),
-        ("p_equilibrium", "P(equilibrium)", "Greens"),
-        ("p_bottom", "P(bottom)", "Reds"),
-    ]
-    for ax, (name, title, cmap) in zip(axes.ravel(), panels):
-        values = (ds["v_q95"] - ds["v_q05"]).values if name is None else ds[name].values
-        kw = {"vmin": 0, "vmax": 1} if name and name.startswith("p_") else {}
-        if name == "v_median":
-            lim = float(np.nanquantile(np.abs(values), 0.98)) or 1.0
-            kw = {"vmin": -lim, "vmax": lim}
-        m = ax.pcolormesh(f, A, values, cmap=cmap, shading="nearest", **kw)
-        fig.colorbar(m, ax=ax)
-        if name == "v_median":
-            _overlay(ax, runs, cmap, kw["vmin"], kw["vmax"])
-        else:
-            _overlay(ax, runs)
-        if not np.isfinite(values).any():
-            ax.text(0.5, 0.5, "no equilibrium anywhere" if (name or "").startswith("h_eq") else "no data",
-                    transform=ax.transAxes, ha="center", va="center", fontsize=11)  # fmt: skip
-        ax.set_title(title, fontsize=10)
-    for ax in axes[-1]:
-        ax.set_xlabel("f (Hz)")
-    for ax in axes[:, 0]:
-        ax.set_ylabel("A (m)")
-    setup = f"h0 = {ds.attrs['h0']:.3g} m" + (f", bed H = {ds.attrs['H']:.3g} m" if "H" in ds.attrs else "")
-    fig.suptitle(f"posterior predictive ({ds.attrs['variant']}, {setup}, {ds.attrs['n_draws']} draws); "
-                 "★ observed runs (on the dh/dt map: coloured by their observed initial dh/dt)")  # fmt: skip
-    fig.tight_layout()
-    return fig
-
-
-def plot_run_bands(idata: az.InferenceData):
-    """Posterior predictive bands (median, 50 % and 90 %) of h(t) against each observed run."""
-    from ..plotting import plt
-
-    runs = runs_of(idata)
-    t, mask = observation_times(idata)
-    pp = idata.posterior_predictive["h"].stack(sample=("chain", "draw")).transpose("sample", ...).values
-    obs = idata.observed_data["h"].values
-    n = len(runs)
-    cols = min(3, n)
-    rows = -(-n // cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.2 * rows), squeeze=False)
-    for k, (ax, r) in enumerate(zip(axes.ravel(), runs)):
-        m = mask[k]
-        q = np.quantile(pp[:, k, m], [0.05, 0.25, 0.5, 0.75, 0.95], axis=0)
-        ax.fill_between(t[k, m], q[0], q[4], alpha=0.25, label="90 %")
-        ax.fill_between(t[k, m], q[1], q[3], alpha=0.4, label="50 %")
-        ax.plot(t[k, m], q[2], lw=1.5, label="median")
-        ax.plot(t[k, m], obs[k, m], "k.", ms=3, label="observed")
-        ax.invert_yaxis()
-        ax.set_title(f"{r['run_id']}: A={r['A']:g} m, f={r['f']:g} Hz", fontsize=9)
-        ax.set_xlabel("t (s)")
-        ax.set_ylabel("h (m)")
-    for ax in axes.ravel()[n:]:
-        ax.set_visible(False)
-    axes.ravel()[0].legend(fontsize=7)
-    fig.tight_layout()
-    return fig
