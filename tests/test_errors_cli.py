@@ -161,11 +161,11 @@ def test_cli_version():
     assert proc.returncode == 0 and proc.stdout.strip() == f"sinkrise {sinkrise.__version__}"
 
 
-@pytest.mark.slow
 def test_cli_demo_tiny(tmp_path):
-    """The main job at a tiny size: every promised file, a page that links them and states the
-    diagnostics, and no overwrite of an existing folder. Slow for now (372 s with two other jobs
-    on the 2-core machine: the 12-run fit, PPC and sensitivity programs compile): passed, 2026-12-15."""
+    """The main job (the README's first command) at a tiny size: every promised file, a page that
+    links them and states the diagnostics (and, for this unconverged run, says to run longer), and
+    no overwrite of an existing folder. Its time is compiling the 12-run fit, PPC and sensitivity
+    programs (372 s beside two other jobs at full XLA optimisation, 2026-12-15)."""
     from sinkrise.cli import main
 
     out = tmp_path / "demo"
@@ -177,5 +177,6 @@ def test_cli_demo_tiny(tmp_path):
         assert (out / name).stat().st_size > 0, name
     page = (out / "index.html").read_text()
     assert "Diagnostics:" in page and all(f'src="{n}"' in page for n in ("ppc-plane.png", "loo-pit.png"))
+    assert "FAILED" in page and "run longer" in page  # 1 x (10 + 10) draws cannot pass, and the page says so
     assert "h0 = 0.305 m, bed depth H = 0.6" in page  # the maps are drawn in the runs' own set-up
     assert main(args) == 2  # an existing folder is not overwritten

@@ -298,7 +298,8 @@ def cmd_ppc(args):
         raise UserError(f"{src}: file not found")
     out = Path(args.out)
     targets = [out / "ppc-plane.nc", out / "ppc-plane.png", out / "ppc-runs.png"]
-    for t in targets:
+    targets_arviz = [out / n for n in ("trace.png", "pair.png", "loo-pit.png")]
+    for t in targets + targets_arviz:
         _check_new(t, args.force)
     try:
         idata = az.from_netcdf(str(src))
@@ -315,7 +316,13 @@ def cmd_ppc(args):
     if runs:
         runs = [dict(r, v_obs=v) for r, v in zip(runs, observed_rise(idata))]
     plot_ppc_plane(ds, runs).savefig(targets[1], dpi=110)
-    plot_run_bands(idata).savefig(targets[2], dpi=110)
+    if runs:  # a trajectory fit: bands against every run, and arviz's trace, pair and LOO-PIT plots
+        plot_run_bands(idata).savefig(targets[2], dpi=110)
+    else:
+        targets = targets[:2]
+    from .plotting import write_arviz_plots
+
+    targets += write_arviz_plots(idata, out)
     print(f"wrote {', '.join(map(str, targets))}")
     return 0
 
@@ -428,7 +435,7 @@ def cmd_demo(args):
     with _sampler_failure_as_user_error():
         run_demo(args.out, model=args.variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
                  seed=args.seed, grid=(args.na, args.nf), ppc_draws=args.ppc_draws, progress=not args.quiet,
-                 force=args.force)  # fmt: skip
+                 force=args.force, solver=args.solver)  # fmt: skip
     return 0
 
 
@@ -514,12 +521,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"the model: {', '.join(MODEL_NAMES)} (default: derived)",
     )
     m.add_argument("--chains", type=int, default=2, help="NUTS chains (default 2)")
-    m.add_argument("--warmup", type=int, default=150, help="NUTS warmup per chain (default 150)")
-    m.add_argument("--draws", type=int, default=150, help="NUTS draws per chain (default 150)")
+    m.add_argument("--warmup", type=int, default=100, help="NUTS warm-up per chain (default 100: a short run)")
+    m.add_argument("--draws", type=int, default=100, help="NUTS draws per chain (default 100)")
     m.add_argument("--seed", type=int, default=0, help="random seed of the fit")
     m.add_argument("--na", type=int, default=9, help="amplitudes of the maps (default 9)")
     m.add_argument("--nf", type=int, default=10, help="frequencies of the maps (default 10)")
     m.add_argument("--ppc-draws", type=int, default=20, help="posterior draws per map cell (default 20)")
+    m.add_argument("--solver", choices=("diffrax", "quadrature"), default="diffrax",
+                   help="the likelihood's trajectory solver (as for calibrate)")  # fmt: skip
     m.add_argument("--quiet", action="store_true", help="no progress bars")
     m.add_argument("--force", action="store_true", help="write into an existing folder")
     m.set_defaults(func=cmd_demo)

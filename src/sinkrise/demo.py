@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import html
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -27,14 +26,13 @@ def _step(log, text):
     return time.perf_counter()
 
 
-def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, warmup: int = 150, draws: int = 150,
+def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, warmup: int = 100, draws: int = 100,
              seed: int = 0, grid: tuple[int, int] = (9, 10), ppc_draws: int = 20, progress: bool = True, log=None,
-             force: bool = False) -> Path:  # fmt: skip
+             force: bool = False, solver: str = "diffrax") -> Path:  # fmt: skip
     """Run the demo into the folder `out` (refused if it exists, unless `force`); returns the
     path of its `index.html`. `grid` = (amplitudes, frequencies) of the PPC and sensitivity maps."""
     import sys
 
-    import arviz as az
     import jax.numpy as jnp
 
     from . import data as data_mod
@@ -42,12 +40,10 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     from ._params import Params
     from .calibration import (
         FIT_PARAMS,
-        VAR_NAMES,
         FitSettings,
         calibrate,
         diagnostics,
         fit_header,
-        loo_pit_inputs,
         observed_rise,
         params_from,
         plot_ppc_plane,
@@ -57,7 +53,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
         runs_of,
         save_idata,
     )
-    from .plotting import plt
+    from .plotting import plt, write_arviz_plots
     from .sensitivity import plot_elasticities, sensitivity_grid
 
     log = sys.stdout if log is None else log
@@ -70,7 +66,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     t0 = _step(log, f"[1/5] calibrating `{model}` to {data_path} (MAP, then NUTS {chains} x ({warmup} + {draws}))")
     ts = data_mod.load(data_path)
     settings = FitSettings(variant=model, chains=chains, warmup=warmup, draws=draws, seed=seed, progress=progress,
-                           map_starts=8)  # fmt: skip
+                           map_starts=8, solver=solver)  # fmt: skip
     idata = calibrate(ts, settings, data_files=[str(data_path)])
     save_idata(idata, out / "posterior.nc", force=True)
     timings["fit"] = time.perf_counter() - t0
@@ -98,17 +94,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     timings["sensitivity"] = time.perf_counter() - t0
 
     t0 = _step(log, "[4/5] arviz: trace, pair and LOO-PIT plots")
-    names = [k for k in VAR_NAMES if k in post]
-    with warnings.catch_warnings():
-        # arviz 0.23 calls a matplotlib API that matplotlib 3.11 deprecates; not this code's
-        warnings.filterwarnings("ignore", message=".*alias_mapping to normalize_kwargs", category=DeprecationWarning)
-        az.plot_trace(idata, var_names=names)
-        plt.gcf().savefig(out / "trace.png", dpi=70)
-        az.plot_pair(idata, var_names=names[:6], kind="kde" if chains * draws >= 200 else "scatter", marginals=True)
-        plt.gcf().savefig(out / "pair.png", dpi=60)
-        az.plot_loo_pit(**loo_pit_inputs(idata))
-        plt.gcf().savefig(out / "loo-pit.png", dpi=80)
-    plt.close("all")
+    write_arviz_plots(idata, out)
     timings["arviz"] = time.perf_counter() - t0
 
     _step(log, "[5/5] writing index.html")
@@ -125,6 +111,14 @@ def _page(idata, model, data_path, passed, diag_text, header, table, ds, timings
         return f'<figure><img src="{name}" alt="{html.escape(caption)}"><figcaption>{html.escape(caption)}</figcaption></figure>'
 
     verdict = "passed" if passed else "FAILED"
+    advice = (
+        ""
+        if passed
+        else (
+            "<p>A short run does not converge: for a posterior to trust, run longer (<code>sinkrise demo OUT "
+            "--warmup 500 --draws 500</code>, or <code>sinkrise calibrate</code>, docs/calibration.md).</p>"
+        )
+    )
     rows = "".join(f"<li>{html.escape(k)}: {v:.0f} s</li>" for k, v in timings.items())
     return f"""<!doctype html>
 <html><head><meta charset="utf-8"><title>sinkrise demo: {html.escape(model)} on the DEM runs</title>
@@ -137,6 +131,7 @@ pre{{background:#f4f4f4;padding:8px;overflow-x:auto}} .bad{{color:#b00}} .ok{{co
 <h2>Diagnostics: <span class="{"ok" if passed else "bad"}">{verdict}</span></h2>
 <p>{html.escape(header)}</p>
 <pre>{html.escape(diag_text)}</pre>
+{advice}
 <h2>Posterior</h2>
 <pre>{html.escape(table)}</pre>
 <h2>Posterior predictive over the (A, f) plane</h2>

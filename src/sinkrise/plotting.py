@@ -16,7 +16,7 @@ if TYPE_CHECKING:  # annotations only: plotting imports neither at run time
     import xarray as xr
 
 __all__ = ["plot_trajectory", "plot_phase_diagram", "plot_ppc_plane", "plot_run_bands", "plot_elasticities",
-           "plot_stroke_split", "FATE_COLOURS", "REGIME_COLOURS"]  # fmt: skip
+           "plot_stroke_split", "write_arviz_plots", "FATE_COLOURS", "REGIME_COLOURS"]  # fmt: skip
 
 # Okabe & Ito's colour-blind-safe palette: surface, bottom, equilibrium, moving (the order of FATES)
 FATE_COLOURS = ("#0072B2", "#D55E00", "#009E73", "#BBBBBB")
@@ -194,3 +194,37 @@ def plot_stroke_split(h, sink, rise, regime, h0=None, title: str = ""):
     strip.set_title("regime", fontsize=10)
     fig.tight_layout()
     return fig
+
+
+def write_arviz_plots(idata: az.InferenceData, out) -> list:
+    """arviz's own plots of a posterior, written into the folder `out` as `trace.png`, `pair.png` and,
+    where the fit has per-run log-likelihoods and posterior predictive depths (a trajectory fit),
+    `loo-pit.png` (LOO-PIT over every observed point, `calibration.loo_pit_inputs`). Returns the
+    paths written."""
+    import warnings
+    from pathlib import Path
+
+    import arviz as az
+
+    from .calibration import VAR_NAMES, loo_pit_inputs
+
+    out = Path(out)
+    post = idata.posterior
+    names = [k for k in VAR_NAMES if k in post]
+    n = post.sizes["chain"] * post.sizes["draw"]
+    paths = []
+    with warnings.catch_warnings():
+        # arviz 0.23 calls a matplotlib API that matplotlib 3.11 deprecates; not this code's
+        warnings.filterwarnings("ignore", message=".*alias_mapping to normalize_kwargs", category=DeprecationWarning)
+        az.plot_trace(idata, var_names=names)
+        plt.gcf().savefig(out / "trace.png", dpi=70)
+        paths.append(out / "trace.png")
+        az.plot_pair(idata, var_names=names[:6], kind="kde" if n >= 200 else "scatter", marginals=True)
+        plt.gcf().savefig(out / "pair.png", dpi=60)
+        paths.append(out / "pair.png")
+        if "log_likelihood" in idata.groups() and "posterior_predictive" in idata.groups():
+            az.plot_loo_pit(**loo_pit_inputs(idata))
+            plt.gcf().savefig(out / "loo-pit.png", dpi=80)
+            paths.append(out / "loo-pit.png")
+    plt.close("all")
+    return paths
