@@ -407,7 +407,14 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     total = sum(ds[f"p_{k}"] for k in ("surface", "bottom", "equilibrium", "moving"))
     np.testing.assert_allclose(total.values, 1.0)
     assert ds["v_q05"].shape == (2, 3) and bool((ds["v_q05"] <= ds["v_q95"]).all())
-    for name in ("ppc-plane.png", "ppc-runs.png", "trace.png", "pair.png", "loo-pit.png"):  # arviz's plots too
+    for name in (
+        "ppc-plane.png",
+        "ppc-runs.png",
+        "trace.png",
+        "pair.png",
+        "posterior.png",
+        "loo-pit.png",
+    ):  # arviz's plots too
         assert (out / name).stat().st_size > 0, name
 
 

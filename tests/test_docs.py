@@ -4,7 +4,9 @@ Commands are the lines of ```bash blocks and the indented `sinkrise ...` / `pyth
 README.md and docs/*.md (continuations joined, comments dropped). Each `sinkrise` command is parsed
 by the CLI's own parser (the command and every option exist, values have the right type); those
 that take seconds (`simulate`, `phase-diagram`, `sensitivity`, `dem status`, `--version`) are run at
-tiny sizes in a temporary folder. The expensive ones are run by their own tests at tiny sizes:
+tiny sizes in a temporary folder. The expensive ones (calibrate, ppc, report) are run in the order
+shown, at tiny sizes, by the slow `test_expensive_documented_commands_run_at_tiny_sizes`, and by
+their own tests in the default run:
 `calibrate` + `ppc` (test_calibration.py::test_calibrate_and_ppc_end_to_end, ..._smc, the claims
 CLI tests), `demo` (test_errors_cli.py::test_cli_demo_tiny, slow), `dem run` / `dem campaign`
 (test_dem.py, test_dem_engine.py). Each `python SCRIPT` command names a script that exists and
@@ -117,3 +119,47 @@ def test_data_format_example_loads(tmp_path):
     (tmp_path / "samples.csv").write_text("\n".join(right) + "\n")
     ts = data.load(tmp_path)
     assert ts.runs[0].run_id == "slow" and list(ts.runs[0].h) == [0.5, 0.47]
+
+
+EXPENSIVE = {"calibrate", "ppc", "report"}
+ELSEWHERE = {"demo": "test_errors_cli.py::test_cli_demo_tiny", "dem": "test_dem.py, test_dem_engine.py"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("doc", sorted({d for d, _ in COMMANDS}))
+def test_expensive_documented_commands_run_at_tiny_sizes(doc, tmp_path, monkeypatch):
+    """The documented commands that take minutes (calibrate, ppc, report, and the scripts they need
+    first), run in the order shown, each at a tiny size, in one folder per document (slow: about a
+    fit's compilation per calibrate command; `python -m pytest -m slow tests/test_docs.py`)."""
+    import subprocess
+    import sys
+
+    from sinkrise.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    ran = 0
+    for d, cmd in COMMANDS:
+        argv = shlex.split(cmd)
+        if d != doc or argv[0] == "sinkrise" and argv[1] not in EXPENSIVE:
+            continue
+        if argv[0] == "python":
+            if argv[1] == "inference/make_synthetic.py":  # the data the calibrate commands read
+                subprocess.run([sys.executable, str(ROOT / argv[1]), *argv[2:]], check=True, capture_output=True)
+            continue
+        args = [
+            str(ROOT / a) if (ROOT / a).exists() and "/" in a and not a.startswith("docs/") else a for a in argv[1:]
+        ]
+        if args[0] == "report":
+            args = ["report", str(tmp_path / "reproduction.md")]
+        for k, v in SMALL.items():
+            if k in args:
+                args[args.index(k) + 1] = v
+            elif args[0] == "calibrate" and k in ("--chains", "--draws", "--warmup"):
+                args += [k, v]
+            elif args[0] == "ppc" and k in ("--na", "--nf", "--t1", "--draws"):
+                args += [k, v]
+        if args[0] == "calibrate":
+            args += ["--quiet"]
+        assert main(args) == 0, f"{doc}: {' '.join(args)}"
+        ran += 1
+    assert ran or doc not in ("README.md", "calibration.md"), doc

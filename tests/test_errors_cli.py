@@ -172,7 +172,7 @@ def test_cli_demo_tiny(tmp_path):
     args = ["demo", str(out), "--chains", "1", "--warmup", "10", "--draws", "10", "--na", "2", "--nf", "2",
             "--ppc-draws", "2", "--quiet"]  # fmt: skip
     assert main(args) == 0
-    for name in ("posterior.nc", "ppc-plane.png", "ppc-runs.png", "sensitivity.png", "trace.png", "pair.png",
+    for name in ("posterior.nc", "ppc-plane.png", "ppc-runs.png", "sensitivity.png", "trace.png", "pair.png", "posterior.png",
                  "loo-pit.png", "index.html"):  # fmt: skip
         assert (out / name).stat().st_size > 0, name
     page = (out / "index.html").read_text()

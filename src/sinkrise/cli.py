@@ -298,7 +298,7 @@ def cmd_ppc(args):
         raise UserError(f"{src}: file not found")
     out = Path(args.out)
     targets = [out / "ppc-plane.nc", out / "ppc-plane.png", out / "ppc-runs.png"]
-    targets_arviz = [out / n for n in ("trace.png", "pair.png", "loo-pit.png")]
+    targets_arviz = [out / n for n in ("trace.png", "pair.png", "posterior.png", "loo-pit.png")]
     for t in targets + targets_arviz:
         _check_new(t, args.force)
     try:

@@ -21,9 +21,31 @@ __all__ = ["BUNDLED", "run_demo"]
 BUNDLED = Path(__file__).resolve().parents[2] / "data" / "dem" / "lab-trajectories.nc"
 
 
-def _step(log, text):
-    print(text, file=log, flush=True)
-    return time.perf_counter()
+class _Steps:
+    """The demo's five steps: a progress bar over them when `progress` (the fit adds NUTS's own bar
+    beneath), else one line per step on `log`."""
+
+    def __init__(self, log, progress: bool, total: int = 5):
+        self.log, self.bar = log, None
+        if progress:
+            from tqdm.auto import tqdm
+
+            self.bar = tqdm(total=total, desc="demo", unit="step", file=log, leave=True)
+
+    def __call__(self, log, text):
+        if self.bar is None:
+            print(text, file=log, flush=True)
+        else:
+            if self.bar.n or self.bar.desc != "demo":
+                self.bar.update(1)
+            self.bar.set_description(text.split("] ", 1)[-1][:60])
+            self.bar.refresh()
+        return time.perf_counter()
+
+    def close(self):
+        if self.bar is not None:
+            self.bar.update(self.bar.total - self.bar.n)
+            self.bar.close()
 
 
 def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, warmup: int = 100, draws: int = 100,
@@ -63,6 +85,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     resolve_model(model)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
+    _step = _Steps(log, progress)
     t0 = _step(log, f"[1/5] calibrating `{model}` to {data_path} (MAP, then NUTS {chains} x ({warmup} + {draws}))")
     ts = data_mod.load(data_path)
     settings = FitSettings(variant=model, chains=chains, warmup=warmup, draws=draws, seed=seed, progress=progress,
@@ -93,13 +116,14 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     plt.close("all")
     timings["sensitivity"] = time.perf_counter() - t0
 
-    t0 = _step(log, "[4/5] arviz: trace, pair and LOO-PIT plots")
+    t0 = _step(log, "[4/5] arviz: trace, pair, posterior and LOO-PIT plots")
     write_arviz_plots(idata, out)
     timings["arviz"] = time.perf_counter() - t0
 
     _step(log, "[5/5] writing index.html")
     page = _page(idata, model, data_path, passed, diag_text, fit_header(idata), posterior_table(idata), ds, timings)
     (out / "index.html").write_text(page)
+    _step.close()
     print(f"wrote {out / 'index.html'}", file=log, flush=True)
     return out / "index.html"
 
@@ -145,6 +169,7 @@ coloured on the dh/dt map by their observed initial dh/dt.</p>
 <h2>arviz</h2>
 {fig("trace.png", "trace plot")}
 {fig("pair.png", "pair plot")}
+{fig("posterior.png", "posterior marginals (90 % HDI)")}
 {fig("loo-pit.png", "LOO-PIT (leave one run out)")}
 <h2>Wall time</h2><ul>{rows}</ul>
 </body></html>

@@ -197,7 +197,8 @@ def plot_stroke_split(h, sink, rise, regime, h0=None, title: str = ""):
 
 
 def write_arviz_plots(idata: az.InferenceData, out) -> list:
-    """arviz's own plots of a posterior, written into the folder `out` as `trace.png`, `pair.png` and,
+    """arviz's own plots of a posterior, written into the folder `out` as `trace.png`, `pair.png`,
+    `posterior.png` (marginals with 90 % HDIs) and,
     where the fit has per-run log-likelihoods and posterior predictive depths (a trajectory fit),
     `loo-pit.png` (LOO-PIT over every observed point, `calibration.loo_pit_inputs`). Returns the
     paths written."""
@@ -222,6 +223,9 @@ def write_arviz_plots(idata: az.InferenceData, out) -> list:
         az.plot_pair(idata, var_names=names[:6], kind="kde" if n >= 200 else "scatter", marginals=True)
         plt.gcf().savefig(out / "pair.png", dpi=60)
         paths.append(out / "pair.png")
+        az.plot_posterior(idata, var_names=names, hdi_prob=0.9)
+        plt.gcf().savefig(out / "posterior.png", dpi=60)
+        paths.append(out / "posterior.png")
         if "log_likelihood" in idata.groups() and "posterior_predictive" in idata.groups():
             az.plot_loo_pit(**loo_pit_inputs(idata))
             plt.gcf().savefig(out / "loo-pit.png", dpi=80)
