@@ -547,3 +547,19 @@ def test_diagnostics_fail_loudly_on_a_missed_mode():
     idata.posterior.attrs["map_optima_outside_draws"] = json.dumps(missed)
     passed, text, _ = diagnostics(idata)
     assert not passed and "posterior multimodal" in text and "14.4 > 6.1" in text, text
+
+
+def test_diagnostics_fail_on_a_chain_that_never_moved_and_on_one_chain():
+    """A chain stuck at one value (every proposal rejected) has no R-hat or ESS: a failure named in
+    the report, not a NaN that passes and not a warning (found running the README's calibrate at 4
+    draws); one chain cannot give an R-hat either."""
+    rng = np.random.default_rng(0)
+    draws = np.full((2, 500), 1770.0)  # no chain ever moved
+    idata = az.from_dict(posterior={"C": draws, "alpha": rng.uniform(0.6, 0.7, (2, 500))},
+                         sample_stats={"diverging": np.zeros((2, 500), bool)})  # fmt: skip
+    passed, text, _ = diagnostics(idata)  # the suite turns warnings into errors
+    assert not passed and "never moved" in text and "C" in text, text
+    one = az.from_dict(posterior={"C": rng.normal(1770, 10, (1, 2000))},
+                       sample_stats={"diverging": np.zeros((1, 2000), bool)})  # fmt: skip
+    passed, text, _ = diagnostics(one)
+    assert not passed and "at least 2 chains" in text, text

@@ -4,6 +4,7 @@ that the sampler's draws did not reach (a missed mode)."""
 from __future__ import annotations
 
 import json
+import warnings
 
 import arviz as az
 import jax
@@ -48,9 +49,20 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
     """(passed, report text, az.summary table). Fails on R-hat >= rhat_max, bulk or tail ESS below
     `ess_min`, or any divergence."""
     names = [k for k in REPORTED if k in idata.posterior]  # a claims fit has no sigma_model
-    summary = az.summary(idata, var_names=names, round_to="none")
+    with warnings.catch_warnings():
+        # arviz divides by a zero variance for a chain that never moved; reported below instead
+        warnings.simplefilter("ignore", RuntimeWarning)
+        summary = az.summary(idata, var_names=names, round_to="none")
     div = int(np.asarray(idata.sample_stats["diverging"]).sum())
     problems = []
+    if idata.posterior.sizes["chain"] < 2:
+        problems.append("R-hat needs at least 2 chains")
+    cols = ["ess_bulk", "ess_tail"] + (["r_hat"] if idata.posterior.sizes["chain"] >= 2 else [])
+    stuck = [k for k in names if not np.isfinite(summary.loc[k, cols].astype(float)).all()
+             or float(summary.loc[k, "sd"]) == 0.0]  # fmt: skip
+    if stuck:
+        problems.append(f"R-hat and ESS not computable for {', '.join(stuck)} (a chain that never moved, or too "
+                        "few draws)")  # fmt: skip
     if float(summary["r_hat"].max()) >= rhat_max:
         problems.append(f"R-hat up to {summary['r_hat'].max():.3f} (>= {rhat_max})")
     if float(summary["ess_bulk"].min()) < ess_min:
