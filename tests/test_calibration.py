@@ -555,7 +555,8 @@ def test_diagnostics_fail_on_a_chain_that_never_moved_and_on_one_chain():
     draws); one chain cannot give an R-hat either."""
     rng = np.random.default_rng(0)
     draws = np.full((2, 500), 1770.0)  # no chain ever moved
-    idata = az.from_dict(posterior={"C": draws, "alpha": rng.uniform(0.6, 0.7, (2, 500))},
+    idata = az.from_dict(posterior={"C": draws, "alpha": rng.uniform(0.6, 0.7, (2, 500)),
+                                    "correction": rng.normal(0, 1, (2, 500, 2, 3))},  # a vector site too
                          sample_stats={"diverging": np.zeros((2, 500), bool)})  # fmt: skip
     passed, text, _ = diagnostics(idata)  # the suite turns warnings into errors
     assert not passed and "never moved" in text and "C" in text, text

@@ -58,8 +58,9 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
     if idata.posterior.sizes["chain"] < 2:
         problems.append("R-hat needs at least 2 chains")
     cols = ["ess_bulk", "ess_tail"] + (["r_hat"] if idata.posterior.sizes["chain"] >= 2 else [])
-    stuck = [k for k in names if not np.isfinite(summary.loc[k, cols].astype(float)).all()
-             or float(summary.loc[k, "sd"]) == 0.0]  # fmt: skip
+    values = summary[cols].astype(float).to_numpy()  # one row per scalar (vector sites: `name[i, j]`)
+    bad = ~np.isfinite(values).all(axis=1) | (summary["sd"].astype(float).to_numpy() == 0.0)
+    stuck = [str(k) for k in summary.index[bad]]
     if stuck:
         problems.append(f"R-hat and ESS not computable for {', '.join(stuck)} (a chain that never moved, or too "
                         "few draws)")  # fmt: skip
