@@ -163,3 +163,17 @@ def test_expensive_documented_commands_run_at_tiny_sizes(doc, tmp_path, monkeypa
         assert main(args) == 0, f"{doc}: {' '.join(args)}"
         ran += 1
     assert ran or doc not in ("README.md", "calibration.md"), doc
+
+
+def _python_blocks():
+    for doc in DOCS:
+        for k, block in enumerate(re.findall(r"```python\n(.*?)```", doc.read_text(), flags=re.S)):
+            yield pytest.param(block, id=f"{doc.name}-{k}")
+
+
+@pytest.mark.parametrize("block", list(_python_blocks()))
+def test_documented_python_runs(block, tmp_path, monkeypatch):
+    """Every ```python block of the README and the docs runs as shown (in a temporary folder, with
+    the repository's data files by absolute path)."""
+    monkeypatch.chdir(tmp_path)
+    exec(compile(block.replace('"data/', f'"{ROOT}/data/'), "<doc>", "exec"), {})
