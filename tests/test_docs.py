@@ -10,7 +10,8 @@ their own tests in the default run:
 `calibrate` + `ppc` (test_calibration.py::test_calibrate_and_ppc_end_to_end, ..._smc, the claims
 CLI tests), `demo` (test_errors_cli.py::test_cli_demo_tiny, slow), `dem run` / `dem campaign`
 (test_dem.py, test_dem_engine.py). Each `python SCRIPT` command names a script that exists and
-options that the script defines. docs/cli.md is the parser's own help, regenerated and compared."""
+options that the script defines. Every ```python block runs as shown. docs/cli.md is the parser's
+own help, regenerated and compared."""
 
 from __future__ import annotations
 
