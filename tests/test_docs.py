@@ -25,6 +25,21 @@ ROOT = Path(__file__).resolve().parents[1]
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
 RUN = {"simulate", "phase-diagram", "sensitivity", "status", "--version"}
 SMALL = {"--na": "2", "--nf": "2", "--t1": "10", "--draws": "4", "--warmup": "4", "--chains": "1"}
+ADDED = {"phase-diagram": ("--na", "--nf", "--t1"), "sensitivity": ("--na", "--nf", "--t1"),
+         "calibrate": ("--chains", "--draws", "--warmup"), "ppc": ("--na", "--nf", "--t1", "--draws")}  # fmt: skip
+
+
+def tiny(argv):
+    """A documented `sinkrise` command's arguments at a tiny size: the size flags it gives set to
+    SMALL, the ones its command takes added, and the repository's files by absolute path (outputs
+    under docs/ are left alone)."""
+    args = [str(ROOT / a) if (ROOT / a).exists() and "/" in a and not a.startswith("docs/") else a for a in argv]
+    for k in SMALL:
+        if k in args:
+            args[args.index(k) + 1] = SMALL[k]
+        elif k in ADDED.get(args[0], ()):
+            args += [k, SMALL[k]]
+    return args
 
 
 def commands():
@@ -82,14 +97,7 @@ def test_documented_command(doc, cmd, tmp_path, monkeypatch):
     build_parser().parse_args(argv)  # raises UserError (one line) on an unknown command or option
     if not RUN & set(argv[:2]) or (argv[:2] == ["dem", "status"] and not (ROOT / argv[2]).is_dir()):
         return
-    small = []
-    for k, a in enumerate(argv):  # tiny sizes; data files of the repository by absolute path
-        prev = argv[k - 1] if k else ""
-        small.append(
-            SMALL.get(prev, a) if prev in SMALL else (str(ROOT / a) if (ROOT / a).exists() and "/" in a else a)
-        )
-    if argv[0] in ("phase-diagram", "sensitivity"):
-        small += [x for k, v in SMALL.items() if k in ("--na", "--nf", "--t1") and k not in argv for x in (k, v)]
+    small = tiny(argv)
     monkeypatch.chdir(tmp_path)
     if argv[0] == "--version":
         with pytest.raises(SystemExit) as e:
@@ -147,18 +155,9 @@ def test_expensive_documented_commands_run_at_tiny_sizes(doc, tmp_path, monkeypa
             if argv[1] == "inference/make_synthetic.py":  # the data the calibrate commands read
                 subprocess.run([sys.executable, str(ROOT / argv[1]), *argv[2:]], check=True, capture_output=True)
             continue
-        args = [
-            str(ROOT / a) if (ROOT / a).exists() and "/" in a and not a.startswith("docs/") else a for a in argv[1:]
-        ]
+        args = tiny(argv[1:])
         if args[0] == "report":
             args = ["report", str(tmp_path / "reproduction.md")]
-        for k, v in SMALL.items():
-            if k in args:
-                args[args.index(k) + 1] = v
-            elif args[0] == "calibrate" and k in ("--chains", "--draws", "--warmup"):
-                args += [k, v]
-            elif args[0] == "ppc" and k in ("--na", "--nf", "--t1", "--draws"):
-                args += [k, v]
         if args[0] == "calibrate":
             args += ["--quiet"]
         assert main(args) == 0, f"{doc}: {' '.join(args)}"

@@ -316,7 +316,7 @@ def cmd_ppc(args):
     if runs:
         runs = [dict(r, v_obs=v) for r, v in zip(runs, observed_rise(idata))]
     plot_ppc_plane(ds, runs).savefig(targets[1], dpi=110)
-    if runs:  # a trajectory fit: bands against every run, and arviz's trace, pair and LOO-PIT plots
+    if runs:  # a trajectory fit: bands against every run (a claims fit has no runs)
         plot_run_bands(idata).savefig(targets[2], dpi=110)
     else:
         targets = targets[:2]

@@ -26,20 +26,22 @@ class _Steps:
     beneath), else one line per step on `log`."""
 
     def __init__(self, log, progress: bool, total: int = 5):
-        self.log, self.bar = log, None
+        self.log, self.bar, self.started = log, None, False
         if progress:
             from tqdm.auto import tqdm
 
             self.bar = tqdm(total=total, desc="demo", unit="step", file=log, leave=True)
 
-    def __call__(self, log, text):
+    def __call__(self, text):
+        """Start the step `text` (the previous one is done); returns its start time."""
         if self.bar is None:
-            print(text, file=log, flush=True)
+            print(text, file=self.log, flush=True)
         else:
-            if self.bar.n or self.bar.desc != "demo":
+            if self.started:
                 self.bar.update(1)
             self.bar.set_description(text.split("] ", 1)[-1][:60])
             self.bar.refresh()
+        self.started = True
         return time.perf_counter()
 
     def close(self):
@@ -86,7 +88,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
     _step = _Steps(log, progress)
-    t0 = _step(log, f"[1/5] calibrating `{model}` to {data_path} (MAP, then NUTS {chains} x ({warmup} + {draws}))")
+    t0 = _step(f"[1/5] calibrating `{model}` to {data_path} (MAP, then NUTS {chains} x ({warmup} + {draws}))")
     ts = data_mod.load(data_path)
     settings = FitSettings(variant=model, chains=chains, warmup=warmup, draws=draws, seed=seed, progress=progress,
                            map_starts=8, solver=solver)  # fmt: skip
@@ -95,7 +97,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     timings["fit"] = time.perf_counter() - t0
     passed, diag_text, _ = diagnostics(idata)
 
-    t0 = _step(log, "[2/5] posterior predictive over the (A, f) plane and against every run")
+    t0 = _step("[2/5] posterior predictive over the (A, f) plane and against every run")
     A = np.linspace(0.05, 0.2, grid[0])
     f = np.linspace(2.0, 16.0, grid[1])
     ds = ppc_plane(idata, A, f, t1=20.0, n_draws=ppc_draws)
@@ -105,7 +107,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     plt.close("all")
     timings["ppc"] = time.perf_counter() - t0
 
-    t0 = _step(log, "[3/5] sensitivity at the posterior median")
+    t0 = _step("[3/5] sensitivity at the posterior median")
     post = idata.posterior
     theta = {k: jnp.asarray(float(post[k].median())) for k in FIT_PARAMS}
     setup = {k: ds.attrs[k] for k in ("R", "rho_m", "H")}
@@ -116,11 +118,11 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     plt.close("all")
     timings["sensitivity"] = time.perf_counter() - t0
 
-    t0 = _step(log, "[4/5] arviz: trace, pair, posterior and LOO-PIT plots")
+    t0 = _step("[4/5] arviz: trace, pair, posterior and LOO-PIT plots")
     write_arviz_plots(idata, out)
     timings["arviz"] = time.perf_counter() - t0
 
-    _step(log, "[5/5] writing index.html")
+    _step("[5/5] writing index.html")
     page = _page(idata, model, data_path, passed, diag_text, fit_header(idata), posterior_table(idata), ds, timings)
     (out / "index.html").write_text(page)
     _step.close()
