@@ -170,7 +170,7 @@ def test_cli_demo_tiny(tmp_path):
 
     out = tmp_path / "demo"
     args = ["demo", str(out), "--chains", "1", "--warmup", "10", "--draws", "10", "--na", "2", "--nf", "2",
-            "--ppc-draws", "2", "--quiet"]  # fmt: skip
+            "--ppc-draws", "2", "--map-starts", "2", "--map-steps", "20", "--quiet"]  # fmt: skip
     assert main(args) == 0
     for name in ("posterior.nc", "ppc-plane.png", "ppc-runs.png", "sensitivity.png", "trace.png", "pair.png", "posterior.png",
                  "loo-pit.png", "index.html"):  # fmt: skip
@@ -180,3 +180,19 @@ def test_cli_demo_tiny(tmp_path):
     assert "FAILED" in page and "run longer" in page  # 1 x (10 + 10) draws cannot pass, and the page says so
     assert "h0 = 0.305 m, bed depth H = 0.6" in page  # the maps are drawn in the runs' own set-up
     assert main(args) == 2  # an existing folder is not overwritten
+
+
+def test_map_options_are_checked(tmp_path, capsys):
+    """`--map-starts` / `--map-steps` (calibrate and demo) and FitSettings refuse values that
+    cannot be a MAP fit, naming the option, before anything is written."""
+    from sinkrise.calibration import FitSettings
+
+    assert main(["calibrate", "x.nc", "--map-steps", "-1", "--out", str(tmp_path / "p.nc")]) == 2
+    assert "`--map-steps` must be an integer >= 0, got -1" in capsys.readouterr().err
+    assert main(["demo", str(tmp_path / "d"), "--map-starts", "0"]) == 2
+    assert "`--map-starts` must be an integer >= 1, got 0" in capsys.readouterr().err
+    assert not (tmp_path / "d").exists() and not (tmp_path / "p.nc").exists()
+    with pytest.raises(ValueError, match="`map_starts` must be an integer >= 1"):
+        FitSettings(map_starts=0)
+    with pytest.raises(ValueError, match="`map_steps` must be an integer >= 0"):
+        FitSettings(map_steps=-2)

@@ -231,6 +231,7 @@ def cmd_calibrate(args):
         if getattr(args, name) < 1:
             raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
     check_choice("--model", args.variant, VARIANTS, UserError)
+    _check_map_options(args)
     if bool(args.data) == bool(args.claims):
         raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
@@ -247,7 +248,8 @@ def cmd_calibrate(args):
 
     settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
                            warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
-                           solver=args.solver, likelihood=args.likelihood)  # fmt: skip
+                           solver=args.solver, likelihood=args.likelihood, map_starts=args.map_starts,
+                           map_steps=args.map_steps)  # fmt: skip
     if args.claims:
         from .calibration import calibrate_claims, fate_check, load_claims
 
@@ -426,16 +428,32 @@ def cmd_sensitivity(args):
     return 0
 
 
+def _map_options(parser, starts: int):
+    """The MAP's settings, shared by `calibrate` and `demo` (small values make tiny test fits)."""
+    parser.add_argument("--map-starts", type=int, default=starts,
+                        help="MAP starts: the prior median and the best of 256 screened prior draws")  # fmt: skip
+    parser.add_argument("--map-steps", type=int, default=400, help="Adam steps of every MAP start (0: no optimisation)")
+
+
+def _check_map_options(args):
+    if args.map_starts < 1:
+        raise UserError(f"`--map-starts` must be an integer >= 1, got {args.map_starts}")
+    if args.map_steps < 0:
+        raise UserError(f"`--map-steps` must be an integer >= 0, got {args.map_steps}")
+
+
 def cmd_demo(args):
     from .demo import run_demo
 
     for name in ("chains", "draws", "warmup"):
         if getattr(args, name) < 1:
             raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
+    _check_map_options(args)
     with _sampler_failure_as_user_error():
         run_demo(args.out, model=args.variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
                  seed=args.seed, grid=(args.na, args.nf), ppc_draws=args.ppc_draws, progress=not args.quiet,
-                 force=args.force, solver=args.solver)  # fmt: skip
+                 force=args.force, solver=args.solver, map_starts=args.map_starts,
+                 map_steps=args.map_steps)  # fmt: skip
     return 0
 
 
@@ -502,6 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--draws", type=int, default=500, help="draws per chain after warm-up (SMC: particles)")
     c.add_argument("--warmup", type=int, default=500, help="NUTS warm-up (adaptation) steps per chain")
     c.add_argument("--seed", type=int, default=0, help="random seed of the MAP starts and the sampler")
+    _map_options(c, starts=16)
     c.add_argument("--out", required=True, help="posterior InferenceData (.nc); a .txt report goes beside it")
     c.add_argument("--force", action="store_true", help="overwrite an existing posterior and report")
     c.add_argument("--json", action="store_true",
@@ -524,6 +543,7 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--warmup", type=int, default=100, help="NUTS warm-up per chain (default 100: a short run)")
     m.add_argument("--draws", type=int, default=100, help="NUTS draws per chain (default 100)")
     m.add_argument("--seed", type=int, default=0, help="random seed of the fit")
+    _map_options(m, starts=8)
     m.add_argument("--na", type=int, default=9, help="amplitudes of the maps (default 9)")
     m.add_argument("--nf", type=int, default=10, help="frequencies of the maps (default 10)")
     m.add_argument("--ppc-draws", type=int, default=20, help="posterior draws per map cell (default 20)")

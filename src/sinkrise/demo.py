@@ -52,7 +52,7 @@ class _Steps:
 
 def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, warmup: int = 100, draws: int = 100,
              seed: int = 0, grid: tuple[int, int] = (9, 10), ppc_draws: int = 20, progress: bool = True, log=None,
-             force: bool = False, solver: str = "diffrax") -> Path:  # fmt: skip
+             force: bool = False, solver: str = "diffrax", map_starts: int = 8, map_steps: int = 400) -> Path:  # fmt: skip
     """Run the demo into the folder `out` (refused if it exists, unless `force`); returns the
     path of its `index.html`. `grid` = (amplitudes, frequencies) of the PPC and sensitivity maps."""
     import sys
@@ -91,7 +91,7 @@ def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, wa
     t0 = _step(f"[1/5] calibrating `{model}` to {data_path} (MAP, then NUTS {chains} x ({warmup} + {draws}))")
     ts = data_mod.load(data_path)
     settings = FitSettings(variant=model, chains=chains, warmup=warmup, draws=draws, seed=seed, progress=progress,
-                           map_starts=8, solver=solver)  # fmt: skip
+                           map_starts=map_starts, map_steps=map_steps, solver=solver)  # fmt: skip
     idata = calibrate(ts, settings, data_files=[str(data_path)])
     save_idata(idata, out / "posterior.nc", force=True)
     timings["fit"] = time.perf_counter() - t0

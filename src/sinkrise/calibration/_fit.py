@@ -90,6 +90,10 @@ class FitSettings:
         check_choice("likelihood", self.likelihood, LIKELIHOODS, ValueError)
         if not (int(self.smc_steps) >= 1):
             raise ValueError(f"`smc_steps` must be >= 1, got {self.smc_steps}")
+        if not (int(self.map_starts) >= 1):
+            raise ValueError(f"`map_starts` must be an integer >= 1, got {self.map_starts}")
+        if not (int(self.map_steps) >= 0):
+            raise ValueError(f"`map_steps` must be an integer >= 0, got {self.map_steps}")
 
 
 def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=()) -> dict:

@@ -49,14 +49,15 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     starts = jax.tree_util.tree_map(lambda v: v[None], z_med)
     if n_starts > 1:
         draws = programs.prior_draws_z(model_fn, model_args, k_draw, max(int(n_screen), n_starts - 1))
-        pe = np.asarray(programs.potential(model_fn, model_args, draws))
+        # in blocks of n_starts through the gradient program that Adam steps with: no program of its own
+        pe = np.asarray(programs.potential(model_fn, model_args, draws, width=n_starts))
         best = np.argsort(np.where(np.isfinite(pe), pe, np.inf), kind="stable")[: n_starts - 1]
         picked = jax.tree_util.tree_map(lambda v: v[best], draws)
         starts = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), starts, picked)
     if steps > 0:
         xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
     else:  # no optimisation (e.g. before SMC, which needs no MAP): the best start is the point estimate
-        final = programs.potential(model_fn, model_args, starts)
+        final = programs.potential(model_fn, model_args, starts, width=n_starts)
         final = jnp.where(jnp.isfinite(final), final, jnp.inf)
         xs, losses = starts, final[:, None]
     best = int(jnp.argmin(final))
@@ -68,18 +69,19 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), dict(xs))
 
 
-def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3):
+def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3, width: int | None = None):
     """Inverse Hessian of the potential at `z` (unconstrained, ravelled in sorted-site order), from
     central differences of its autodiff gradient at the 2 d points z +- eps e_i, evaluated in one
     batch (the solver's adjoint supports reverse mode only; `eps` is large against the adaptive
     solver's gradient noise, small against posterior widths). Eigenvalues are floored at 1e-3 of
     the largest, so a nearly flat or slightly non-convex direction gets a wide but finite scale.
-    Returns None when the Hessian is not finite (then NUTS starts from the identity)."""
+    Returns None when the Hessian is not finite (then NUTS starts from the identity). `width`: the
+    gradient program's block size (a fit passes its number of MAP starts, so the program is shared)."""
     flat, unravel = ravel_pytree(z)
     d = flat.size
     steps = jnp.concatenate([jnp.eye(d), -jnp.eye(d)]) * eps
     points = jax.vmap(unravel)(flat + steps)
-    _, grads = programs.potential_and_grad(model_fn, model_args, points)
+    _, grads = programs.potential_and_grad(model_fn, model_args, points, width)
     g = np.asarray(jax.vmap(lambda gi: ravel_pytree(gi)[0])(grads))
     H = (g[:d] - g[d:]) / (2 * eps)
     H = 0.5 * (H + H.T)

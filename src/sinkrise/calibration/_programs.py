@@ -12,7 +12,7 @@ programs inside `solver_errors_as_nan`, so the compiled programs turn solver bre
 
 - `potential_and_grad` - the potential energy (negative log joint in the unconstrained space) and
   its gradient at a batch of points.
-- `adam_map` - Adam from several starts, vectorised.
+- `adam_map` - Adam from several starts, vectorised, stepping with `potential_and_grad`.
 - `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
   size and mass matrix) with vectorised chains, run in chunks with a progress bar.
 
@@ -30,6 +30,7 @@ only the driver differs.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -42,7 +43,7 @@ from numpyro import handlers
 from numpyro.distributions import biject_to
 from numpyro.infer import Predictive
 from numpyro.infer.hmc import hmc
-from numpyro.infer.util import constrain_fn, initialize_model, potential_energy
+from numpyro.infer.util import ParamInfo, constrain_fn, initialize_model, potential_energy
 from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
 
 __all__ = [
@@ -135,8 +136,12 @@ def _potential_batch(model_fn, dynamic, static, zs):
     return jax.vmap(_potential(model_fn, dynamic, static))(zs)
 
 
-def potential(model_fn, model_args, zs: dict):
-    """Potential energy at each of the points `zs` (unconstrained, leading batch axis); no gradient."""
+def potential(model_fn, model_args, zs: dict, width: int | None = None):
+    """Potential energy at each of the points `zs` (unconstrained, leading batch axis). Without
+    `width`, a forward-only program; with it, `potential_and_grad`'s program in blocks of `width`
+    (a fit's screen: no program of its own to compile, the gradients are dropped)."""
+    if width is not None:
+        return potential_and_grad(model_fn, model_args, zs, width)[0]
     dynamic, static = _split(model_args)
     return _potential_batch(model_fn, dynamic, static, zs)
 
@@ -146,46 +151,79 @@ def _potential_and_grad(model_fn, dynamic, static, zs):
     return jax.vmap(jax.value_and_grad(_potential(model_fn, dynamic, static)))(zs)
 
 
-def potential_and_grad(model_fn, model_args, zs: dict):
+def _leading(zs: dict) -> int:
+    return int(jax.tree_util.tree_leaves(zs)[0].shape[0])
+
+
+def potential_and_grad(model_fn, model_args, zs: dict, width: int | None = None):
     """Potential energy and its gradient at each of the points `zs` (unconstrained site values
-    with a leading batch axis)."""
+    with a leading batch axis), evaluated `width` points at a time (default: all at once).
+
+    A fit passes one `width` (its number of MAP starts) to every gradient it needs: the Adam
+    steps, the Laplace differences, the screen of prior draws and the chains' starts. So one
+    compiled program serves them all; before, the MAP loop, the screen and the NUTS start were
+    programs of their own, each tracing and compiling the likelihood again (on the 12 lab DEM
+    runs, 1 core: 25 + 19 s (Adam), 8 + 3.5 s (screen), 20 + 14 s (NUTS start) of compiling +
+    tracing, 2026-12-17, benchmarks/README.md). The last block is padded by repeating points."""
     dynamic, static = _split(model_args)
-    return _potential_and_grad(model_fn, dynamic, static, zs)
+    n = _leading(zs)
+    width = n if width is None else int(width)
+    if width < 1:
+        raise ValueError(f"`width` must be >= 1, got {width}")
+    values, grads = [], []
+    for start in range(0, n, width):
+        take = np.arange(start, start + width) % n
+        block = jax.tree_util.tree_map(lambda v, take=take: v[take], zs)
+        pe, g = _potential_and_grad(model_fn, dynamic, static, block)
+        keep = min(width, n - start)
+        values.append(pe[:keep])
+        grads.append(jax.tree_util.tree_map(lambda v, keep=keep: v[:keep], g))
+    if len(values) == 1:
+        return values[0], grads[0]
+    return jnp.concatenate(values), jax.tree_util.tree_map(lambda *v: jnp.concatenate(v), *grads)
 
 
-@eqx.filter_jit
-def _adam_map(model_fn, dynamic, static, z0, steps, learning_rate):
-    potential = _potential(model_fn, dynamic, static)
+@functools.cache
+def _adam_update(steps: int, learning_rate: float):
+    """(init, update) of Adam, vectorised over starts, for this schedule: the update takes the
+    potential and gradient computed outside (by `potential_and_grad`), so it compiles no model."""
     # cosine decay to 1 % of the rate: at a fixed rate Adam rattles across valleys narrower than its
     # step (SBC replicates 10, 43, 88 on 3 runs, depth noise ~2e-4 m, 400 steps: final potential
     # -181, -164, -188 and rising again along the way; decayed: -203, -189, -223)
     opt = optax.adam(optax.cosine_decay_schedule(learning_rate, steps, alpha=0.01))
 
-    def run(x0):
-        def step(carry, _):
-            x, state = carry
-            loss, g = jax.value_and_grad(potential)(x)
-            # a non-finite gradient (a rare corner of parameter space) skips the update
-            leaves = jax.tree_util.tree_leaves(g)
-            ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves])) & jnp.isfinite(loss)
-            updates, new_state = opt.update(g, state, x)
-            new_x = optax.apply_updates(x, updates)
-            x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_x, x)
-            return (x, new_state), jnp.where(jnp.isfinite(loss), loss, jnp.inf)
+    def update(x, state, loss, g):
+        # a non-finite gradient (a rare corner of parameter space) skips the update
+        leaves = jax.tree_util.tree_leaves(g)
+        ok = jnp.all(jnp.array([jnp.all(jnp.isfinite(v)) for v in leaves])) & jnp.isfinite(loss)
+        updates, new_state = opt.update(g, state, x)
+        new_x = optax.apply_updates(x, updates)
+        x = jax.tree_util.tree_map(lambda a, b: jnp.where(ok, a, b), new_x, x)
+        return x, new_state, jnp.where(jnp.isfinite(loss), loss, jnp.inf)
 
-        (x, _), losses = jax.lax.scan(step, (x0, opt.init(x0)), None, length=steps)
-        final = potential(x)
-        return x, losses, jnp.where(jnp.isfinite(final), final, jnp.inf)
-
-    return jax.vmap(run)(z0)
+    return jax.jit(jax.vmap(opt.init)), jax.jit(jax.vmap(update))
 
 
 def adam_map(model_fn, model_args, z0: dict, steps: int, learning_rate: float):
     """Adam on the potential from each start in `z0` (leading axis = start), the rate decaying from
     `learning_rate` to 1 % of it along a cosine over the `steps`. Returns (end points,
-    potential per step (starts, steps), final potential per start; inf where not finite)."""
-    dynamic, static = _split(model_args)
-    return _adam_map(model_fn, dynamic, static, z0, int(steps), float(learning_rate))
+    potential per step (starts, steps), final potential per start; inf where not finite).
+
+    The steps are a Python loop over `potential_and_grad` (one block of all the starts), not a
+    compiled scan: the gradient program is then the one the Laplace step, the screen and the
+    NUTS start use too, and the per-step dispatch (~0.1 ms) is small beside one gradient of a
+    trajectory likelihood (ms)."""
+    init, update = _adam_update(int(steps), float(learning_rate))
+    width = _leading(z0)
+    x, state, losses = z0, init(z0), []
+    for _ in range(int(steps)):
+        loss, g = potential_and_grad(model_fn, model_args, x, width)
+        x, state, loss = update(x, state, loss, g)
+        losses.append(loss)
+    final, _ = potential_and_grad(model_fn, model_args, x, width)
+    final = jnp.where(jnp.isfinite(final), final, jnp.inf)
+    losses = jnp.stack(losses, axis=1) if losses else jnp.zeros((width, 0))
+    return x, losses, final
 
 
 class NutsSpec(NamedTuple):
@@ -225,16 +263,19 @@ def _nuts_programs(model_fn, static, spec: NutsSpec):
     if key not in _NUTS_PROGRAMS:
         init_kernel, sample_kernel = hmc(potential_fn_gen=lambda dyn: _potential(model_fn, dyn, static), algo="NUTS")
 
-        def init(z0, inverse_mass, keys, dynamic):
+        def init(z0, pe0, grad0, inverse_mass, keys, dynamic):
+            # the potential and gradient at the starts come in (`ParamInfo`), computed by
+            # `potential_and_grad`: numpyro's init then differentiates nothing, so this program
+            # holds no copy of the model's gradient
             dense = [tuple(sorted(z0))] if spec.dense_mass else []
             imm = {tuple(sorted(z0)): inverse_mass} if spec.dense_mass else None
 
-            def one(z, k):
-                return init_kernel(z, spec.num_warmup, inverse_mass_matrix=imm, dense_mass=dense,
+            def one(z, pe, g, k):
+                return init_kernel(ParamInfo(z, pe, g), spec.num_warmup, inverse_mass_matrix=imm, dense_mass=dense,
                                    target_accept_prob=spec.target_accept, max_tree_depth=spec.max_tree_depth,
                                    model_args=(dynamic,), rng_key=k)  # fmt: skip
 
-            return jax.vmap(one)(z0, keys)
+            return jax.vmap(one)(z0, pe0, grad0, keys)
 
         def chunk(state, dynamic):
             def body(s, _):
@@ -256,12 +297,15 @@ def chunk_length(warmup: int, draws: int, most: int = 50) -> int:
 
 def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup: int, draws: int,
                 target_accept: float = 0.9, max_tree_depth: int = 8, dense_mass: bool = True,
-                progress: bool = True, desc: str = "NUTS", z_fallback: dict | None = None) -> Chains:  # fmt: skip
+                progress: bool = True, desc: str = "NUTS", z_fallback: dict | None = None,
+                width: int | None = None) -> Chains:  # fmt: skip
     """NUTS with vectorised chains from `z_init` (unconstrained, leading axis = chain), warm-up
     adaptation starting from `inverse_mass` (dense: a (d, d) matrix over the sites' sorted,
     ravelled coordinates; ignored when `dense_mass` is False). A chain whose start has a
     non-finite potential or gradient starts from `z_fallback` (one point, no chain axis) instead,
-    when given. Returns the `draws` post-warm-up iterations of every chain."""
+    when given. The starts' potential and gradient come from `potential_and_grad` in blocks of
+    `width` (a fit passes its MAP's, so that program is not compiled again). Returns the `draws`
+    post-warm-up iterations of every chain."""
     dynamic, static = _split(model_args)
     spec = NutsSpec(int(warmup), float(target_accept), int(max_tree_depth), bool(dense_mass),
                     chunk_length(warmup, draws))  # fmt: skip
@@ -270,15 +314,14 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
     d = sum(int(np.prod(v.shape[1:])) for v in jax.tree_util.tree_leaves(z_init))
     inverse_mass = jnp.eye(d) if inverse_mass is None else jnp.asarray(inverse_mass)
     keys = jax.random.split(key, n_chains)
-    state = init(z_init, inverse_mass, keys, dynamic)
+    pe0, grad0 = potential_and_grad(model_fn, model_args, z_init, width)
     if z_fallback is not None:
-        grads_ok = [
-            jnp.all(jnp.isfinite(g.reshape(n_chains, -1)), axis=1) for g in jax.tree_util.tree_leaves(state.z_grad)
-        ]
-        ok = jnp.isfinite(state.potential_energy) & jnp.all(jnp.stack(grads_ok), axis=0)
+        grads_ok = [jnp.all(jnp.isfinite(g.reshape(n_chains, -1)), axis=1) for g in jax.tree_util.tree_leaves(grad0)]
+        ok = jnp.isfinite(pe0) & jnp.all(jnp.stack(grads_ok), axis=0)
         if not bool(jnp.all(ok)):
             z_init = {k: jnp.where(ok.reshape(-1, *([1] * (v.ndim - 1))), v, z_fallback[k]) for k, v in z_init.items()}
-            state = init(z_init, inverse_mass, keys, dynamic)
+            pe0, grad0 = potential_and_grad(model_fn, model_args, z_init, width)
+    state = init(z_init, pe0, grad0, inverse_mass, keys, dynamic)
     n_chunks = (warmup + draws) // spec.chunk
     bar = None
     if progress:

@@ -131,7 +131,9 @@ def _run_sampler(model_fn, model_args, settings: FitSettings, key):
     t0 = time.perf_counter()
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
     nuts = settings.sampler == "nuts"
-    cov = laplace_covariance(model_fn, model_args, fit.z) if (settings.dense_mass and nuts) else None
+    # every gradient of the fit in blocks of the MAP's starts: one compiled gradient program
+    width = settings.map_starts
+    cov = laplace_covariance(model_fn, model_args, fit.z, width=width) if (settings.dense_mass and nuts) else None
     t_map = time.perf_counter() - t0
     t0 = time.perf_counter()
     extra = {}
@@ -140,7 +142,7 @@ def _run_sampler(model_fn, model_args, settings: FitSettings, key):
         chains = programs.nuts_chains(
             model_fn, model_args, z_init, cov, k_mcmc, warmup=settings.warmup, draws=settings.draws,
             target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
-            dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z,
+            dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z, width=width,
         )  # fmt: skip
     else:
         from ._smc import smc_chains
