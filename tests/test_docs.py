@@ -81,7 +81,14 @@ def test_docs_show_commands():
     assert len(COMMANDS) >= 20
 
 
-@pytest.mark.parametrize("doc,cmd", COMMANDS, ids=[f"{d}:{c[:60]}" for d, c in COMMANDS])
+def _same_worker(doc, cmd):
+    """`sinkrise sensitivity` runs here at the size test_sensitivity.py::test_sensitivity_cli uses:
+    on one xdist worker the second reuses the first's compiled program (`sensitivity._grid_program`)."""
+    marks = [pytest.mark.xdist_group("sensitivity")] if cmd.startswith("sinkrise sensitivity") else []
+    return pytest.param(doc, cmd, marks=marks, id=f"{doc}:{cmd[:60]}")
+
+
+@pytest.mark.parametrize("doc,cmd", [_same_worker(d, c) for d, c in COMMANDS])
 def test_documented_command(doc, cmd, tmp_path, monkeypatch):
     argv = shlex.split(cmd.replace("$USER", "user"))
     if argv[0] == "python":

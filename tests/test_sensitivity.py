@@ -2,6 +2,7 @@
 
 import jax
 import numpy as np
+import pytest
 
 from sinkrise.sensitivity import SENS_PARAMS, _params, _vector, outputs_at, sensitivity_grid
 
@@ -35,6 +36,7 @@ def test_sensitivity_matches_finite_differences(paper):
     assert _params(x0, paper).C == paper.C
 
 
+@pytest.mark.xdist_group("sensitivity")  # with the documented `sinkrise sensitivity` command (test_docs.py)
 def test_sensitivity_cli(tmp_path):
     from sinkrise.cli import main
 

@@ -4,6 +4,7 @@ initial velocity, equilibrium depth and event time with respect to every paramet
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -42,6 +43,20 @@ def outputs_at(x, A, f, h0, base, variant, smooth, t1):
     )
 
 
+@eqx.filter_jit
+def _grid_program(x0, AA, FF, h0, base, variant, smooth, t1):
+    """Values, validity and Jacobians at every grid point, one program per grid shape and
+    options: a module-level function, so later grids of the same shape (new parameter values,
+    new amplitudes) reuse the compiled program instead of tracing and compiling it again."""
+
+    def one(a, ff):
+        y, ok = outputs_at(x0, a, ff, h0, base, variant, smooth, t1)
+        J = jax.jacrev(lambda x: outputs_at(x, a, ff, h0, base, variant, smooth, t1)[0])(x0)
+        return y, ok, J
+
+    return jax.vmap(one)(AA, FF)
+
+
 GRID_A = np.linspace(0.05, 0.25, 9)
 GRID_F = np.linspace(1.0, 20.0, 10)
 
@@ -59,12 +74,8 @@ def sensitivity_grid(params: Params | None = None, amplitudes=GRID_A, frequencie
     f = np.asarray(frequencies, float)
     AA, FF = (jnp.asarray(v) for v in af_grid(A, f)[:2])
 
-    def one(a, ff):
-        y, ok = outputs_at(x0, a, ff, h0, base, variant, smooth, t1)
-        J = jax.jacrev(lambda x: outputs_at(x, a, ff, h0, base, variant, smooth, t1)[0])(x0)
-        return y, ok, J
-
-    y, ok, J = jax.jit(jax.vmap(one))(AA, FF)
+    smooth = None if smooth is None else float(smooth)
+    y, ok, J = _grid_program(x0, AA, FF, float(h0), base, variant, smooth, float(t1))  # options static
     y, ok, J = np.asarray(y), np.asarray(ok), np.asarray(J)
     y = np.where(ok, y, np.nan)
     J = np.where(ok[..., None], J, np.nan)
