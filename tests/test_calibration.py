@@ -208,17 +208,20 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
     assert main(["ppc", str(bad), "--out", str(tmp_path / "ppc")]) == 2
 
 
-# 2 chains x (300 + 1000) with the quadrature likelihood (within 1e-4 m of diffrax, against 2 mm
+# 2 chains x (300 + 500) with the quadrature likelihood (within 1e-4 m of diffrax, against 2 mm
 # noise; the diffrax likelihood is fitted end to end by the SBC test). Vectorised chains move in
-# lockstep, so 2 long chains beat 4 short ones; bulk ESS 1069-1581 for every parameter, R-hat 1.00.
-# The fixture's time is compilation and the MAP: 500 draws took as long (256 s against 253 s).
-RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", "1000", "--seed", "0", "--solver", "quadrature"]
+# lockstep, so 2 long chains beat 4 short ones. Since the fit shares one gradient program
+# (session 14) its time is NUTS running, not compiling: at 2 x (300 + 1000) (bulk ESS 936-1277,
+# R-hat 1.00) NUTS took 383 of the fit's 482 s on one shared core, so the draws are now 500.
+RECOVERY_DRAWS = 500
+RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", str(RECOVERY_DRAWS), "--seed", "0", "--solver",
+                     "quadrature"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def recovery_fit(tmp_path_factory):
     """One CLI fit shared by the recovery and end-to-end tests: the 5 synthetic runs of
-    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 2 chains x (300 + 1000)."""
+    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 2 chains x (300 + 500)."""
     tmp = tmp_path_factory.mktemp("recovery")
     ts = make_synthetic(seed=0)
     src = data.save(ts, tmp / "syn.nc")
@@ -380,9 +383,9 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     ids = [r.run_id for r in ts.runs]
     assert list(idata.log_likelihood.data_vars) == ["h"]  # trajectories only: what LOO should see
     assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
-    assert idata.log_likelihood["h"].shape == (2, 1000, len(ts))
+    assert idata.log_likelihood["h"].shape == (2, RECOVERY_DRAWS, len(ts))
     # every draw's posterior predictive, by chain: arviz's LOO-PIT runs on it
-    assert idata.posterior_predictive["h"].shape[:3] == (2, 1000, len(ts))
+    assert idata.posterior_predictive["h"].shape[:3] == (2, RECOVERY_DRAWS, len(ts))
     pit = az.loo_pit(**sr.calibration.loo_pit_inputs(idata))
     assert pit.shape == (sum(len(r.t) for r in ts.runs),) and 0.25 < float(np.mean(pit)) < 0.75
     az.plot_loo_pit(**sr.calibration.loo_pit_inputs(idata))
