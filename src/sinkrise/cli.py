@@ -227,11 +227,8 @@ def cmd_calibrate(args):
 
     out = _check_new(Path(args.out), args.force)
     report = _check_new(out.with_suffix(".txt"), args.force)
-    for name in ("chains", "draws", "warmup"):
-        if getattr(args, name) < 1:
-            raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
+    _check_fit_sizes(args)
     check_choice("--model", args.variant, VARIANTS, UserError)
-    _check_map_options(args)
     if bool(args.data) == bool(args.claims):
         raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
@@ -435,9 +432,11 @@ def _map_options(parser, starts: int):
     parser.add_argument("--map-steps", type=int, default=400, help="Adam steps of every MAP start (0: no optimisation)")
 
 
-def _check_map_options(args):
-    if args.map_starts < 1:
-        raise UserError(f"`--map-starts` must be an integer >= 1, got {args.map_starts}")
+def _check_fit_sizes(args):
+    """The sampler's and the MAP's sizes shared by `calibrate` and `demo`, named as options."""
+    for name in ("chains", "draws", "warmup", "map_starts"):
+        if getattr(args, name) < 1:
+            raise UserError(f"`--{name.replace('_', '-')}` must be an integer >= 1, got {getattr(args, name)}")
     if args.map_steps < 0:
         raise UserError(f"`--map-steps` must be an integer >= 0, got {args.map_steps}")
 
@@ -445,10 +444,7 @@ def _check_map_options(args):
 def cmd_demo(args):
     from .demo import run_demo
 
-    for name in ("chains", "draws", "warmup"):
-        if getattr(args, name) < 1:
-            raise UserError(f"`--{name}` must be an integer >= 1, got {getattr(args, name)}")
-    _check_map_options(args)
+    _check_fit_sizes(args)
     with _sampler_failure_as_user_error():
         run_demo(args.out, model=args.variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
                  seed=args.seed, grid=(args.na, args.nf), ppc_draws=args.ppc_draws, progress=not args.quiet,

@@ -214,15 +214,14 @@ def adam_map(model_fn, model_args, z0: dict, steps: int, learning_rate: float):
     NUTS start use too, and the per-step dispatch (~0.1 ms) is small beside one gradient of a
     trajectory likelihood (ms)."""
     init, update = _adam_update(int(steps), float(learning_rate))
-    width = _leading(z0)
     x, state, losses = z0, init(z0), []
     for _ in range(int(steps)):
-        loss, g = potential_and_grad(model_fn, model_args, x, width)
+        loss, g = potential_and_grad(model_fn, model_args, x)
         x, state, loss = update(x, state, loss, g)
         losses.append(loss)
-    final, _ = potential_and_grad(model_fn, model_args, x, width)
+    final, _ = potential_and_grad(model_fn, model_args, x)
     final = jnp.where(jnp.isfinite(final), final, jnp.inf)
-    losses = jnp.stack(losses, axis=1) if losses else jnp.zeros((width, 0))
+    losses = jnp.stack(losses, axis=1) if losses else jnp.zeros((_leading(z0), 0))
     return x, losses, final
 
 
