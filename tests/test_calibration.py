@@ -332,13 +332,14 @@ def test_rank_uniformity_statistic():
         rank_uniformity(np.array([20]), 19)
 
 
-def test_sbc_replicates_tiny():
+def test_sbc_replicates_tiny(monkeypatch):
     """Two SBC replicates at tiny size run the whole recipe (prior draw, simulation from the
     model, MAP, Laplace, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a
     prior draw; and replicates after the first compile nothing: the fitting programs take the data
     as arguments, so one compilation serves every replicate."""
     from jax import monitoring
 
+    from sinkrise.calibration import _model
     from sinkrise.calibration._sbc import sbc
 
     compiles = []
@@ -349,6 +350,9 @@ def test_sbc_replicates_tiny():
 
     after = []
     monitoring.register_event_duration_secs_listener(listener)
+    solves = []  # Python calls of the trajectory solver, i.e. traces of it
+    traced = _model.trajectory
+    monkeypatch.setattr(_model, "trajectory", lambda *a, **k: solves.append(1) or traced(*a, **k))
     try:
         settings = FitSettings(chains=2, warmup=20, draws=20, map_starts=2, map_steps=20, progress=False)
         res = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0,
@@ -356,6 +360,9 @@ def test_sbc_replicates_tiny():
     finally:
         monitoring.unregister_event_duration_listener(listener)
     assert after[0] > 0 and after[1] == after[0], after  # the later replicate compiled nothing
+    # the runs' solve is traced once per error mode (`_model._run_depths`), not once per program:
+    # the simulation (raise), and the MAP, Laplace and NUTS programs (nan) share their traces
+    assert 1 <= len(solves) <= 2, len(solves)
     for k in (*FIT_PARAMS, "sigma_model"):
         r = res["ranks"][k]
         assert r.shape == (2,) and np.all((r >= 0) & (r <= 9))
@@ -419,6 +426,29 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
         "loo-pit.png",
     ):  # arviz's plots too
         assert (out / name).stat().st_size > 0, name
+
+
+def test_non_finite_results_are_an_error_not_a_file():
+    """A solver breakdown at a posterior draw (NaN in the predictive depths or the log-likelihood)
+    stops the fit with FitError naming what and how many draws, and the CLI reports it in one line;
+    padded entries (outside the mask) do not count."""
+    from sinkrise.calibration import FitError
+    from sinkrise.calibration._fit import _check_finite
+    from sinkrise.cli import UserError, _sampler_failure_as_user_error
+
+    pp = np.zeros((4, 2, 3))
+    mask = np.array([[True, True, False], [True, True, True]])
+    pp[1, 0, 2] = np.nan  # padding: ignored
+    _check_finite(pp, mask, "posterior predictive depth")
+    pp[2, 1, 0] = pp[3, 0, 1] = np.inf
+    with pytest.raises(FitError, match="posterior predictive depth is not finite at 2 posterior draw"):
+        _check_finite(pp, mask, "posterior predictive depth")
+    ll = np.zeros((2, 5, 3))
+    ll[1, 4, 2] = np.nan
+    with pytest.raises(FitError, match="log-likelihood is not finite at 1 posterior draw"):
+        _check_finite(ll, None, "log-likelihood")
+    with pytest.raises(UserError, match="nothing was written"), _sampler_failure_as_user_error():
+        _check_finite(ll, None, "log-likelihood")
 
 
 def test_calibrate_claims_cli_errors(tmp_path, synthetic):

@@ -211,13 +211,13 @@ def _load_data(paths):
 
 @contextlib.contextmanager
 def _sampler_failure_as_user_error():
-    """A sampler that cannot proceed (SMC degeneracy: no prior draw fits the data) is reported in
-    one line, like bad input, not as a traceback."""
-    from .calibration import SmcError
+    """A sampler that cannot proceed (SMC degeneracy: no prior draw fits the data), or a fit whose
+    result would hold a non-finite value (`FitError`), is reported in one line, like bad input, not as a traceback."""
+    from .calibration import FitError, SmcError
 
     try:
         yield
-    except SmcError as e:
+    except (SmcError, FitError) as e:
         raise UserError(str(e)) from None
 
 

@@ -4,7 +4,7 @@ SMC), diagnostics, posterior predictive checks over the (A, f) plane, the paper'
 and simulation-based calibration. Everything the CLI, `inference/`, `benchmarks/` and the
 notebooks use is exported here; the underscored modules are implementation.
 
-- Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`,
+- Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`, `FitError`,
   `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
   `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
@@ -38,6 +38,7 @@ from ._claims import fate_check as fate_check
 from ._claims import load_claims as load_claims
 from ._diagnostics import diagnostics as diagnostics
 from ._diagnostics import optima_outside_draws as optima_outside_draws
+from ._fit import FitError as FitError
 from ._fit import FitJob as FitJob
 from ._fit import FitSettings as FitSettings
 from ._fit import calibrate as calibrate

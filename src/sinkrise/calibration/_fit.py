@@ -39,6 +39,7 @@ __all__ = [
     "FitJob",
     "run_fit_job",
     "fit_provenance",
+    "FitError",
     # re-exported from the modules they live in
     "MapResult",
     "map_fit",
@@ -135,16 +136,22 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     every = settings.ppc_draws is None or settings.ppc_draws >= n
     take = np.arange(n) if every else np.linspace(0, n - 1, settings.ppc_draws).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    pp = np.asarray(
-        programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
-    )
+    # traced in the fit's error mode, like the sampler's programs (a breakdown is NaN, not a crash
+    # after the sampling), and then checked: no NaN reaches the file
+    with solver_errors_as_nan():
+        pp = np.asarray(
+            programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
+        )
+    _check_finite(pp, np.asarray(batch.mask), "posterior predictive depth")
     # every draw: shaped (chain, draw) like the posterior, so that arviz pairs it with the
     # log-likelihood (LOO-PIT); a thinned set is one pseudo-chain
     pp = pp.reshape(mcmc.get_samples(group_by_chain=True)["C"].shape[:2] + pp.shape[1:]) if every else pp[None]
     run_ids = [r.run_id for r in data.runs]
     # the prior and support factors are not data: LOO sees the trajectories only
-    idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)}, coords={"run": run_ids},
-                                   dims={"h": ["run", "obs"]})  # fmt: skip
+    with solver_errors_as_nan():
+        idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)},
+                                       coords={"run": run_ids}, dims={"h": ["run", "obs"]})  # fmt: skip
+    _check_finite(idata.log_likelihood["h"].values, None, "log-likelihood")
     idata.add_groups(posterior_predictive={"h": pp}, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
     idata.add_groups(constant_data=constant_data(base, batch, run_ids))
     losses, starts = fit.losses, fit.start_losses
@@ -157,6 +164,22 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)
     return idata
+
+
+class FitError(RuntimeError):
+    """A fit that sampled but cannot give a result without non-finite values (no file is written)."""
+
+
+def _check_finite(values: np.ndarray, mask, what: str):
+    """Raise FitError if `values` (draws first; `mask` over the trailing axes, None for all) hold
+    a non-finite entry: a solver breakdown at a posterior draw, which would be a NaN in the file."""
+    v = np.asarray(values)
+    bad = ~np.isfinite(v) & (True if mask is None else np.broadcast_to(mask, v.shape))
+    if bad.any():
+        k = 1 if mask is None else np.ndim(mask)  # the trailing axes of one draw
+        n_draws = int(bad.reshape(*bad.shape[:-k], -1).any(axis=-1).sum())
+        raise FitError(f"the {what} is not finite at {n_draws} posterior draw(s) (the trajectory solver broke "
+                       "down there); nothing was written: refit with another --seed or --solver")  # fmt: skip
 
 
 @dataclasses.dataclass(frozen=True)

@@ -57,6 +57,7 @@ from __future__ import annotations
 import math
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -193,13 +194,36 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
     if n_grid is not None:
         opts["n_grid"] = n_grid
 
+    return _run_depths(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t, p, variant, smooth, opts,
+                       _solver_error_mode())  # fmt: skip
+
+
+def _solver_error_mode():
+    """equinox's runtime-error mode at trace time ("raise", or "nan" inside
+    `solver_errors_as_nan`): part of `_run_depths`'s cache key, so that a trace made inside a fit
+    (breakdowns are NaN, i.e. rejections) is never reused outside one (breakdowns raise)."""
+    try:
+        import equinox._errors as eqx_errors
+    except ImportError:  # pragma: no cover - equinox internals moved: one mode only
+        return None
+    return getattr(eqx_errors, "EQX_ON_ERROR", None)
+
+
+@eqx.filter_jit
+def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts, error_mode):
+    """The runs' depths, one vmapped solve. Jitted on its own so that its trace, and JAX's
+    transformations of it (gradient, batching over draws), are made once per process, shapes and
+    `error_mode` (static, a cache key only), and every program that calls it reuses them: the
+    MAP's gradient, NUTS's, the log-likelihood and the predictive. A tiny fit of 5 synthetic runs
+    traced 56.7 s of jaxprs before, 27.5 s with it (2026-12-17, one core)."""
+
     def one(A, f, h0, R, rho_m, H, t):
         pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
                     beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
         tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, **opts)
         return tr.h
 
-    return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
+    return jax.vmap(one)(A, f, h0, R, rho_m, H, t)
 
 
 def _alpha_lo(kappa):
