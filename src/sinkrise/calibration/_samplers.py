@@ -82,7 +82,11 @@ def solver_errors_as_nan():
     returns NaN instead of raising. Used around the fits: a leapfrog step or Adam step into a
     region where one trajectory's solve breaks down must become a rejected point (NaN potential
     = a divergence for NUTS, a skipped step for the MAP fit), not a crash of the whole fit.
-    Programs traced outside it keep equinox's default (raise). equinox caches its jitted check
+    Programs traced outside it keep equinox's default (raise), with one caveat measured on the
+    jaxpr of `predict_runs` (2026-12-17): JAX's own trace caches keep the mode a diffrax solve was
+    first traced in, so a solve of the same shapes traced inside stays NaN-mode outside and one
+    traced outside first keeps its checks inside; only `jax.clear_caches()` resets that, at the cost
+    of every compiled program. So `calibrate` checks what it writes (`FitError`). equinox caches its jitted check
     per signature, so that cache is cleared on entry and exit (all of JAX's caches where equinox
     no longer exposes it).
 
