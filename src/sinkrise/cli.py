@@ -212,7 +212,8 @@ def _load_data(paths):
 @contextlib.contextmanager
 def _sampler_failure_as_user_error():
     """A sampler that cannot proceed (SMC degeneracy: no prior draw fits the data), or a fit whose
-    result would hold a non-finite value (`FitError`), is reported in one line, like bad input, not as a traceback."""
+    result would hold a non-finite value (`FitError`), is reported in one line, like bad input,
+    not as a traceback."""
     from .calibration import FitError, SmcError
 
     try:

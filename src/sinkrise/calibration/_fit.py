@@ -136,22 +136,21 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     every = settings.ppc_draws is None or settings.ppc_draws >= n
     take = np.arange(n) if every else np.linspace(0, n - 1, settings.ppc_draws).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
-    # traced in the fit's error mode, like the sampler's programs (a breakdown is NaN, not a crash
-    # after the sampling), and then checked: no NaN reaches the file
+    run_ids = [r.run_id for r in data.runs]
+    # the predictive and the log-likelihood are traced in the fit's error mode, like the sampler's
+    # programs (a breakdown is NaN, not a crash after the sampling), and then checked: no NaN
+    # reaches the file. The prior and support factors are not data: LOO sees the trajectories only.
     with solver_errors_as_nan():
         pp = np.asarray(
             programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
         )
+        idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)},
+                                       coords={"run": run_ids}, dims={"h": ["run", "obs"]})  # fmt: skip
     _check_finite(pp, np.asarray(batch.mask), "posterior predictive depth")
+    _check_finite(idata.log_likelihood["h"].values, None, "log-likelihood")
     # every draw: shaped (chain, draw) like the posterior, so that arviz pairs it with the
     # log-likelihood (LOO-PIT); a thinned set is one pseudo-chain
     pp = pp.reshape(mcmc.get_samples(group_by_chain=True)["C"].shape[:2] + pp.shape[1:]) if every else pp[None]
-    run_ids = [r.run_id for r in data.runs]
-    # the prior and support factors are not data: LOO sees the trajectories only
-    with solver_errors_as_nan():
-        idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)},
-                                       coords={"run": run_ids}, dims={"h": ["run", "obs"]})  # fmt: skip
-    _check_finite(idata.log_likelihood["h"].values, None, "log-likelihood")
     idata.add_groups(posterior_predictive={"h": pp}, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
     idata.add_groups(constant_data=constant_data(base, batch, run_ids))
     losses, starts = fit.losses, fit.start_losses

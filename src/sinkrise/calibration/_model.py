@@ -200,8 +200,10 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
 
 def _solver_error_mode():
     """equinox's runtime-error mode at trace time ("raise", or "nan" inside
-    `solver_errors_as_nan`): part of `_run_depths`'s cache key, so that a trace made inside a fit
-    (breakdowns are NaN, i.e. rejections) is never reused outside one (breakdowns raise)."""
+    `solver_errors_as_nan`): part of `_run_depths`'s cache key, so that this module's trace made
+    inside a fit is not reused outside one. JAX's own trace caches below it can still carry a
+    diffrax solve's mode across (see `solver_errors_as_nan`), which is why `calibrate` checks what
+    it writes."""
     try:
         import equinox._errors as eqx_errors
     except ImportError:  # pragma: no cover - equinox internals moved: one mode only
@@ -215,7 +217,7 @@ def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts, error_mode):
     transformations of it (gradient, batching over draws), are made once per process, shapes and
     `error_mode` (static, a cache key only), and every program that calls it reuses them: the
     MAP's gradient, NUTS's, the log-likelihood and the predictive. A tiny fit of 5 synthetic runs
-    traced 56.7 s of jaxprs before, 27.5 s with it (2026-12-17, one core)."""
+    traced 55.5 s of jaxprs before, 23-29 s with it (2026-12-17, one core, benchmarks/README.md)."""
 
     def one(A, f, h0, R, rho_m, H, t):
         pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,

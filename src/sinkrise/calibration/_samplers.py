@@ -84,11 +84,11 @@ def solver_errors_as_nan():
     = a divergence for NUTS, a skipped step for the MAP fit), not a crash of the whole fit.
     Programs traced outside it keep equinox's default (raise), with one caveat measured on the
     jaxpr of `predict_runs` (2026-12-17): JAX's own trace caches keep the mode a diffrax solve was
-    first traced in, so a solve of the same shapes traced inside stays NaN-mode outside and one
-    traced outside first keeps its checks inside; only `jax.clear_caches()` resets that, at the cost
-    of every compiled program. So `calibrate` checks what it writes (`FitError`). equinox caches its jitted check
-    per signature, so that cache is cleared on entry and exit (all of JAX's caches where equinox
-    no longer exposes it).
+    first traced in, so a solve of the same shapes traced inside stays NaN-mode outside, and one
+    traced outside first keeps its checks inside; only `jax.clear_caches()` resets that, at the
+    cost of every compiled program. So `calibrate` checks what it writes (`FitError`). equinox
+    caches its jitted check per signature, so that cache is cleared on entry and exit (all of
+    JAX's caches where equinox no longer exposes it).
 
     Why it is still here (it writes equinox's private `_errors.EQX_ON_ERROR`; the only public
     switch is the `EQX_ON_ERROR` environment variable, read once at import): the trajectory
