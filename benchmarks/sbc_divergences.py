@@ -41,7 +41,6 @@ from sinkrise.calibration import (  # noqa: E402
     programs,
     run_sampler,
     simulate_design,
-    solver_errors_as_nan,
 )
 
 S = FitSettings(chains=int(os.environ.get("CH", 2)), warmup=int(os.environ.get("WU", 250)), draws=200, map_starts=8,
@@ -109,8 +108,7 @@ def diagnose(i, theta, args, key):
     rng = np.random.default_rng(0)
     for scale in (0.1, 0.5, 1.0):
         pert = {k: v + scale * v.std(axis=0) * rng.standard_normal(v.shape) for k, v in zs.items()}
-        with solver_errors_as_nan():
-            pe, _ = programs.potential_and_grad(model, args, pert)
+        pe, _ = programs.potential_and_grad(model, args, pert)
         print(f"  perturbed by {scale} sd: non-finite potential {np.mean(~np.isfinite(np.asarray(pe))):.3f}")
     sys.stdout.flush()
 

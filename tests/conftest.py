@@ -3,9 +3,9 @@
 JAX's persistent compilation cache lives in a folder of this test session (shared by the xdist
 workers and by the CLI subprocesses the tests start, through the environment), so a program that
 one process compiled is loaded, not compiled again, by the others; it starts empty in every
-session, so no test depends on an earlier run. JAX does not persist programs with host callbacks,
-which equinox's runtime checks in the diffrax solves are, so it serves the quadrature solver's
-programs and the small ones."""
+session, so no test depends on an earlier run. JAX does not persist programs with host callbacks;
+sinkrise runs equinox's runtime checks in their NaN mode (`sinkrise._errors_mode`), which has
+none, so the diffrax solves' programs are persisted too."""
 
 import os
 import tempfile

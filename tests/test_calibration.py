@@ -360,9 +360,9 @@ def test_sbc_replicates_tiny(monkeypatch):
     finally:
         monitoring.unregister_event_duration_listener(listener)
     assert after[0] > 0 and after[1] == after[0], after  # the later replicate compiled nothing
-    # the runs' solve is traced once per error mode (`_model._run_depths`), not once per program:
-    # the simulation (raise), and the MAP, Laplace and NUTS programs (nan) share their traces
-    assert 1 <= len(solves) <= 2, len(solves)
+    # the runs' solve is traced once (`_model._run_depths`), not once per program: the simulation
+    # of the replicates' data and the MAP, Laplace and NUTS programs share its trace
+    assert len(solves) == 1, len(solves)
     for k in (*FIT_PARAMS, "sigma_model"):
         r = res["ranks"][k]
         assert r.shape == (2,) and np.all((r >= 0) & (r <= 9))
@@ -484,23 +484,37 @@ def test_non_finite_parameters_are_rejections_not_errors(solver):
     assert np.isfinite(float(v)) and np.isfinite(float(g)) and float(v) > 0
 
 
-def test_solver_errors_become_nan_inside_fits_only():
-    """Inside `solver_errors_as_nan` (around every fit) an equinox runtime check returns NaN, so a
-    breakdown of one trajectory's solve is a rejected point; outside it still raises."""
+def test_solver_errors_are_nan_through_equinox_public_switch(tmp_path):
+    """sinkrise sets EQX_ON_ERROR=nan before equinox is imported, so a runtime check in the solver
+    stack returns NaN (a fit's rejected point) in every program; a user's own choice is kept, and a
+    fit then warns once that a breakdown would stop it."""
+    import warnings
+
     import equinox as eqx
 
-    from sinkrise.calibration import solver_errors_as_nan
+    from sinkrise import _errors_mode
 
-    def checked(x):
-        return eqx.error_if(x, x > 1.0, "x too large")
-
-    with pytest.raises(Exception, match="x too large"):  # traced outside first: equinox caches it
-        jax.jit(lambda x: checked(x) * 2.0)(jnp.asarray(2.0)).block_until_ready()
-    with solver_errors_as_nan():
-        inside = jax.jit(checked)(jnp.asarray(2.0))
-    assert np.isnan(float(inside))
-    with pytest.raises(Exception, match="x too large"):
-        jax.jit(lambda x: checked(x) + 0.0)(jnp.asarray(2.0)).block_until_ready()
+    assert sr.SOLVER_ERROR_MODE == "nan"  # this test session imports sinkrise before equinox
+    out = jax.jit(lambda x: eqx.error_if(x, x > 1.0, "x too large") * 2.0)(jnp.asarray(2.0))
+    assert np.isnan(float(out))
+    code = ("import os, sinkrise, equinox as eqx, jax, jax.numpy as jnp\n"
+            "print(sinkrise.SOLVER_ERROR_MODE, os.environ['EQX_ON_ERROR'])\n"
+            "jax.jit(lambda x: eqx.error_if(x, x > 1.0, 'x too large'))(jnp.asarray(2.0)).block_until_ready()\n")  # fmt: skip
+    env = {k: v for k, v in full_optimisation_env().items() if k != "EQX_ON_ERROR"}
+    done = subprocess.run([sys.executable, "-c", code], env=env | {"EQX_ON_ERROR": "raise"}, capture_output=True,
+                          text=True, cwd=tmp_path)  # fmt: skip
+    assert done.returncode != 0 and done.stdout.split() == ["raise", "raise"], (done.stdout, done.stderr[-500:])
+    assert "x too large" in done.stderr
+    done = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.split() == ["nan", "nan"], (done.stdout, done.stderr[-500:])
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(_errors_mode, "SOLVER_ERROR_MODE", "raise")
+        mp.setattr(_errors_mode, "_warned", False)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            _errors_mode.check_fit_error_mode()
+            _errors_mode.check_fit_error_mode()
+        assert len(caught) == 1 and "EQX_ON_ERROR='raise'" in str(caught[0].message)
 
 
 def test_chain_starts_are_laplace_draws():

@@ -212,14 +212,13 @@ RECOVERY_RUNS = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5), (0.2, 4.0,
 
 
 def _map_of(truth_model, name, steps=400):
-    from sinkrise.calibration import make_batch, map_fit, model, solver_errors_as_nan
+    from sinkrise.calibration import make_batch, map_fit, model
     from sinkrise.synthetic import make_synthetic
 
     base = sr.Params.paper()
     ts = make_synthetic(runs=RECOVERY_RUNS, variant=truth_model, seed=2)
-    with solver_errors_as_nan():
-        args = (make_batch(ts, base), base, name, 0.02, True, "quadrature", "iid")
-        return map_fit(model, args, jax.random.PRNGKey(0), steps=steps, n_starts=4, n_screen=64).values
+    args = (make_batch(ts, base), base, name, 0.02, True, "quadrature", "iid")
+    return map_fit(model, args, jax.random.PRNGKey(0), steps=steps, n_starts=4, n_screen=64).values
 
 
 def test_speed_model_recovers_its_exponent_from_synthetic_runs():

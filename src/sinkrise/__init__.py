@@ -2,9 +2,15 @@
 
 float64: sinkrise does not change JAX's global precision on import. Call `sinkrise.enable_x64()`
 (or `jax.config.update("jax_enable_x64", True)`) before use; the CLI and inference entry points do.
+
+Solver breakdowns are NaN, not exceptions: on import sinkrise sets equinox's `EQX_ON_ERROR` to
+"nan" unless it is already set (`SOLVER_ERROR_MODE`; why, in `sinkrise._errors_mode`).
 """
 
 import importlib.metadata
+
+# first: equinox's error mode is fixed when equinox is imported (`_errors_mode`: NaN, not raise)
+from ._errors_mode import SOLVER_ERROR_MODE as SOLVER_ERROR_MODE  # isort: skip
 
 from ._cone import cone_lift as cone_lift
 from ._cone import cone_resistance as cone_resistance

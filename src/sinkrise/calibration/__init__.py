@@ -8,7 +8,8 @@ notebooks use is exported here; the underscored modules are implementation.
   `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
   `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
-  `solver_errors_as_nan`, `SAMPLERS`, `VAR_NAMES`.
+  `SAMPLERS`, `VAR_NAMES`. Solver breakdowns inside a fit are rejected points: equinox runs in its
+  NaN mode (`sinkrise.SOLVER_ERROR_MODE`).
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
   `Batch`, `predict_runs`, `FIT_PARAMS`, `NOISE_NAMES`, `REPORTED`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER`
   (the likelihood's solver).
@@ -91,7 +92,6 @@ from ._report import vc_at as vc_at
 from ._samplers import SAMPLERS as SAMPLERS
 from ._samplers import SamplerFit as SamplerFit
 from ._samplers import run_sampler as run_sampler
-from ._samplers import solver_errors_as_nan as solver_errors_as_nan
 from ._sbc import design_batch as design_batch
 from ._sbc import rank_uniformity as rank_uniformity
 from ._sbc import sbc as sbc

@@ -29,7 +29,7 @@ from .._params import Params
 from .._trajectory import FATES, trajectory
 from ..data import DataError
 from ._meta import constant_data
-from ._model import _solver_error_mode, params_from, sample_theta
+from ._model import params_from, sample_theta
 
 __all__ = ["load_claims", "claims_log_likelihood", "claims_model", "calibrate_claims", "fate_check"]
 
@@ -78,10 +78,10 @@ def _fate_logp(h_end, claim_index, p: Params):
 
 
 @eqx.filter_jit
-def _end_depths(f, A, h0, t1, p, variant, smooth, error_mode):
+def _end_depths(f, A, h0, t1, p, variant, smooth):
     """Depth at t1 of the runs at frequencies `f`, one vmapped solve; jitted on its own so that
-    its trace is made once per process, shapes and `error_mode` (a cache key only) and reused by
-    the fit's programs (as `_model._run_depths`)."""
+    its trace is made once per process and shapes and reused by the fit's programs (as
+    `_model._run_depths`)."""
 
     def one(ff):
         tr = trajectory(A, ff, h0, p, variant, smooth, t1=t1, n_save=2, n_grid=64, rtol=1e-6, atol=1e-8,
@@ -100,8 +100,7 @@ def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str 
         f = jnp.asarray(fates["frequencies"], float)
         idx = jnp.asarray([FATE_NAMES.index(c) for c in fates["claims"]])
 
-        h_end = _end_depths(f, float(fates["A"]), float(fates["h0"]), float(fates["t1"]), p, variant, smooth,
-                            _solver_error_mode())  # fmt: skip
+        h_end = _end_depths(f, float(fates["A"]), float(fates["h0"]), float(fates["t1"]), p, variant, smooth)
         total = total + jnp.sum(jax.vmap(lambda h, k: _fate_logp(h, k, p))(h_end, idx))
     for v in claims.get("vc", []):
         total = total + jax.scipy.stats.norm.logpdf(v["value"], p.vc(v["h"]), v["sd"])

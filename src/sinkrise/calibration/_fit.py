@@ -31,7 +31,7 @@ from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
 from ._model import DEFAULT_SOLVER, LIKELIHOODS, REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
-from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler, solver_errors_as_nan
+from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler
 
 __all__ = [
     "FitSettings",
@@ -49,7 +49,6 @@ __all__ = [
     "NutsFit",
     "SamplerFit",
     "run_sampler",
-    "solver_errors_as_nan",
     "SAMPLERS",
     "VAR_NAMES",
     "diagnostics",
@@ -137,15 +136,13 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     take = np.arange(n) if every else np.linspace(0, n - 1, settings.ppc_draws).astype(int)
     thinned = {k: v[take] for k, v in samples.items()}
     run_ids = [r.run_id for r in data.runs]
-    # the predictive and the log-likelihood are traced in the fit's error mode, like the sampler's
-    # programs (a breakdown is NaN, not a crash after the sampling), and then checked: no NaN
+    # a solver breakdown at a draw is NaN (`sinkrise._errors_mode`), so both are checked: no NaN
     # reaches the file. The prior and support factors are not data: LOO sees the trajectories only.
-    with solver_errors_as_nan():
-        pp = np.asarray(
-            programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
-        )
-        idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)},
-                                       coords={"run": run_ids}, dims={"h": ["run", "obs"]})  # fmt: skip
+    pp = np.asarray(
+        programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
+    )
+    idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)},
+                                   coords={"run": run_ids}, dims={"h": ["run", "obs"]})  # fmt: skip
     _check_finite(pp, np.asarray(batch.mask), "posterior predictive depth")
     _check_finite(idata.log_likelihood["h"].values, None, "log-likelihood")
     # every draw: shaped (chain, draw) like the posterior, so that arviz pairs it with the

@@ -194,28 +194,14 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
     if n_grid is not None:
         opts["n_grid"] = n_grid
 
-    return _run_depths(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t, p, variant, smooth, opts,
-                       _solver_error_mode())  # fmt: skip
-
-
-def _solver_error_mode():
-    """equinox's runtime-error mode at trace time ("raise", or "nan" inside
-    `solver_errors_as_nan`): part of `_run_depths`'s cache key, so that this module's trace made
-    inside a fit is not reused outside one. JAX's own trace caches below it can still carry a
-    diffrax solve's mode across (see `solver_errors_as_nan`), which is why `calibrate` checks what
-    it writes."""
-    try:
-        import equinox._errors as eqx_errors
-    except ImportError:  # pragma: no cover - equinox internals moved: one mode only
-        return None
-    return getattr(eqx_errors, "EQX_ON_ERROR", None)
+    return _run_depths(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t, p, variant, smooth, opts)
 
 
 @eqx.filter_jit
-def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts, error_mode):
+def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts):
     """The runs' depths, one vmapped solve. Jitted on its own so that its trace, and JAX's
-    transformations of it (gradient, batching over draws), are made once per process, shapes and
-    `error_mode` (static, a cache key only), and every program that calls it reuses them: the
+    transformations of it (gradient, batching over draws), are made once per process and shapes,
+    and every program that calls it reuses them: the
     MAP's gradient, NUTS's, the log-likelihood and the predictive. A tiny fit of 5 synthetic runs
     traced 55.5 s of jaxprs before, 23-29 s with it (2026-12-17, one core, benchmarks/README.md)."""
 

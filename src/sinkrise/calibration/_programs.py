@@ -6,9 +6,9 @@ than the sampling itself in a short fit). Here the model's arguments are split w
 `equinox.partition`: arrays (the data batch) are traced arguments, everything else (the fixed
 parameters, the variant name, the smooth width, a claims dictionary) is static and part of the
 cache key. So simulation-based-calibration replicates, leave-one-run-out fits and repeated
-`calibrate` calls on datasets of the same shape compile once per process. The fits call these
-programs inside `solver_errors_as_nan`, so the compiled programs turn solver breakdowns into NaN
-(a rejected point) wherever they are reused.
+`calibrate` calls on datasets of the same shape compile once per process. Solver breakdowns in
+them are NaN (a rejected point; `sinkrise._errors_mode`), and, having no host callbacks, they can
+be kept in JAX's persistent compilation cache.
 
 - `potential_and_grad` - the potential energy (negative log joint in the unconstrained space) and
   its gradient at a batch of points.

@@ -2,11 +2,10 @@
 multi-start MAP, then NUTS (numpyro's kernel, `programs.nuts_chains`, from Laplace-dispersed
 starts with the Laplace covariance as the initial dense mass matrix) or blackjax's tempered SMC
 (`_smc.smc_chains`); either way a `SamplerFit` with numpyro-like accessors and
-`to_inference_data`. Solver breakdowns inside a fit are rejections (`solver_errors_as_nan`)."""
+`to_inference_data`. Solver breakdowns inside a fit are rejections (NaN: `sinkrise._errors_mode`)."""
 
 from __future__ import annotations
 
-import contextlib
 import time
 from typing import TYPE_CHECKING
 
@@ -14,6 +13,7 @@ import arviz as az
 import jax
 import numpy as np
 
+from .._errors_mode import check_fit_error_mode
 from . import _programs as programs
 from ._diagnostics import optima_outside_draws
 from ._map import chain_starts, laplace_covariance, map_fit
@@ -21,7 +21,7 @@ from ._map import chain_starts, laplace_covariance, map_fit
 if TYPE_CHECKING:  # pragma: no cover
     from ._fit import FitSettings
 
-__all__ = ["SAMPLERS", "SamplerFit", "NutsFit", "solver_errors_as_nan", "run_sampler"]
+__all__ = ["SAMPLERS", "SamplerFit", "NutsFit", "run_sampler"]
 
 SAMPLERS = ("nuts", "smc")
 
@@ -75,47 +75,6 @@ class SamplerFit:
 NutsFit = SamplerFit  # the earlier name
 
 
-@contextlib.contextmanager
-def solver_errors_as_nan():
-    """While tracing inside this context, a runtime check of the solver stack (equinox
-    `error_if`, e.g. lineax refusing a non-finite input in the event root-finder's Newton solve)
-    returns NaN instead of raising. Used around the fits: a leapfrog step or Adam step into a
-    region where one trajectory's solve breaks down must become a rejected point (NaN potential
-    = a divergence for NUTS, a skipped step for the MAP fit), not a crash of the whole fit.
-    Programs traced outside it keep equinox's default (raise), with one caveat measured on the
-    jaxpr of `predict_runs` (2026-12-17): JAX's own trace caches keep the mode a diffrax solve was
-    first traced in, so a solve of the same shapes traced inside stays NaN-mode outside, and one
-    traced outside first keeps its checks inside; only `jax.clear_caches()` resets that, at the
-    cost of every compiled program. So `calibrate` checks what it writes (`FitError`). equinox
-    caches its jitted check per signature, so that cache is cleared on entry and exit (all of
-    JAX's caches where equinox no longer exposes it).
-
-    Why it is still here (it writes equinox's private `_errors.EQX_ON_ERROR`; the only public
-    switch is the `EQX_ON_ERROR` environment variable, read once at import): the trajectory
-    solvers now guard non-finite inputs themselves (`sinkrise.trajectory`), but with finite
-    parameters the DEM fit with the diffrax likelihood still crashed in NUTS on lineax's
-    non-finite-input check inside the event root-finder's implicit JVP (2026-12-15, lab DEM runs,
-    2 x (150 + 150)). The quadrature likelihood has no such check."""
-    try:
-        import equinox._errors as eqx_errors
-    except ImportError:  # pragma: no cover - equinox internals moved; keep the default
-        yield
-        return
-    old = getattr(eqx_errors, "EQX_ON_ERROR", None)
-    if old is None:  # pragma: no cover
-        yield
-        return
-    cached = getattr(getattr(eqx_errors, "branched_error_if_impl_jit", None), "_cached", None)
-    clear = cached.clear_cache if hasattr(cached, "clear_cache") else jax.clear_caches
-    clear()
-    eqx_errors.EQX_ON_ERROR = "nan"
-    try:
-        yield
-    finally:
-        eqx_errors.EQX_ON_ERROR = old
-        clear()
-
-
 def run_sampler(model_fn, model_args, settings: FitSettings, key):
     """The fitting recipe shared by `calibrate`, the claims fit and the SBC: multi-start MAP, then
     `settings.sampler`. NUTS: a Laplace covariance at the MAP as the initial (dense) inverse mass
@@ -125,9 +84,9 @@ def run_sampler(model_fn, model_args, settings: FitSettings, key):
     `settings.smc_steps` Metropolis steps per stage); the MAP then serves
     the multimodality check and the provenance only. Returns (SamplerFit, MapResult, timings).
     The compiled programs are shared by every fit of the same model, static arguments and shapes.
-    Solver breakdowns at extreme parameters are rejections, not errors (`solver_errors_as_nan`)."""
-    with solver_errors_as_nan():
-        return _run_sampler(model_fn, model_args, settings, key)
+    Solver breakdowns at extreme parameters are rejections, not errors (NaN: `sinkrise._errors_mode`)."""
+    check_fit_error_mode()
+    return _run_sampler(model_fn, model_args, settings, key)
 
 
 def _run_sampler(model_fn, model_args, settings: FitSettings, key):
