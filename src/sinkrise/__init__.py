@@ -12,6 +12,7 @@ import importlib.metadata
 # first: equinox's error mode is fixed when equinox is imported (`_errors_mode`: NaN, not raise)
 from ._errors_mode import SOLVER_ERROR_MODE as SOLVER_ERROR_MODE  # isort: skip
 
+from ._compile_cache import enable_compilation_cache as enable_compilation_cache
 from ._cone import cone_lift as cone_lift
 from ._cone import cone_resistance as cone_resistance
 from ._cone import lift_from_resistance as lift_from_resistance

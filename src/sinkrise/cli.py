@@ -455,7 +455,12 @@ def cmd_demo(args):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="sinkrise", description=__doc__.splitlines()[0])
+    parser = _Parser(
+        prog="sinkrise",
+        description=__doc__.splitlines()[0],
+        epilog="Compiled programs are kept on disk for the next command (JAX's compilation cache, in "
+        "$SINKRISE_CACHE_DIR or ~/.cache/sinkrise/jax; SINKRISE_CACHE_DIR=off turns it off).",
+    )
     from . import __version__
 
     parser.add_argument("--version", action="version", version=f"sinkrise {__version__}")
@@ -645,6 +650,9 @@ def main(argv=None) -> int:
         from ._simulate import enable_x64
 
         enable_x64()  # the CLI is an entry point: float64 for every solve
+        from ._compile_cache import enable_compilation_cache
+
+        enable_compilation_cache()  # compiled programs kept on disk for the next command (`_compile_cache`)
         _quiet_arviz_import()
         return args.func(args)
     except (UserError, ParameterError, ValueError, FileNotFoundError, FileExistsError) as e:

@@ -1,0 +1,54 @@
+"""JAX's persistent compilation cache for the command line: a second `sinkrise` command on data
+of the same shape loads its compiled programs from disk instead of compiling them again.
+
+Most of a short fit is XLA compiling the trajectory likelihood's programs (MAP gradient, NUTS,
+log-likelihood, predictive; benchmarks/README.md). Every program can be cached, since solver
+errors are NaN rather than host callbacks (`sinkrise._errors_mode`). Measured (2026-12-17,
+`sinkrise demo` at the tiny size of `test_cli_demo_tiny`, fast-compile XLA flags, one core shared
+with a niced job): 391 s with an empty cache, 186 s with the cache the first run left.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import jax
+
+__all__ = ["CACHE_LIMIT_BYTES", "default_cache_dir", "enable_compilation_cache"]
+
+CACHE_LIMIT_BYTES = 2 * 1024**3  # JAX evicts the least recently used programs beyond this
+
+
+def default_cache_dir() -> Path:
+    """`$SINKRISE_CACHE_DIR`, else `$XDG_CACHE_HOME/sinkrise/jax` (`~/.cache/sinkrise/jax`)."""
+    if os.environ.get("SINKRISE_CACHE_DIR"):
+        return Path(os.environ["SINKRISE_CACHE_DIR"]).expanduser()
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base).expanduser() / "sinkrise" / "jax"
+
+
+def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
+    """Turn on JAX's persistent compilation cache in `path` (default `default_cache_dir()`) and
+    return the folder in use. A cache the caller already chose (`jax_compilation_cache_dir`, or the
+    `JAX_COMPILATION_CACHE_DIR` environment variable) is kept. `SINKRISE_CACHE_DIR=off` (or an
+    unwritable folder) leaves the cache off and returns None. Programs from an older JAX or other
+    XLA flags are never reused (they are part of JAX's cache key)."""
+    current = jax.config.jax_compilation_cache_dir
+    if current:
+        return Path(current)
+    if path is None:
+        if os.environ.get("SINKRISE_CACHE_DIR", "").lower() in ("off", "0", "none"):
+            return None
+        path = default_cache_dir()
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return None
+    if not os.access(path, os.W_OK):
+        return None
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    if jax.config.jax_compilation_cache_max_size == -1:
+        jax.config.update("jax_compilation_cache_max_size", CACHE_LIMIT_BYTES)
+    return path

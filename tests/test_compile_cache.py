@@ -1,0 +1,58 @@
+"""The command line keeps its compiled programs on disk (JAX's persistent compilation cache), in
+the folder the user names or under ~/.cache, never over a cache the caller chose, and not at all
+when turned off."""
+
+import os
+import subprocess
+import sys
+
+import jax
+import pytest
+
+from sinkrise import enable_compilation_cache
+from sinkrise._compile_cache import default_cache_dir
+
+
+def test_default_folder_follows_the_environment(monkeypatch, tmp_path):
+    monkeypatch.delenv("SINKRISE_CACHE_DIR", raising=False)
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "xdg"))
+    assert default_cache_dir() == tmp_path / "xdg" / "sinkrise" / "jax"
+    monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "mine"))
+    assert default_cache_dir() == tmp_path / "mine"
+
+
+def test_enable_keeps_a_chosen_cache_and_can_be_turned_off(monkeypatch, tmp_path):
+    chosen = jax.config.jax_compilation_cache_dir  # the test session's own (conftest)
+    assert chosen and enable_compilation_cache(tmp_path / "other") == type(tmp_path)(chosen)
+    assert jax.config.jax_compilation_cache_dir == chosen
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)
+        monkeypatch.setenv("SINKRISE_CACHE_DIR", "off")
+        assert enable_compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
+        blocker = tmp_path / "a-file"
+        blocker.write_text("")
+        assert enable_compilation_cache(blocker / "cache") is None  # cannot be made: left off
+        monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "mine"))
+        assert enable_compilation_cache() == tmp_path / "mine"
+        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "mine")
+        assert jax.config.jax_compilation_cache_max_size > 0
+    finally:
+        jax.config.update("jax_compilation_cache_dir", chosen)
+
+
+@pytest.mark.xdist_group("cli-cache")
+def test_cli_writes_its_programs_to_the_cache_and_reads_them_back(tmp_path):
+    """Two `sinkrise simulate` commands with an empty cache folder: the first fills it, the
+    second compiles nothing new (the folder does not grow) and prints the same result."""
+    env = {k: v for k, v in os.environ.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+    env |= {"SINKRISE_CACHE_DIR": str(tmp_path / "cache"), "JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS": "0"}
+    cmd = [sys.executable, "-c", "import sys; from sinkrise.cli import main; sys.exit(main(sys.argv[1:]))",
+           "simulate", "-A", "0.1", "-f", "12", "--h0", "0.5", "--t1", "5", "--json"]  # fmt: skip
+    first = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-800:]
+    files = sorted(p.name for p in (tmp_path / "cache").iterdir())
+    assert len(files) >= 1
+    second = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=tmp_path)
+    assert second.returncode == 0, second.stderr[-800:]
+    assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == files
+    assert second.stdout == first.stdout
