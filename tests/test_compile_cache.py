@@ -56,3 +56,26 @@ def test_cli_writes_its_programs_to_the_cache_and_reads_them_back(tmp_path):
     assert second.returncode == 0, second.stderr[-800:]
     assert sorted(p.name for p in (tmp_path / "cache").iterdir()) == files
     assert second.stdout == first.stdout
+
+
+def test_fit_jobs_switch_the_cache_on_in_their_worker(monkeypatch, tmp_path):
+    """`run_fit_job` (what Dask workers run) turns the cache on, so that the leave-one-run-out
+    fits of one shape in other processes load the programs the first one compiled (the fit itself
+    is replaced here: only the switch is under test)."""
+    from sinkrise import data
+    from sinkrise.calibration import FitJob, FitSettings, _fit, run_fit_job
+    from sinkrise.synthetic import make_synthetic
+
+    src = str(data.save(make_synthetic(runs=[(0.1, 3.0, 0.5)], n_obs=5, seed=1), tmp_path / "s.nc"))
+    seen = []
+    monkeypatch.setattr(_fit, "calibrate", lambda *a, **k: seen.append(jax.config.jax_compilation_cache_dir))
+    monkeypatch.setattr(_fit, "save_idata", lambda idata, out: None)
+    monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "worker-cache"))
+    chosen = jax.config.jax_compilation_cache_dir
+    try:
+        jax.config.update("jax_compilation_cache_dir", None)  # a fresh worker process: no cache chosen
+        job = FitJob(data=src, out=str(tmp_path / "fit.nc"), settings=FitSettings(progress=False), run_ids=())
+        assert run_fit_job(job) == job.out
+    finally:
+        jax.config.update("jax_compilation_cache_dir", chosen)
+    assert seen == [str(tmp_path / "worker-cache")]

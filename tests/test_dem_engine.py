@@ -148,8 +148,9 @@ def test_campaign_on_a_local_cluster_survives_a_killed_worker(tmp_path):
 def test_fit_fan_out_on_a_local_cluster_equals_serial_fits(tmp_path):
     """Two fits (different seeds) as picklable jobs: on a 2-worker LocalCluster they give the
     same posteriors as the same jobs run serially, bit for bit (same code, seeds and float64 on
-    the same CPU); a finished job's output is not redone. Slow (280 s on the 2-core machine: every
-    worker process compiles the fit's programs again): `python -m pytest -m slow`."""
+    the same CPU); a finished job's output is not redone. Slow (280 s on the 2-core machine when
+    every worker process compiled the fit's programs again; they now share the test session's
+    compilation cache, not re-measured): `python -m pytest -m slow`."""
     import arviz as az
     from distributed import Client, LocalCluster
 

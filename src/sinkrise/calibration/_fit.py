@@ -193,14 +193,19 @@ class FitJob:
 
 def run_fit_job(job: FitJob) -> str:
     """Run `job` (in any process: float64 is switched on here) unless its output exists; returns
-    the output path."""
+    the output path. JAX's persistent compilation cache is switched on too (unless the caller
+    chose one or turned it off; `sinkrise.enable_compilation_cache`), so that the other fits of the
+    same shape, in other worker processes (the leave-one-run-out fits of one model), load the
+    compiled programs instead of compiling them again."""
     from pathlib import Path
 
+    from .._compile_cache import enable_compilation_cache
     from ..data import load
 
     if Path(job.out).exists():
         return job.out
     jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
     ts = load(job.data)
     runs = [r for r in ts.runs if not job.run_ids or r.run_id in job.run_ids]
     idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), job.settings, data_files=[job.data], pad_to=job.pad_to)
