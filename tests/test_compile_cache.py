@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import jax
-import pytest
 
 from sinkrise import enable_compilation_cache
 from sinkrise._compile_cache import default_cache_dir
@@ -40,7 +39,6 @@ def test_enable_keeps_a_chosen_cache_and_can_be_turned_off(monkeypatch, tmp_path
         jax.config.update("jax_compilation_cache_dir", chosen)
 
 
-@pytest.mark.xdist_group("cli-cache")
 def test_cli_writes_its_programs_to_the_cache_and_reads_them_back(tmp_path):
     """Two `sinkrise simulate` commands with an empty cache folder: the first fills it, the
     second compiles nothing new (the folder does not grow) and prints the same result."""

@@ -161,11 +161,13 @@ def test_cli_version():
     assert proc.returncode == 0 and proc.stdout.strip() == f"sinkrise {sinkrise.__version__}"
 
 
+@pytest.mark.xdist_group("demo-fit")  # before the calibrate notebook, which makes the same fit (test_notebooks.py)
 def test_cli_demo_tiny(tmp_path):
     """The main job (the README's first command) at a tiny size: every promised file, a page that
     links them and states the diagnostics (and, for this unconverged run, says to run longer), and
     no overwrite of an existing folder. Its time is compiling the 12-run fit, PPC and sensitivity
-    programs (372 s beside two other jobs at full XLA optimisation, 2026-12-15)."""
+    programs (372 s beside two other jobs at full XLA optimisation, 2026-12-15); the calibrate
+    notebook's tiny fit is the same fit and loads them from the session's compilation cache."""
     from sinkrise.cli import main
 
     out = tmp_path / "demo"

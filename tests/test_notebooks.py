@@ -23,7 +23,15 @@ def test_every_notebook_is_here_and_clean():
         assert not stale, f"{path.name}: committed with outputs"
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
+def _param(path):
+    # the calibrate notebook's tiny fit is the demo's (12 lab runs, 1 x (10 + 10), 2 MAP starts x
+    # 20): in the demo test's worker, after it, its programs come from the session's compilation
+    # cache (2026-12-17, one core: 164 s warm against 293 s for the former 1-run tiny fit, cold)
+    marks = [pytest.mark.xdist_group("demo-fit")] if path.stem == "calibrate" else []
+    return pytest.param(path, marks=marks, id=path.stem)
+
+
+@pytest.mark.parametrize("path", [_param(p) for p in NOTEBOOKS])
 def test_notebook_runs(path, tmp_path):
     nb = nbformat.read(path, as_version=4)
     first = next(c for c in nb.cells if c.cell_type == "code")
