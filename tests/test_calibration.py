@@ -451,6 +451,30 @@ def test_non_finite_results_are_an_error_not_a_file():
         _check_finite(ll, None, "log-likelihood")
 
 
+def test_nuts_chains_that_never_moved_are_an_error_not_a_file():
+    """A NUTS chain that diverged at every draw (its step size collapsed) is one point, not a
+    posterior: FitError naming the chains and the step size, one CLI line; a chain with some
+    divergences, or an SMC fit, passes."""
+    from types import SimpleNamespace
+
+    from sinkrise.calibration import FitError
+    from sinkrise.calibration._fit import _check_chains_moved
+    from sinkrise.cli import UserError, _sampler_failure_as_user_error
+
+    div = np.zeros((2, 6), bool)
+    step = np.full((2, 6), 0.1)
+    div[0, :3] = True
+    _check_chains_moved(SimpleNamespace(sampler="nuts", chains=SimpleNamespace(diverging=div, step_size=step)))
+    div[1] = True
+    step[1, -1] = 4.6e-151
+    dead = SimpleNamespace(sampler="nuts", chains=SimpleNamespace(diverging=div, step_size=step))
+    with pytest.raises(FitError, match=r"did not move in 1 of 2 chain\(s\).*step size 4.6e-151"):
+        _check_chains_moved(dead)
+    with pytest.raises(UserError, match="Nothing was written"), _sampler_failure_as_user_error():
+        _check_chains_moved(dead)
+    _check_chains_moved(SimpleNamespace(sampler="smc", chains=dead.chains))
+
+
 def test_calibrate_claims_cli_errors(tmp_path, synthetic):
     path = data.save(synthetic, tmp_path / "syn.nc")
     from pathlib import Path

@@ -121,12 +121,13 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
     """Fit the model to a paper's claims (`claims_model`) with the recipe of `calibrate` (multi-
     start MAP, Laplace mass matrix, NUTS); returns InferenceData with posterior, sample_stats and
     the provenance attributes and `constant_data` (the fixed parameters; no runs) that `ppc_plane` reads."""
-    from ._fit import fit_provenance
+    from ._fit import _check_chains_moved, fit_provenance
     from ._samplers import run_sampler
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
     mcmc, fit, timing = run_sampler(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
+    _check_chains_moved(mcmc)
     idata = mcmc.to_inference_data(log_likelihood=False)
     prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
     prov |= {"claims": json.dumps(claims)}

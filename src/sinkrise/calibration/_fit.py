@@ -130,6 +130,7 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     k_fit, k_pp = jax.random.split(key)
     args = (batch, base, settings.variant, settings.smooth)
     mcmc, fit, timing = run_sampler(model, (*args, True, settings.solver, settings.likelihood), settings, k_fit)
+    _check_chains_moved(mcmc)
     samples = mcmc.get_samples()
     n = len(samples["C"])
     every = settings.ppc_draws is None or settings.ppc_draws >= n
@@ -163,7 +164,25 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
 
 
 class FitError(RuntimeError):
-    """A fit that sampled but cannot give a result without non-finite values (no file is written)."""
+    """A fit that sampled but cannot give a result: non-finite values, or NUTS chains that never
+    moved (no file is written)."""
+
+
+def _check_chains_moved(fit) -> None:
+    """Raise FitError if a NUTS chain diverged at every draw: its step size collapsed (a non-finite
+    or non-smooth log density near its start), so its "draws" are one point, not a posterior.
+    Measured: the `hybrid` model with the `ou` likelihood on the 12 lab DEM runs (2026-12-17,
+    2 x (200 + 200)) ended with step size 4.6e-151 and 400 of 400 draws divergent."""
+    if getattr(fit, "sampler", "nuts") != "nuts":
+        return
+    div = np.asarray(fit.chains.diverging, bool)
+    dead = div.all(axis=1)
+    if dead.any():
+        step = np.asarray(fit.chains.step_size)[dead, -1]
+        raise FitError(f"NUTS did not move in {int(dead.sum())} of {len(dead)} chain(s): every draw diverged "
+                       f"(final step size {float(step.min()):.2g}); the log density is not finite or not smooth "
+                       "near the chains' starts. Nothing was written: try another --seed, --solver or "
+                       "--likelihood")  # fmt: skip
 
 
 def _check_finite(values: np.ndarray, mask, what: str):
