@@ -5,11 +5,24 @@ when turned off."""
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import jax
+import pytest
 
 from sinkrise import enable_compilation_cache
 from sinkrise._compile_cache import default_cache_dir
+
+
+@pytest.fixture
+def no_chosen_cache():
+    """As in a fresh process: no compilation cache chosen (the test session's is put back after)."""
+    chosen = jax.config.jax_compilation_cache_dir
+    jax.config.update("jax_compilation_cache_dir", None)
+    try:
+        yield chosen
+    finally:
+        jax.config.update("jax_compilation_cache_dir", chosen)
 
 
 def test_default_folder_follows_the_environment(monkeypatch, tmp_path):
@@ -20,23 +33,22 @@ def test_default_folder_follows_the_environment(monkeypatch, tmp_path):
     assert default_cache_dir() == tmp_path / "mine"
 
 
-def test_enable_keeps_a_chosen_cache_and_can_be_turned_off(monkeypatch, tmp_path):
+def test_enable_keeps_a_chosen_cache(tmp_path):
     chosen = jax.config.jax_compilation_cache_dir  # the test session's own (conftest)
-    assert chosen and enable_compilation_cache(tmp_path / "other") == type(tmp_path)(chosen)
+    assert chosen and enable_compilation_cache(tmp_path / "other") == Path(chosen)
     assert jax.config.jax_compilation_cache_dir == chosen
-    try:
-        jax.config.update("jax_compilation_cache_dir", None)
-        monkeypatch.setenv("SINKRISE_CACHE_DIR", "off")
-        assert enable_compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
-        blocker = tmp_path / "a-file"
-        blocker.write_text("")
-        assert enable_compilation_cache(blocker / "cache") is None  # cannot be made: left off
-        monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "mine"))
-        assert enable_compilation_cache() == tmp_path / "mine"
-        assert jax.config.jax_compilation_cache_dir == str(tmp_path / "mine")
-        assert jax.config.jax_compilation_cache_max_size > 0
-    finally:
-        jax.config.update("jax_compilation_cache_dir", chosen)
+
+
+def test_enable_can_be_turned_off_and_names_its_folder(monkeypatch, tmp_path, no_chosen_cache):
+    monkeypatch.setenv("SINKRISE_CACHE_DIR", "off")
+    assert enable_compilation_cache() is None and jax.config.jax_compilation_cache_dir is None
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    assert enable_compilation_cache(blocker / "cache") is None  # cannot be made: left off
+    monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "mine"))
+    assert enable_compilation_cache() == tmp_path / "mine"
+    assert jax.config.jax_compilation_cache_dir == str(tmp_path / "mine")
+    assert jax.config.jax_compilation_cache_max_size > 0
 
 
 def test_cli_writes_its_programs_to_the_cache_and_reads_them_back(tmp_path):
@@ -56,7 +68,7 @@ def test_cli_writes_its_programs_to_the_cache_and_reads_them_back(tmp_path):
     assert second.stdout == first.stdout
 
 
-def test_fit_jobs_switch_the_cache_on_in_their_worker(monkeypatch, tmp_path):
+def test_fit_jobs_switch_the_cache_on_in_their_worker(monkeypatch, tmp_path, no_chosen_cache):
     """`run_fit_job` (what Dask workers run) turns the cache on, so that the leave-one-run-out
     fits of one shape in other processes load the programs the first one compiled (the fit itself
     is replaced here: only the switch is under test)."""
@@ -69,11 +81,6 @@ def test_fit_jobs_switch_the_cache_on_in_their_worker(monkeypatch, tmp_path):
     monkeypatch.setattr(_fit, "calibrate", lambda *a, **k: seen.append(jax.config.jax_compilation_cache_dir))
     monkeypatch.setattr(_fit, "save_idata", lambda idata, out: None)
     monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "worker-cache"))
-    chosen = jax.config.jax_compilation_cache_dir
-    try:
-        jax.config.update("jax_compilation_cache_dir", None)  # a fresh worker process: no cache chosen
-        job = FitJob(data=src, out=str(tmp_path / "fit.nc"), settings=FitSettings(progress=False), run_ids=())
-        assert run_fit_job(job) == job.out
-    finally:
-        jax.config.update("jax_compilation_cache_dir", chosen)
+    job = FitJob(data=src, out=str(tmp_path / "fit.nc"), settings=FitSettings(progress=False), run_ids=())
+    assert run_fit_job(job) == job.out
     assert seen == [str(tmp_path / "worker-cache")]

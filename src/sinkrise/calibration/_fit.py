@@ -173,7 +173,7 @@ def _check_chains_moved(fit) -> None:
     or non-smooth log density near its start), so its "draws" are one point, not a posterior.
     Measured: the `hybrid` model with the `ou` likelihood on the 12 lab DEM runs (2026-12-17,
     2 x (200 + 200)) ended with step size 4.6e-151 and 400 of 400 draws divergent."""
-    if getattr(fit, "sampler", "nuts") != "nuts":
+    if fit.sampler != "nuts":
         return
     div = np.asarray(fit.chains.diverging, bool)
     dead = div.all(axis=1)

@@ -201,9 +201,9 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
 def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts):
     """The runs' depths, one vmapped solve. Jitted on its own so that its trace, and JAX's
     transformations of it (gradient, batching over draws), are made once per process and shapes,
-    and every program that calls it reuses them: the
-    MAP's gradient, NUTS's, the log-likelihood and the predictive. A tiny fit of 5 synthetic runs
-    traced 55.5 s of jaxprs before, 23-29 s with it (2026-12-17, one core, benchmarks/README.md)."""
+    and every program that calls it reuses them: the MAP's gradient, NUTS's, the log-likelihood
+    and the predictive. A tiny fit of 5 synthetic runs traced 55.5 s of jaxprs before, 23-29 s
+    with it (2026-12-17, one core, benchmarks/README.md)."""
 
     def one(A, f, h0, R, rho_m, H, t):
         pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
