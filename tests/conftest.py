@@ -15,9 +15,14 @@ from pathlib import Path
 # once each (a tiny fit of one DEM run spends ~100 of its ~140 s compiling). With LLVM's backend
 # optimisation off, one such fit compiled 2.5-3x faster and a likelihood gradient ran 1.6x slower
 # (2026-12-15, /tmp measurements quoted in benchmarks/README.md). Results do not depend on it (no
-# fast-math either way). Set only where the caller has not chosen XLA flags; inherited by the CLI
+# fast-math either way). XLA's CPU fusion emitters off and codegen in one piece: on the 5-run
+# synthetic likelihood (one core, 2026-12-17) compiling its gradient took 3.3 s against 16.6 s with
+# the optimisation flags alone (diffrax: 7.7 s against 25.5 s), at about the same run time; the two
+# fit tests `test_sbc_replicates_tiny` and the SMC calibrate test together took 237 s against 314 s
+# (side by side, serial). Set only where the caller has not chosen XLA flags; inherited by the CLI
 # subprocesses and the notebook kernels.
-FAST_COMPILE = "--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true"
+FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1")  # fmt: skip
 if "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = FAST_COMPILE
 
@@ -83,3 +88,13 @@ def points_by_regime(rng, paper):
         idx = np.nonzero(reg == k)[0][:25]
         out[k] = [(h[i], A[i], f[i]) for i in idx]
     return out
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config):
+    """Say what the default run left out, so that it is never a silent skip."""
+    expr = config.getoption("markexpr") or ""
+    if "not extended" in expr:
+        terminalreporter.write_line(
+            "the `extended` tests (fits, notebooks, finite-difference sweeps) were not run: "
+            "`python -m pytest -m extended` (`.ci/run` runs them after the default run)"
+        )

@@ -46,6 +46,7 @@ def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
         make_batch(synthetic, base, pad_to=3)
 
 
+@pytest.mark.extended
 def test_quadrature_likelihood_matches_diffrax(synthetic):
     """The likelihood's two solvers (`FitSettings.solver`, `--solver`) predict the same depths
     (both within ~2e-5 m of a tight solve at the likelihood's settings, against depth noise of
@@ -130,6 +131,7 @@ def test_points_outside_the_support_are_rejected_not_raised():
             assert all(np.isfinite(float(g)) for g in grad.values()), site
 
 
+@pytest.mark.extended
 def test_trajectory_model_bounds_are_smooth_or_rejected():
     """In the trajectory model's coordinates (log C sin 2 alpha, log C_sink C, logit beta sin 2
     alpha, w_alpha) beta near 1 and alpha at either end of its range are reached smoothly (finite
@@ -246,6 +248,7 @@ def assert_truth_recovered(idata):
     return passed, text
 
 
+@pytest.mark.extended
 @pytest.mark.xdist_group("recovery")
 def test_parameter_recovery(recovery_fit):
     """Synthetic runs from known truth -> every true value inside the 94 % HDI, R-hat < 1.01, no
@@ -286,6 +289,7 @@ def test_parameter_recovery_two_runs_other_seed_smc():
     assert json.loads(idata.posterior.attrs["map_optima_outside_draws"]) == [], text
 
 
+@pytest.mark.extended
 def test_paper_claims_likelihood(tmp_path):
     """The shipped claims load; the likelihood is finite with finite gradients; and on claims made
     from the model's own fates it prefers the parameters that made them."""
@@ -332,6 +336,7 @@ def test_rank_uniformity_statistic():
         rank_uniformity(np.array([20]), 19)
 
 
+@pytest.mark.extended
 def test_sbc_replicates_tiny(monkeypatch):
     """Two SBC replicates at tiny size run the whole recipe (prior draw, simulation from the
     model, MAP, Laplace, NUTS) and give one rank in 0..L per parameter; a replicate's truth is a
@@ -376,6 +381,7 @@ def test_sbc_replicates_tiny(monkeypatch):
     assert all(last["ranks"][k][0] == res["ranks"][k][1] for k in FIT_PARAMS)
 
 
+@pytest.mark.extended
 @pytest.mark.xdist_group("recovery")
 def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     """CLI end to end: `calibrate` wrote a posterior (all groups, per-run log-likelihood labelled by

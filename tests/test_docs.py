@@ -6,10 +6,10 @@ by the CLI's own parser (the command and every option exist, values have the rig
 that take seconds (`simulate`, `phase-diagram`, `sensitivity`, `dem status`, `--version`) are run at
 tiny sizes in a temporary folder. The expensive ones (calibrate, ppc, report) are run in the order
 shown, at tiny sizes, by the slow `test_expensive_documented_commands_run_at_tiny_sizes`, and by
-their own tests in the default run:
-`calibrate` + `ppc` (test_calibration.py::test_calibrate_and_ppc_end_to_end, ..._smc, the claims
-CLI tests), `demo` (test_errors_cli.py::test_cli_demo_tiny, slow), `dem run` / `dem campaign`
-(test_dem.py, test_dem_engine.py). Each `python SCRIPT` command names a script that exists and
+their own tests (`extended`: run by `.ci/run` after the default run):
+`calibrate` + `ppc` (test_calibration.py::test_calibrate_and_ppc_end_to_end, extended; the SMC
+calibrate test, extended; the claims CLI tests), `demo` (test_errors_cli.py::test_cli_demo_tiny,
+extended), `dem run` / `dem campaign` (test_dem.py, test_dem_engine.py). Each `python SCRIPT` command names a script that exists and
 options that the script defines. Every ```python block runs as shown. docs/cli.md is the parser's
 own help, regenerated and compared."""
 

@@ -161,6 +161,7 @@ def test_cli_version():
     assert proc.returncode == 0 and proc.stdout.strip() == f"sinkrise {sinkrise.__version__}"
 
 
+@pytest.mark.extended
 @pytest.mark.xdist_group("demo-fit")  # before the calibrate notebook, which makes the same fit (test_notebooks.py)
 def test_cli_demo_tiny(tmp_path):
     """The main job (the README's first command) at a tiny size: every promised file, a page that

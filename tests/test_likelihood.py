@@ -174,6 +174,7 @@ def test_stacking_weights():
     assert w3[0] + w3[1] == pytest.approx(0.5, abs=1e-6) and w3[2] == pytest.approx(0.5, abs=1e-6)
 
 
+@pytest.mark.extended
 def test_ppc_plane_is_drawn_in_the_fitted_runs_own_setup(tmp_path):
     """A fit to runs in a 0.6 m bed from h0 = 0.3 m gets its PPC plane there (not in the paper's
     1 m bed from 0.5 m) unless told otherwise; observed initial slopes are measured from the data."""

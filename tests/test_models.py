@@ -221,6 +221,7 @@ def _map_of(truth_model, name, steps=400):
     return map_fit(model, args, jax.random.PRNGKey(0), steps=steps, n_starts=4, n_screen=64).values
 
 
+@pytest.mark.extended
 def test_speed_model_recovers_its_exponent_from_synthetic_runs():
     """7 synthetic runs made with `speed` at n_speed = 0.9 (its force-data prior says 0.63 ± 0.18):
     the MAP finds 0.9 and fits to the 2 mm noise."""

@@ -105,6 +105,7 @@ def _losses(C, C_sink, p, solver):
     return jax.vmap(one)(CASES[:, 0], CASES[:, 1])
 
 
+@pytest.mark.extended
 def test_gradient_matches_finite_differences_and_diffrax():
     """d/dC and d/dC_sink of depths plus event time, for a bottom, a surface and an equilibrium
     trajectory: against central differences (which also move the quadrature nodes, hence 1 %)

@@ -7,6 +7,7 @@ import pytest
 from sinkrise.sensitivity import SENS_PARAMS, _params, _vector, outputs_at, sensitivity_grid
 
 
+@pytest.mark.extended
 def test_sensitivity_matches_finite_differences(paper):
     A, f = np.array([0.1, 0.15]), np.array([3.0, 12.0])
     ds = sensitivity_grid(paper, A, f, t1=30.0)

@@ -49,6 +49,7 @@ def test_density_split_adds_up_to_minus_the_potential():
     np.testing.assert_allclose(np.asarray(lr), lik + factor, rtol=1e-10)
 
 
+@pytest.mark.extended
 def test_smc_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run):
     """Mode masses and log Z against 2-d quadrature; NUTS-style local search from one optimum
     would give P(a > 0) of 0 or 1."""
@@ -107,6 +108,7 @@ def test_smc_population_without_support_is_an_error():
         _smc.smc_chains(nowhere, (jnp.asarray(0.0),), jax.random.PRNGKey(0), chains=2, particles=50, progress=False)
 
 
+@pytest.mark.extended
 def test_calibrate_with_smc_writes_a_complete_posterior(tmp_path):
     """`calibrate(..., sampler="smc")` on 2 synthetic runs, tiny: populations as chains, the
     schedule and evidence in provenance, the groups a NUTS fit has; the CLI rejects a bad sampler."""
