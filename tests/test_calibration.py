@@ -1,5 +1,6 @@
 """Calibration: the model's likelihood structure, the CLI's error paths, and parameter recovery
-from synthetic data with fixed keys (slow: run with `python -m pytest -m slow`)."""
+from synthetic data with fixed keys (the 5-run recovery fit and the tiny SBC are `extended`, run by
+`.ci/run` after the default run; the longer recoveries are `slow`: `python -m pytest -m slow`)."""
 
 import json
 import subprocess

@@ -9,8 +9,8 @@ shown, at tiny sizes, by the slow `test_expensive_documented_commands_run_at_tin
 their own tests (`extended`: run by `.ci/run` after the default run):
 `calibrate` + `ppc` (test_calibration.py::test_calibrate_and_ppc_end_to_end, extended; the SMC
 calibrate test, extended; the claims CLI tests), `demo` (test_errors_cli.py::test_cli_demo_tiny,
-extended), `dem run` / `dem campaign` (test_dem.py, test_dem_engine.py). Each `python SCRIPT` command names a script that exists and
-options that the script defines. Every ```python block runs as shown. docs/cli.md is the parser's
+extended), `dem run` / `dem campaign` (test_dem.py, test_dem_engine.py). Each `python SCRIPT`
+command names a script that exists and options that the script defines. Every ```python block runs as shown. docs/cli.md is the parser's
 own help, regenerated and compared."""
 
 from __future__ import annotations
