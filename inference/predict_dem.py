@@ -1,6 +1,6 @@
 """Predict DEM runs that no fit has seen, for every model and likelihood; write docs/dem-prediction.md.
 
-    python inference/predict_dem.py [--models paper,derived,speed,amplitude,speed-amplitude,hybrid]
+    python inference/predict_dem.py [--models paper,derived,speed,amplitude,speed-amplitude,ratchet,...]
                                     [--likelihoods iid,ou] [--chains 2 --warmup 200 --draws 200]
                                     [--loro] [--seeds 0,1] [--out results/prediction] [--reuse]
 
@@ -17,6 +17,13 @@ leave-one-run-out on the 12 training runs (one fit per run left out) with stacki
 the leave-one-run-out predictive densities. `--seeds 0,1` refits the best model with a second
 seed and reports R-hat over the chains of both. Fits are saved under --out and reused with
 --reuse (the script resumes: a fit already on disk is read, not redone).
+
+Every main fit (not the leave-one-run-out ones) is also kept, compact, in the repository:
+`inference/fits/prediction/NAME.nc` holds its posterior, sample statistics, run metadata and
+provenance (about 0.1 MB; the predictive and the log-likelihood, 4 MB, are left out because the
+report recomputes predictions from the posterior). `--reuse` reads a fit from --out and, where it
+is not there, from that archive, so the report can be regenerated on a fresh checkout without the
+hours of fitting; each fit's provenance records the commit that made it.
 """
 
 from __future__ import annotations
@@ -48,7 +55,7 @@ from sinkrise.calibration import (  # noqa: E402
     stacking_weights,
     vc_at,
 )
-from sinkrise.data import TrajectorySet, load  # noqa: E402
+from sinkrise.data import TrajectorySet, atomic_path, load  # noqa: E402
 from sinkrise.dem.analysis import force_estimates  # noqa: E402
 from sinkrise.engine import SCHEDULER_HELP, connect, fan_out  # noqa: E402
 
@@ -57,6 +64,7 @@ DEM = ROOT / "data" / "dem"
 TRAIN = DEM / "lab-trajectories.nc"
 VALIDATION = DEM / "lab-validation-trajectories.nc"  # read here and nowhere else
 FINITE_SIZE = DEM / "paper-finite-size-trajectories.nc"
+ARCHIVE = ROOT / "inference" / "fits" / "prediction"  # compact copies of the main fits (committed)
 VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)
 TARGETS = {"in90_min": 0.8, "in50_pooled": (0.4, 0.6), "rmse_median": 0.015, "width90_mean": 0.05, "noise": 0.01,
            "C_factor": 1.5, "rhat": 1.01}  # fmt: skip
@@ -67,6 +75,16 @@ def rise_speed(t, h, t_end=2.0):
     t, h = np.asarray(t), np.asarray(h)
     k = min(int(np.searchsorted(t, t_end)), len(t) - 1)
     return float((h[0] - h[k]) / max(t[k] - t[0], 1e-9))
+
+
+def compact(idata: az.InferenceData) -> az.InferenceData:
+    """The groups the report reads (posterior with its attrs, sample statistics, constant data)."""
+    keep = {g: getattr(idata, g) for g in ("posterior", "sample_stats", "constant_data") if g in idata.groups()}
+    return az.InferenceData(**keep)
+
+
+def archived(out: Path) -> Path:
+    return ARCHIVE / out.name
 
 
 def main(argv=None):
@@ -119,16 +137,31 @@ def main(argv=None):
         ids = tuple(r.run_id for r in train.runs if r.run_id != leave_out)
         return FitJob(data=str(TRAIN), out=str(out / f"{name}.nc"), settings=settings, run_ids=ids, pad_to=pad)
 
-    def fit_all(jobs: dict):
-        """Every job not on disk (all of them without --reuse), fanned out on the engine."""
-        todo = [j for j in jobs.values() if not (args.reuse and Path(j.out).exists())]
+    def on_disk(j, archive):
+        return Path(j.out).exists() or (archive and archived(Path(j.out)).exists())
+
+    def fit_all(jobs: dict, archive: bool = True):
+        """Every job not on disk (all of them without --reuse), fanned out on the engine; main
+        fits (`archive`) are copied, compact, into ARCHIVE and read from there when --out lacks them."""
+        todo = [j for j in jobs.values() if not (args.reuse and on_disk(j, archive))]
         for j in todo:
             Path(j.out).unlink(missing_ok=True)
         t0 = time.perf_counter()
         fan_out(run_fit_job, todo, client, progress=True, desc="fits")
         if todo:
             print(f"{len(todo)} fits in {time.perf_counter() - t0:.0f} s", flush=True)
-        return {k: az.from_netcdf(j.out) for k, j in jobs.items()}
+        fits = {}
+        for k, j in jobs.items():
+            out = Path(j.out)
+            if out.exists():
+                fits[k] = az.from_netcdf(out)
+                if archive and (j in todo or not archived(out).exists()):
+                    ARCHIVE.mkdir(parents=True, exist_ok=True)
+                    with atomic_path(archived(out)) as tmp:
+                        compact(fits[k]).to_netcdf(tmp)
+            else:
+                fits[k] = az.from_netcdf(archived(out))
+        return fits
 
     def fit(runs, model, lik, name, seed=args.seed):  # one more fit (the second seed of the best model)
         return fit_all({0: job(model, lik, name, seed)})[0]
@@ -137,8 +170,8 @@ def main(argv=None):
     try:
         grid = {(m, x): job(m, x, f"{m}-{x}") for m in models for x in liks}
         if args.available:
-            missing = [f"{m}/{x}" for (m, x), j in grid.items() if not Path(j.out).exists()]
-            grid = {k: j for k, j in grid.items() if Path(j.out).exists()}
+            missing = [f"{m}/{x}" for (m, x), j in grid.items() if not on_disk(j, True)]
+            grid = {k: j for k, j in grid.items() if on_disk(j, True)}
             if missing:
                 print(f"--available: reporting without {', '.join(missing)} (not fitted yet)", flush=True)
             args.missing = missing
@@ -147,7 +180,7 @@ def main(argv=None):
         if args.loro:
             jobs = {(m, x, r.run_id): job(m, x, f"{m}-{x}-without-{r.run_id}", leave_out=r.run_id)
                     for m, x in fits for r in train.runs}  # fmt: skip
-            held = fit_all(jobs)
+            held = fit_all(jobs, archive=False)
             for m, x in fits:
                 lpd, scores = [], []
                 for r in train.runs:

@@ -15,6 +15,8 @@ from sinkrise._sink import sink_derived
 HYBRID = sr.Hybrid(weights=np.array([[0.3, -0.4, 0.2], [0.5, 0.25, -0.6]]))
 EXTENSIONS = [sr.SpeedResistance(n_speed=0.6), sr.AmplitudeRise(kappa=1.5),
               sr.SpeedAmplitude(n_speed=-0.3, kappa=0.7), HYBRID]  # fmt: skip
+# the ratchets bound the closed forms' rise rather than integrate a lift of their own
+RATCHETS = [sr.RatchetRise(climb=0.15), sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1)]
 
 
 def quad(fun, a, b):
@@ -22,7 +24,8 @@ def quad(fun, a, b):
 
 
 def test_registry_names_and_resolution():
-    assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "hybrid")
+    assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "ratchet",
+                              "speed-amplitude-ratchet", "hybrid")  # fmt: skip
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -112,7 +115,42 @@ def test_extensions_reduce_to_derived_at_zero(paper, rng):
     assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.SpeedResistance(n_speed=0.5))) < base
 
 
-@pytest.mark.parametrize("model", EXTENSIONS[:3], ids=lambda m: m.name)
+@pytest.mark.parametrize("model", RATCHETS, ids=lambda m: m.name)
+def test_ratchet_rise_is_the_smooth_minimum_of_its_parent_and_the_bound(points_by_regime, paper, model):
+    """The ratchet's rise per stroke is its parent's closed-form rise (tested against its integral
+    above) through the smooth minimum with climb A: never above either, within 2^(-1/4) of the
+    smaller, and the parent's exactly as climb -> infinity; the sinking is the parent's."""
+    parent = sr.Derived() if isinstance(model, sr.RatchetRise) else sr.SpeedAmplitude(n_speed=0.4, kappa=1.2)
+    bound_hit = 0
+    for k in (0, 2, 3):
+        for h, A, f in points_by_regime[k][:8]:
+            for A_ in (A, 0.25 * A):
+                w = 2 * np.pi * f
+                p = model.effective_params(paper, A_, w)
+                st = sr.stroke(h, A_, w, p)
+                sink, rise = (float(x) for x in model.per_stroke(st, h, A_, p, 0.02))
+                sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A_, p, 0.02))
+                cap = model.climb * A_
+                assert sink == sink0
+                want = rise0 / (1.0 + (rise0 / cap) ** 4) ** 0.25
+                assert rise == pytest.approx(want, rel=1e-12)
+                assert rise <= min(rise0, cap) * (1 + 1e-12) and rise >= 2**-0.25 * min(rise0, cap)
+                bound_hit += rise0 > cap
+                far = model.with_values({"climb": 1e9})
+                assert float(far.per_stroke(st, h, A_, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
+    assert bound_hit > 0  # the points reach the bound, not only the force-driven side
+    # the bound slows the low-frequency rise (A = 0.1 m, 2 Hz) and leaves the high-frequency one
+    slow = float(sr.depth_rate(0.3, 0.1, 2.0, paper, model.with_values({"climb": 0.1})))
+    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, model.with_values({"climb": 1e9}))) < slow < 0
+    hi = [float(sr.depth_rate(0.3, 0.1, 10.0, paper, model.with_values({"climb": c}))) for c in (0.1, 1e9)]
+    assert hi[0] == pytest.approx(hi[1], rel=1e-3)
+    with pytest.raises(NotImplementedError, match="bound on the integral"):
+        model.lift_acceleration(0.0, 0.3, 0.1, 2 * np.pi * 4.0, paper)
+    with pytest.raises(sr.ParameterError, match=rf"`{model.name}.climb` must be in \(0, inf\)"):
+        sr.simulate(0.1, 4.0, 0.3, variant=model.with_values({"climb": 0.0}))
+
+
+@pytest.mark.parametrize("model", EXTENSIONS[:3] + RATCHETS, ids=lambda m: m.name)
 def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model):
     """d(dh/dt)/d(own parameter, C, A) at points on both sides of and at the A/B switch (sharp
     and smooth), never NaN; against central differences away from the switch."""

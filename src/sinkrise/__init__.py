@@ -29,7 +29,9 @@ from ._models import Derived as Derived
 from ._models import Hybrid as Hybrid
 from ._models import Model as Model
 from ._models import Paper as Paper
+from ._models import RatchetRise as RatchetRise
 from ._models import SpeedAmplitude as SpeedAmplitude
+from ._models import SpeedAmplitudeRatchet as SpeedAmplitudeRatchet
 from ._models import SpeedResistance as SpeedResistance
 from ._models import resolve_model as resolve_model
 from ._params import ConstantVc as ConstantVc

@@ -22,10 +22,17 @@ ranges and calibration priors in its `EXTRA` table.
   rise closed form is multiplied by (1 + kappa A / R). In the paper's model the rise per stroke does
   not depend on A at all, against the DEM's 3.9, 11.0 and 13.1 cm/s at A = 0.05, 0.10, 0.15 m (4 Hz).
 - `speed-amplitude`: both.
+- `ratchet`: `derived` with the rise per stroke bounded by the stroke length: the AO climbs the
+  jammed zone ahead of it, so over one rising window it cannot gain more height than a fixed
+  fraction `climb` of its amplitude, whatever the force; Delta h_rise -> smooth minimum of the
+  force-driven rise (the closed forms) and climb A (`RatchetRise`). The force-driven rise ~ 1/w^2
+  is the smaller one at high frequency (the paper's regime), the geometric bound at low frequency,
+  where the paper's rise per stroke, and its rise speed ~ 1/f, grow without limit.
+- `speed-amplitude-ratchet`: `speed-amplitude` with the ratchet's bound.
 - `hybrid`: `derived` times a learned power-law correction of the sink and the rise per stroke in
   the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
 
-kappa = 0 and n_speed = 0 give `derived` exactly (tested); `paper` and `derived` are unchanged.
+kappa = 0 and n_speed = 0 give `derived` exactly, climb -> infinity its limit (tested); `paper` and `derived` are unchanged.
 """
 
 from __future__ import annotations
@@ -43,8 +50,8 @@ from ._rise import rise_A, rise_B_after_derived, rise_B_after_paper, rise_B_befo
 from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
-__all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "Hybrid", "MODELS",
-           "MODEL_NAMES", "resolve_model"]  # fmt: skip
+__all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
+           "SpeedAmplitudeRatchet", "Hybrid", "MODELS", "MODEL_NAMES", "resolve_model"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
@@ -220,6 +227,68 @@ class SpeedAmplitude(Derived):
         return AmplitudeRise.rise_factor(self, st, h, amplitude, params)
 
 
+def _climb_prior():
+    import numpyro.distributions as dist
+
+    # climb = 2 tan(theta) for a face inclined at theta over the 2 A the AO travels in a rising
+    # window: median 1 (theta = 27 deg), 95 % in [0.14, 7.1]; set before looking at any fit
+    return dist.LogNormal(0.0, 1.0)
+
+
+def _capped_rise(rise, climb, amplitude, order: int):
+    """Smooth minimum of a force-driven rise per stroke and the geometric bound climb A (m):
+    rise / (1 + (rise / (climb A))^order)^(1 / order). An even `order` keeps any sign of the rise
+    safe; the result is within 2^(-1/order) of min(rise, climb A) and never above it."""
+    x = rise / (climb * amplitude)
+    return rise * (1.0 + x**order) ** (-1.0 / order)
+
+
+class RatchetRise(Derived):
+    """`derived` with the rise per stroke bounded by the stroke: Delta h_rise ->
+    Delta h_rise / (1 + (Delta h_rise / (climb A))^ORDER)^(1 / ORDER), a smooth minimum of the
+    force-driven rise (the closed forms, Eqs. RiseHA/RiseHBC as derived) and the geometric bound
+    climb A. The sinking is `derived`'s. ORDER = 4 is fixed (a sharp but smooth minimum: 16 %
+    below min(rise, climb A) where the two are equal, 1.5 % below it where they differ by 2x).
+
+    Physical argument: the lift comes from the AO sliding up the face of the jammed zone ahead of
+    it (Eq. LiftForce1); in one rising window it travels at most 2 A horizontally, so it cannot
+    gain more height than 2 A tan(theta) for a face at angle theta, however large the force. The
+    closed forms give a rise ~ C / w^2 with no such bound: at low frequency they predict a rise per
+    stroke of many centimetres and a rise speed ~ 1/f, where the bound gives one ~ f A.
+
+    **Fields:** `climb`: the bound per stroke as a fraction of the amplitude, 1 (infinity =
+    `derived`)."""
+
+    climb: float = 1.0
+    ORDER: ClassVar[int] = 4
+    name: ClassVar[str] = "ratchet"
+    EXTRA: ClassVar[dict] = {"climb": ("1", 0.0, math.inf, _climb_prior)}
+
+    def per_stroke(self, st, h, amplitude, params, smooth=None):
+        sink, rise = Derived.per_stroke(self, st, h, amplitude, params, smooth)
+        return sink, _capped_rise(rise, self.climb, amplitude, self.ORDER)
+
+    def lift_acceleration(self, t, h, amplitude, omega, params):
+        raise NotImplementedError("the ratchet's rise is a bound on the integral of the lift, not an integral of it")
+
+
+class SpeedAmplitudeRatchet(SpeedAmplitude):
+    """`speed-amplitude` with the ratchet's bound on the rise per stroke (`RatchetRise`): the
+    resistance grows with the stroke's speed, the lever with its length, and the rise per stroke
+    is at most about climb A."""
+
+    climb: float = 1.0
+    ORDER: ClassVar[int] = RatchetRise.ORDER
+    name: ClassVar[str] = "speed-amplitude-ratchet"
+    EXTRA: ClassVar[dict] = {**SpeedAmplitude.EXTRA, **RatchetRise.EXTRA}
+
+    def per_stroke(self, st, h, amplitude, params, smooth=None):
+        sink, rise = SpeedAmplitude.per_stroke(self, st, h, amplitude, params, smooth)
+        return sink, _capped_rise(rise, self.climb, amplitude, self.ORDER)
+
+    lift_acceleration = RatchetRise.lift_acceleration
+
+
 # the design centre of the lab runs, where the hybrid's correction features are 0
 _CENTRE = {"A_R": 0.1 / 0.06, "gamma": (2 * math.pi * 6.0) ** 2 * 0.1 / 9.81, "h_R": 0.3 / 0.06}
 CORRECTION_FEATURES = ("log(A/R)", "log(Gamma), Gamma = w^2 A / g", "log(h/R)")
@@ -293,7 +362,8 @@ class Hybrid(Derived):
 
 
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
-                                                 SpeedAmplitude(), Hybrid())}  # fmt: skip
+                                                 SpeedAmplitude(), RatchetRise(), SpeedAmplitudeRatchet(),
+                                                 Hybrid())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 
