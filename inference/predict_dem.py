@@ -48,6 +48,7 @@ from sinkrise.calibration import (  # noqa: E402
     LIKELIHOODS,
     FitJob,
     FitSettings,
+    compact_fit,
     log_predictive_density,
     predict_trajectories,
     run_fit_job,
@@ -75,12 +76,6 @@ def rise_speed(t, h, t_end=2.0):
     t, h = np.asarray(t), np.asarray(h)
     k = min(int(np.searchsorted(t, t_end)), len(t) - 1)
     return float((h[0] - h[k]) / max(t[k] - t[0], 1e-9))
-
-
-def compact(idata: az.InferenceData) -> az.InferenceData:
-    """The groups the report reads (posterior with its attrs, sample statistics, constant data)."""
-    keep = {g: getattr(idata, g) for g in ("posterior", "sample_stats", "constant_data") if g in idata.groups()}
-    return az.InferenceData(**keep)
 
 
 def archived(out: Path) -> Path:
@@ -158,7 +153,7 @@ def main(argv=None):
                 if archive and (j in todo or not archived(out).exists()):
                     ARCHIVE.mkdir(parents=True, exist_ok=True)
                     with atomic_path(archived(out)) as tmp:
-                        compact(fits[k]).to_netcdf(tmp)
+                        compact_fit(fits[k]).to_netcdf(tmp)
             else:
                 fits[k] = az.from_netcdf(archived(out))
         return fits

@@ -159,6 +159,32 @@ def test_predictions_of_unseen_runs_scores_and_densities(likelihood):
     np.testing.assert_allclose(lpd, np.asarray(one), rtol=1e-10)
 
 
+def test_a_compact_fit_predicts_as_the_full_one(tmp_path):
+    """`compact_fit` drops the predictive, the log-likelihood and the observations, keeps what
+    `predict_trajectories` and R-hat read, and survives a round trip through netCDF."""
+    import arviz as az
+
+    from sinkrise.calibration import COMPACT_GROUPS, compact_fit, predict_trajectories
+
+    base = sr.Params.paper()
+    ts = make_synthetic(runs=[(0.1, 3.0, 0.5)], n_obs=9, seed=3)
+    full = _idata_at_truth(base, "ou")
+    full.posterior.attrs["source_commit"] = "abc1234"
+    import xarray as xr
+
+    full.add_groups(posterior_predictive=xr.Dataset({"h": (("chain", "draw", "obs"), np.zeros((1, 4, 9)))}),
+                    log_likelihood=xr.Dataset({"h": (("chain", "draw", "run"), np.zeros((1, 4, 1)))}),
+                    observed_data=xr.Dataset({"h": (("obs",), np.zeros(9))}))  # fmt: skip
+    small = compact_fit(full)
+    assert set(small.groups()) == set(COMPACT_GROUPS) - {"sample_stats"}
+    small.to_netcdf(tmp_path / "fit.nc")
+    back = az.from_netcdf(tmp_path / "fit.nc")
+    assert back.posterior.attrs["source_commit"] == "abc1234" and "posterior_predictive" not in back.groups()
+    a, b = (predict_trajectories(x, ts, n_draws=4, seed=1) for x in (full, back))
+    np.testing.assert_array_equal(a["model"], b["model"])
+    np.testing.assert_array_equal(a["noisy"], b["noisy"])
+
+
 def test_stacking_weights():
     from sinkrise.calibration import stacking_weights
 

@@ -7,7 +7,7 @@ notebooks use is exported here; the underscored modules are implementation.
 - Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`, `FitError`,
   `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
-  `diagnostics`, `optima_outside_draws`, `save_idata`, `file_sha256`, `fit_provenance`,
+  `diagnostics`, `optima_outside_draws`, `save_idata`, `compact_fit`, `file_sha256`, `fit_provenance`,
   `SAMPLERS`, `VAR_NAMES`. Solver breakdowns inside a fit are rejected points: equinox runs in its
   NaN mode (`sinkrise.SOLVER_ERROR_MODE`).
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
@@ -45,6 +45,8 @@ from ._fit import FitSettings as FitSettings
 from ._fit import calibrate as calibrate
 from ._fit import fit_provenance as fit_provenance
 from ._fit import run_fit_job as run_fit_job
+from ._io import COMPACT_GROUPS as COMPACT_GROUPS
+from ._io import compact_fit as compact_fit
 from ._io import file_sha256 as file_sha256
 from ._io import save_idata as save_idata
 from ._likelihood import LIKELIHOODS as LIKELIHOODS

@@ -10,7 +10,11 @@ import arviz as az
 
 from .._atomic import atomic_path, refuse_overwrite
 
-__all__ = ["save_idata", "file_sha256"]
+__all__ = ["save_idata", "file_sha256", "compact_fit", "COMPACT_GROUPS"]
+
+# what a fit needs to be predicted from again and diagnosed: its draws with the provenance in
+# their attrs, the sampler's statistics, and the run metadata
+COMPACT_GROUPS = ("posterior", "sample_stats", "constant_data")
 
 
 def file_sha256(path) -> str:
@@ -30,3 +34,11 @@ def save_idata(idata: az.InferenceData, path, force: bool = False) -> Path:
     with atomic_path(path) as tmp:
         idata.to_netcdf(str(tmp), engine="h5netcdf")
     return path
+
+
+def compact_fit(idata: az.InferenceData) -> az.InferenceData:
+    """A fit without its posterior predictive, log-likelihood and observed data (`COMPACT_GROUPS`
+    only): about 0.1 MB instead of 4 MB for the 12 DEM runs, small enough to keep in a repository.
+    `predict_trajectories`, R-hat and the posterior tables work on it as on the full fit; LOO and
+    LOO-PIT need the full one."""
+    return az.InferenceData(**{g: getattr(idata, g) for g in COMPACT_GROUPS if g in idata.groups()})
