@@ -219,8 +219,9 @@ def write_report(args, fits, loro, train, base, fit):
                                             "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
          + ".", ""]  # fmt: skip
     if args.missing:
-        L += [f"**Partial report**: not yet fitted, so absent from every table: {', '.join(args.missing)} "
-              "(the fits run one after another and the report is regenerated when they are done).", ""]  # fmt: skip
+        L += [f"**Partial report**: not fitted (neither under --out nor in `inference/fits/prediction`), so absent "
+              f"from every table: {', '.join(args.missing)}. Fits made before the archive existed were not kept; "
+              "`git log -p docs/dem-prediction.md` shows the earlier reports that scored them.", ""]  # fmt: skip
     # summary per model
     L += ["## Summary: prediction of the validation runs", "",
           "Per model and likelihood, over the validation runs: median RMSE of the predictive median, the smallest "
