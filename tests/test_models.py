@@ -25,7 +25,7 @@ def quad(fun, a, b):
 
 def test_registry_names_and_resolution():
     assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "ratchet",
-                              "speed-amplitude-ratchet", "hybrid")  # fmt: skip
+                              "speed-amplitude-ratchet", "hybrid", "hybrid-ratchet")  # fmt: skip
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -187,20 +187,29 @@ def test_extension_simulates_and_solvers_agree(paper):
     assert float(by_name) == float(sr.depth_rate(0.3, 0.1, 4.0, paper, sr.SpeedAmplitude()))
 
 
-def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper):
+@pytest.mark.parametrize("hybrid", [HYBRID, sr.HybridRatchet(n_speed=0.4, kappa=1.2, climb=0.1, weights=HYBRID.weights)],
+                         ids=lambda m: m.name)  # fmt: skip
+def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid):
     """d(dh/dt)/d(weights) at, below and above the A/B switch: the correction multiplies each half
-    of Eq. EoM by exp(w . phi), so d/dw = (half) x phi, known in closed form."""
+    of Eq. EoM by exp(w . phi), so d/dw = (half) x phi, known in closed form; on top of the
+    ratchet the halves are the bounded ones, and zero weights give the physics alone."""
     w = 2 * np.pi * 4.0
     h_switch = float(-paper.vc.length * np.log(1.0 - 0.07 * w / paper.vc.v_inf))
+    physics = sr.Derived() if hybrid.name == "hybrid" else sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1)
     for smooth in (None, 0.02):
         for h in (h_switch - 0.02, h_switch, h_switch + 0.02):
-            g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, sr.Hybrid(weights=W), smooth))(
-                jnp.asarray(HYBRID.weights)))  # fmt: skip
+            g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, hybrid.with_values({"correction": W}),
+                                                            smooth))(jnp.asarray(HYBRID.weights)))  # fmt: skip
             assert np.all(np.isfinite(g))
-            st = sr.stroke(h, 0.07, w, paper)
-            phi = np.asarray(HYBRID.features(st, h, 0.07, paper))
-            sink, rise = (float(x) for x in HYBRID.per_stroke(st, h, 0.07, paper, smooth))
+            p = hybrid.effective_params(paper, 0.07, w)
+            st = sr.stroke(h, 0.07, w, p)
+            phi = np.asarray(hybrid.features(st, h, 0.07, p))
+            sink, rise = (float(x) for x in hybrid.per_stroke(st, h, 0.07, p, smooth))
             np.testing.assert_allclose(g, 2 * 4.0 * np.stack([sink * phi, -rise * phi]), rtol=1e-10, atol=1e-16)
+            zero = hybrid.with_values({"correction": np.zeros((2, 3))})
+            assert float(sr.depth_rate(h, 0.07, 4.0, paper, zero, smooth)) == pytest.approx(
+                float(sr.depth_rate(h, 0.07, 4.0, paper, physics, smooth)), rel=1e-13, abs=1e-16
+            )
 
 
 def test_hybrid_prior_predictive_correction_is_centred_on_zero():

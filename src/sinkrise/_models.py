@@ -31,6 +31,7 @@ ranges and calibration priors in its `EXTRA` table.
 - `speed-amplitude-ratchet`: `speed-amplitude` with the ratchet's bound.
 - `hybrid`: `derived` times a learned power-law correction of the sink and the rise per stroke in
   the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
+- `hybrid-ratchet`: `speed-amplitude-ratchet` times the same correction (`HybridRatchet`).
 
 kappa = 0 and n_speed = 0 give `derived` exactly, climb -> infinity its limit (tested); `paper` and `derived` are unchanged.
 """
@@ -51,7 +52,7 @@ from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
 __all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
-           "SpeedAmplitudeRatchet", "Hybrid", "MODELS", "MODEL_NAMES", "resolve_model"]  # fmt: skip
+           "SpeedAmplitudeRatchet", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "resolve_model"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
@@ -361,9 +362,51 @@ class Hybrid(Derived):
         return [("correction", jnp.asarray(self.weights), -10.0, 10.0, False, "")]
 
 
+class HybridRatchet(SpeedAmplitudeRatchet):
+    """`speed-amplitude-ratchet` times the hybrid's learned correction (`Hybrid`): the same
+    power law exp(w . phi) in A/R, Gamma and h/R on each half of Eq. EoM, with the same shrinkage
+    prior, applied after the ratchet's bound. Its physics is the best-predicting extension's, so
+    the correction has less to learn than on `derived`.
+
+    **Fields:** `n_speed`, `kappa`, `climb` as in `SpeedAmplitudeRatchet`; `weights` as in `Hybrid`."""
+
+    weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    name: ClassVar[str] = "hybrid-ratchet"
+    EXTRA: ClassVar[dict] = {**SpeedAmplitudeRatchet.EXTRA, **Hybrid.EXTRA}
+    SITES: ClassVar[tuple] = Hybrid.SITES
+    features = Hybrid.features
+
+    def per_stroke(self, st, h, amplitude, params, smooth=None):
+        sink, rise = SpeedAmplitudeRatchet.per_stroke(self, st, h, amplitude, params, smooth)
+        phi, w = self.features(st, h, amplitude, params), jnp.asarray(self.weights)
+        return sink * jnp.exp(jnp.sum(phi * w[0], axis=-1)), rise * jnp.exp(jnp.sum(phi * w[1], axis=-1))
+
+    def values(self) -> dict:
+        return {**{k: getattr(self, k) for k in SpeedAmplitudeRatchet.EXTRA}, "correction": jnp.asarray(self.weights)}
+
+    def with_values(self, values: dict) -> Model:
+        own = {k: values.get(k, getattr(self, k)) for k in SpeedAmplitudeRatchet.EXTRA}
+        return HybridRatchet(**own, weights=values.get("correction", self.weights))
+
+    def priors(self) -> dict:
+        return {k: spec[3]() for k, spec in SpeedAmplitudeRatchet.EXTRA.items()}
+
+    def sample_own(self) -> dict:
+        import numpyro
+
+        own = {k: numpyro.sample(k, prior) for k, prior in self.priors().items()}
+        return {**own, **Hybrid.sample_own(self)}
+
+    def checks(self):
+        own = [
+            (k, getattr(self, k), lo, hi, False, unit) for k, (unit, lo, hi, _) in SpeedAmplitudeRatchet.EXTRA.items()
+        ]
+        return [*own, *Hybrid.checks(self)]
+
+
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
                                                  SpeedAmplitude(), RatchetRise(), SpeedAmplitudeRatchet(),
-                                                 Hybrid())}  # fmt: skip
+                                                 Hybrid(), HybridRatchet())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 
