@@ -390,7 +390,7 @@ def write_report(args, fits, loro, train, base, fit):
           f"Posterior mean of the rise speed over the first 2 s from h0 = {train.runs[0].h0:.3f} m, best model "
           f"({label[best]}); circles: training runs, squares: validation runs, coloured on the same scale by the "
           "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
-    for key in [k for k in fits if k[0] == "hybrid"]:
+    for key in [k for k in fits if k[0] in ("hybrid", "hybrid-ratchet")]:
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     Path(args.doc).write_text("\n".join(L))
     print("wrote", args.doc)
@@ -415,7 +415,7 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
     base = Params.paper()
     AA, FF = np.meshgrid(A, f, indexing="ij")
     st = stroke(h0, AA, 2 * np.pi * FF, base)
-    phi = np.asarray(Hybrid().features(st, h0, AA, base))  # (A, f, 3)
+    phi = np.asarray(Hybrid().features(st, h0, AA, base))  # (A, f, 3); the same features in hybrid-ratchet
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for i, (ax, half) in enumerate(zip(axes, ("sink", "rise"))):
         factor = np.median(np.exp(np.einsum("afk,sk->saf", phi, w[:, i, :])), 0)
@@ -430,10 +430,12 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
         ax.set_ylabel("A (m)")
         ax.set_title(f"{half} per stroke: learned factor at h = {h0:.2f} m")
     fig.tight_layout()
-    path = fig_dir / f"dem-prediction-correction-{key[1]}.png"
+    stem = key[1] if key[0] == "hybrid" else f"{key[0]}-{key[1]}"
+    path = fig_dir / f"dem-prediction-correction-{stem}.png"
     fig.savefig(path, dpi=100)
     return ["## The hybrid's learned correction" + f" ({name})", "",
-            f"Posterior median [94 %] of the exponents (0 = the physics of `derived`); shrinkage scale "
+            f"Posterior median [94 %] of the exponents (0 = the physics of "
+            f"`{'derived' if key[0] == 'hybrid' else 'speed-amplitude-ratchet'}`); shrinkage scale "
             f"correction_scale = {np.median(lam):.2f} [{np.quantile(lam, 0.03):.2f}, {np.quantile(lam, 0.97):.2f}] "
             "(prior HalfNormal(0.5)).", "", *rows, "",
             "Where in the plane the correction is large: the posterior median factor on each half of Eq. EoM at the "
