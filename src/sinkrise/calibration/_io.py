@@ -38,7 +38,7 @@ def save_idata(idata: az.InferenceData, path, force: bool = False) -> Path:
 
 def compact_fit(idata: az.InferenceData) -> az.InferenceData:
     """A fit without its posterior predictive, log-likelihood and observed data (`COMPACT_GROUPS`
-    only): about 0.1 MB instead of 4 MB for the 12 DEM runs, small enough to keep in a repository.
+    only): about 0.2 MB instead of 6 MB for the 12 DEM runs, small enough to keep in a repository.
     `predict_trajectories`, R-hat and the posterior tables work on it as on the full fit; LOO and
     LOO-PIT need the full one."""
     return az.InferenceData(**{g: getattr(idata, g) for g in COMPACT_GROUPS if g in idata.groups()})
