@@ -20,7 +20,7 @@ seed and reports R-hat over the chains of both. Fits are saved under --out and r
 
 Every main fit (not the leave-one-run-out ones) is also kept, compact, in the repository:
 `inference/fits/prediction/NAME.nc` holds its posterior, sample statistics, run metadata and
-provenance (about 0.2 MB; the predictive and the log-likelihood, 4 MB, are left out because the
+provenance (about 0.2 MB; the predictive and the log-likelihood, 6 MB, are left out because the
 report recomputes predictions from the posterior). `--reuse` reads a fit from --out and, where it
 is not there, from that archive, so the report can be regenerated on a fresh checkout without the
 hours of fitting; each fit's provenance records the commit that made it.
