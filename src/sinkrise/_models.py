@@ -375,11 +375,13 @@ class HybridRatchet(SpeedAmplitudeRatchet):
     EXTRA: ClassVar[dict] = {**SpeedAmplitudeRatchet.EXTRA, **Hybrid.EXTRA}
     SITES: ClassVar[tuple] = Hybrid.SITES
     features = Hybrid.features
+    _log_factor = Hybrid._log_factor
 
     def per_stroke(self, st, h, amplitude, params, smooth=None):
+        # the hybrid's factors applied after the bound (the inherited rise_factor is the lever's)
         sink, rise = SpeedAmplitudeRatchet.per_stroke(self, st, h, amplitude, params, smooth)
-        phi, w = self.features(st, h, amplitude, params), jnp.asarray(self.weights)
-        return sink * jnp.exp(jnp.sum(phi * w[0], axis=-1)), rise * jnp.exp(jnp.sum(phi * w[1], axis=-1))
+        return (sink * Hybrid.sink_factor(self, st, h, amplitude, params),
+                rise * Hybrid.rise_factor(self, st, h, amplitude, params))  # fmt: skip
 
     def values(self) -> dict:
         return {**{k: getattr(self, k) for k in SpeedAmplitudeRatchet.EXTRA}, "correction": jnp.asarray(self.weights)}
