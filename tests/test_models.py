@@ -17,6 +17,11 @@ EXTENSIONS = [sr.SpeedResistance(n_speed=0.6), sr.AmplitudeRise(kappa=1.5),
               sr.SpeedAmplitude(n_speed=-0.3, kappa=0.7), HYBRID]  # fmt: skip
 # the ratchets bound the closed forms' rise rather than integrate a lift of their own
 RATCHETS = [sr.RatchetRise(climb=0.15), sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1)]
+# and the void-filling models keep a share of the bounded rise
+FILLS = [
+    sr.RatchetFill(climb=0.15, fill=0.03),
+    sr.SpeedAmplitudeRatchetFill(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
+]
 
 
 def quad(fun, a, b):
@@ -25,7 +30,8 @@ def quad(fun, a, b):
 
 def test_registry_names_and_resolution():
     assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "ratchet",
-                              "speed-amplitude-ratchet", "hybrid", "hybrid-ratchet")  # fmt: skip
+                              "speed-amplitude-ratchet", "ratchet-fill", "speed-amplitude-ratchet-fill", "hybrid",
+                              "hybrid-ratchet")  # fmt: skip
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -150,11 +156,47 @@ def test_ratchet_rise_is_the_smooth_minimum_of_its_parent_and_the_bound(points_b
         sr.simulate(0.1, 4.0, 0.3, variant=model.with_values({"climb": 0.0}))
 
 
-@pytest.mark.parametrize("model", EXTENSIONS[:3] + RATCHETS, ids=lambda m: m.name)
-def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model):
-    """d(dh/dt)/d(own parameter, C, A) at points on both sides of and at the A/B switch (sharp
-    and smooth), never NaN; against central differences away from the switch."""
-    field = next(iter(model.EXTRA))
+@pytest.mark.parametrize("model", FILLS, ids=lambda m: m.name)
+def test_fill_keeps_the_share_of_the_bounded_rise_that_falling_grains_hold(points_by_regime, paper, model):
+    """The void-filling models' rise per stroke is their parent's (the ratchets, tested above)
+    times 1 - exp(-g / (8 f^2 fill)), value for value; the sinking is the parent's; fill -> 0
+    gives the parent; the share falls with frequency and with fill; bad fill is a one-line error."""
+    parent = sr.RatchetRise(climb=0.15) if isinstance(model, sr.RatchetFill) else RATCHETS[1]
+    assert float(sr.free_fall(2 * np.pi * 4.0, 9.81)) == pytest.approx(9.81 / (8 * 16), rel=1e-14)
+    for k in (0, 2, 3):
+        for h, A, f in points_by_regime[k][:8]:
+            w = 2 * np.pi * f
+            p = model.effective_params(paper, A, w)
+            st = sr.stroke(h, A, w, p)
+            sink, rise = (float(x) for x in model.per_stroke(st, h, A, p, 0.02))
+            sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p, 0.02))
+            assert sink == sink0
+            assert rise == pytest.approx(rise0 * (1.0 - np.exp(-paper.g / (8 * f**2) / model.fill)), rel=1e-12)
+            near = model.with_values({"fill": 1e-9})
+            assert float(near.per_stroke(st, h, A, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
+    share = [float(sr.fill_factor(2 * np.pi * f, 9.81, 0.03)) for f in (2.0, 4.0, 8.0, 12.0, 16.0)]
+    assert share[0] > 0.999 and all(a > b for a, b in zip(share, share[1:])) and share[-1] < 0.2
+    assert float(sr.fill_factor(2 * np.pi * 8.0, 9.81, 0.06)) < share[2]
+    # the high-frequency rise is what it changes: at 2 Hz the gap fills, at 12 Hz most of the rise is lost
+    lo = [float(sr.depth_rate(0.3, 0.1, 2.0, paper, m)) for m in (model, parent)]
+    assert lo[0] == pytest.approx(lo[1], rel=1e-3)
+    hi = [float(sr.depth_rate(0.3, 0.05, 12.0, paper, m)) for m in (model, parent)]
+    assert hi[1] < hi[0]
+    with pytest.raises(NotImplementedError, match="bound on the integral"):
+        model.lift_acceleration(0.0, 0.3, 0.1, 2 * np.pi * 4.0, paper)
+    for bad in (0.0, float("nan")):
+        with pytest.raises(sr.ParameterError, match=rf"`{model.name}.fill`"):
+            sr.simulate(0.1, 4.0, 0.3, variant=model.with_values({"fill": bad}))
+
+
+@pytest.mark.parametrize(
+    ("model", "field"),
+    [(m, k) for m in EXTENSIONS[:3] + RATCHETS + FILLS for k in m.EXTRA],
+    ids=lambda x: x if isinstance(x, str) else x.name,
+)
+def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model, field):
+    """d(dh/dt)/d(each own parameter, C, A) at points on both sides of and at the A/B switch
+    (sharp and smooth), never NaN; against central differences away from the switch."""
     w = 2 * np.pi * 4.0
     vc = paper.vc  # v_c(h) = v_inf (1 - exp(-h / length)) = A w at the A/B switch
     h_switch = float(-vc.length * np.log(1.0 - 0.1 * w / vc.v_inf))
@@ -169,7 +211,7 @@ def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, mo
             g = np.asarray(jax.grad(rate)(x))
             assert np.all(np.isfinite(g)), (smooth, h, g)
             if abs(h - h_switch) > 0.01:
-                for i, step in enumerate([1e-6, 1e-3, 1e-7]):
+                for i, step in enumerate([1e-6 * max(1.0, abs(float(x[0]))), 1e-3, 1e-7]):
                     e = jnp.zeros(3).at[i].set(step)
                     fd = (float(rate(x + e)) - float(rate(x - e))) / (2 * step)
                     assert g[i] == pytest.approx(fd, rel=1e-5, abs=1e-12)

@@ -30,10 +30,14 @@ from ._models import Hybrid as Hybrid
 from ._models import HybridRatchet as HybridRatchet
 from ._models import Model as Model
 from ._models import Paper as Paper
+from ._models import RatchetFill as RatchetFill
 from ._models import RatchetRise as RatchetRise
 from ._models import SpeedAmplitude as SpeedAmplitude
 from ._models import SpeedAmplitudeRatchet as SpeedAmplitudeRatchet
+from ._models import SpeedAmplitudeRatchetFill as SpeedAmplitudeRatchetFill
 from ._models import SpeedResistance as SpeedResistance
+from ._models import fill_factor as fill_factor
+from ._models import free_fall as free_fall
 from ._models import resolve_model as resolve_model
 from ._params import ConstantVc as ConstantVc
 from ._params import ParameterError as ParameterError

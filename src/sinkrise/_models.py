@@ -29,11 +29,15 @@ ranges and calibration priors in its `EXTRA` table.
   is the smaller one at high frequency (the paper's regime), the geometric bound at low frequency,
   where the paper's rise per stroke, and its rise speed ~ 1/f, grow without limit.
 - `speed-amplitude-ratchet`: `speed-amplitude` with the ratchet's bound.
+- `ratchet-fill`: `ratchet` whose rise per stroke is kept only as far as grains falling under
+  gravity refill the gap beneath the AO in half a period: Delta h_rise times
+  1 - exp(-g / (8 f^2 fill)) (`RatchetFill`), the frequency scale of the void-filling mechanism.
+- `speed-amplitude-ratchet-fill`: `speed-amplitude-ratchet` with the same factor.
 - `hybrid`: `derived` times a learned power-law correction of the sink and the rise per stroke in
   the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
 - `hybrid-ratchet`: `speed-amplitude-ratchet` times the same correction (`HybridRatchet`).
 
-kappa = 0 and n_speed = 0 give `derived` exactly, climb -> infinity its limit (tested); `paper` and `derived` are unchanged.
+kappa = 0 and n_speed = 0 give `derived` exactly, climb -> infinity and fill -> 0 their limits (tested); `paper` and `derived` are unchanged.
 """
 
 from __future__ import annotations
@@ -52,7 +56,7 @@ from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
 __all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
-           "SpeedAmplitudeRatchet", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "resolve_model"]  # fmt: skip
+           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
@@ -290,6 +294,75 @@ class SpeedAmplitudeRatchet(SpeedAmplitude):
     lift_acceleration = RatchetRise.lift_acceleration
 
 
+FILL_PRIOR_MEDIAN = 0.02  # m: a grain diameter of the lab bed (grain radius 0.01 m, docs/dem.md)
+
+
+def _fill_prior():
+    import numpyro.distributions as dist
+
+    # set before any fit from the bed's grain diameter; 95 % in [2.8 mm, 14 cm], so from a tenth of a
+    # grain to more than the AO's radius
+    return dist.LogNormal(math.log(FILL_PRIOR_MEDIAN), 1.0)
+
+
+def free_fall(omega, g):
+    """Distance a grain falls from rest in half a period, g (pi / w)^2 / 2 = g / (8 f^2), m."""
+    return 0.5 * g * (jnp.pi / omega) ** 2
+
+
+def fill_factor(omega, g, fill):
+    """Share of the rise per stroke that the bed keeps, 1 - exp(-free_fall / fill), dimensionless."""
+    return -jnp.expm1(-free_fall(omega, g) / fill)
+
+
+class RatchetFill(RatchetRise):
+    """`ratchet` whose rise per stroke is kept only as far as grains refill the gap beneath the AO
+    within the stroke: Delta h_rise -> Delta h_rise (1 - exp(-l_fall / fill)), l_fall = g / (8 f^2)
+    the distance a grain falls from rest in half a period (`fill_factor`). The sinking is
+    `derived`'s.
+
+    Physical argument: a rise is the height the AO gains while lifted, less what it loses when the
+    lift stops, and it keeps only what the grains that flow into the space opened beneath it hold
+    up (the void-filling mechanism of the Brazil-nut effect, Rosato et al. 1987). Those grains fall
+    under gravity, so in half a period they cover at most g (T/2)^2 / 2: 7.7 cm at 4 Hz, 1.2 cm at
+    10 Hz, 4.8 mm at 16 Hz, against grains of 2 cm. Below a few hertz the gap fills and the factor
+    is 1 (the parent model); at high frequency the bed cannot follow the stroke and the lift is
+    given back. This is a frequency scale that none of the other models has: in the lab DEM the
+    rise speed at A = 0.1 m falls tenfold from 6 to 10 Hz (7.8 to 0.8 cm/s), while the closed
+    forms' force-driven rise speed (~ 1/f) falls 1.7-fold, so the other fits can only make it fall
+    by putting v_c(h) near 6 m/s, which then stops every larger-amplitude stroke from rising at all
+    (A = 0.2 m at 6 Hz rises 12 cm/s in the DEM). `fill_factor` multiplies the closed forms from
+    outside their integrals, so they stay exact.
+
+    **Fields:** `climb` as in `RatchetRise`; `fill`: the free fall at which the gap is filled to
+    1 - 1/e, m (fill -> 0 gives `ratchet`, fill -> infinity no rise).
+    """
+
+    fill: float = FILL_PRIOR_MEDIAN
+    name: ClassVar[str] = "ratchet-fill"
+    EXTRA: ClassVar[dict] = {**RatchetRise.EXTRA, "fill": ("m", 0.0, math.inf, _fill_prior)}
+
+    def per_stroke(self, st, h, amplitude, params, smooth=None):
+        sink, rise = RatchetRise.per_stroke(self, st, h, amplitude, params, smooth)
+        return sink, rise * fill_factor(st.omega, params.g, self.fill)
+
+
+class SpeedAmplitudeRatchetFill(SpeedAmplitudeRatchet):
+    """`speed-amplitude-ratchet` with the void-filling factor of `RatchetFill` on its rise per
+    stroke (after the bound): Delta h_rise -> Delta h_rise (1 - exp(-g / (8 f^2 fill))).
+
+    **Fields:** `n_speed`, `kappa`, `climb` as in `SpeedAmplitudeRatchet`; `fill` as in
+    `RatchetFill`, m."""
+
+    fill: float = FILL_PRIOR_MEDIAN
+    name: ClassVar[str] = "speed-amplitude-ratchet-fill"
+    EXTRA: ClassVar[dict] = {**SpeedAmplitudeRatchet.EXTRA, "fill": RatchetFill.EXTRA["fill"]}
+
+    def per_stroke(self, st, h, amplitude, params, smooth=None):
+        sink, rise = SpeedAmplitudeRatchet.per_stroke(self, st, h, amplitude, params, smooth)
+        return sink, rise * fill_factor(st.omega, params.g, self.fill)
+
+
 # the design centre of the lab runs, where the hybrid's correction features are 0
 _CENTRE = {"A_R": 0.1 / 0.06, "gamma": (2 * math.pi * 6.0) ** 2 * 0.1 / 9.81, "h_R": 0.3 / 0.06}
 CORRECTION_FEATURES = ("log(A/R)", "log(Gamma), Gamma = w^2 A / g", "log(h/R)")
@@ -408,7 +481,8 @@ class HybridRatchet(SpeedAmplitudeRatchet):
 
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
                                                  SpeedAmplitude(), RatchetRise(), SpeedAmplitudeRatchet(),
-                                                 Hybrid(), HybridRatchet())}  # fmt: skip
+                                                 RatchetFill(), SpeedAmplitudeRatchetFill(), Hybrid(),
+                                                 HybridRatchet())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 
