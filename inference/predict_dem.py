@@ -18,10 +18,10 @@ the leave-one-run-out predictive densities. `--seeds 0,1` refits the best model 
 seed and reports R-hat over the chains of both. Fits are saved under --out and reused with
 --reuse (the script resumes: a fit already on disk is read, not redone).
 
-Every main fit (not the leave-one-run-out ones) is also kept, compact, in the repository:
-`inference/fits/prediction/NAME.nc` holds its posterior, sample statistics, run metadata and
-provenance (about 0.2 MB; the predictive and the log-likelihood, 6 MB, are left out because the
-report recomputes predictions from the posterior). `--reuse` reads a fit from --out and, where it
+Every fit is also kept, compact, in the repository: `inference/fits/prediction/NAME.nc` (the
+leave-one-run-out fits under `loro/`; `--loro-pairs` chooses which pairs get them) holds its
+posterior, sample statistics, run metadata and provenance (about 0.2 MB; the predictive and the
+log-likelihood, 6 MB, are left out because the report recomputes predictions from the posterior). `--reuse` reads a fit from --out and, where it
 is not there, from that archive, so the report can be regenerated on a fresh checkout without the
 hours of fitting; each fit's provenance records the commit that made it.
 """
@@ -79,7 +79,8 @@ def rise_speed(t, h, t_end=2.0):
 
 
 def archived(out: Path) -> Path:
-    return ARCHIVE / out.name
+    """Where a fit's compact copy is kept: the main fits in ARCHIVE, leave-one-run-out fits in ARCHIVE/loro."""
+    return ARCHIVE / ("loro" if "-without-" in out.name else "") / out.name
 
 
 def main(argv=None):
@@ -92,6 +93,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--seeds", default="", help="e.g. 0,1: refit the best model with these seeds (R-hat over both)")
     ap.add_argument("--loro", action="store_true", help="exact leave-one-run-out on the training runs")
+    ap.add_argument("--loro-pairs", default="",
+                    help="with --loro, only these model/likelihood pairs, e.g. derived/iid,ratchet/ou (default: all)")  # fmt: skip
     ap.add_argument("--loro-warmup", type=int, default=150, help="NUTS warmup of each leave-one-run-out fit")
     ap.add_argument("--loro-draws", type=int, default=150, help="NUTS draws of each leave-one-run-out fit")
     ap.add_argument("--n-pred", type=int, default=200, help="posterior draws per prediction")
@@ -109,7 +112,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: the CPU count)")
     args = ap.parse_args(argv)
     args.reuse = args.reuse or args.available
-    args.missing = []
+    args.missing, args.loro_missing = [], []
     models = [m for m in args.models.split(",") if m]
     liks = [x for x in args.likelihoods.split(",") if x]
     for m in models:
@@ -132,13 +135,13 @@ def main(argv=None):
         ids = tuple(r.run_id for r in train.runs if r.run_id != leave_out)
         return FitJob(data=str(TRAIN), out=str(out / f"{name}.nc"), settings=settings, run_ids=ids, pad_to=pad)
 
-    def on_disk(j, archive):
-        return Path(j.out).exists() or (archive and archived(Path(j.out)).exists())
+    def on_disk(j):
+        return Path(j.out).exists() or archived(Path(j.out)).exists()
 
-    def fit_all(jobs: dict, archive: bool = True):
-        """Every job not on disk (all of them without --reuse), fanned out on the engine; main
-        fits (`archive`) are copied, compact, into ARCHIVE and read from there when --out lacks them."""
-        todo = [j for j in jobs.values() if not (args.reuse and on_disk(j, archive))]
+    def fit_all(jobs: dict):
+        """Every job not on disk (all of them without --reuse), fanned out on the engine; each fit is
+        copied, compact, into the archive (`archived`) and read from there when --out lacks it."""
+        todo = [j for j in jobs.values() if not (args.reuse and on_disk(j))]
         for j in todo:
             Path(j.out).unlink(missing_ok=True)
         t0 = time.perf_counter()
@@ -150,8 +153,8 @@ def main(argv=None):
             out = Path(j.out)
             if out.exists():
                 fits[k] = az.from_netcdf(out)
-                if archive and (j in todo or not archived(out).exists()):
-                    ARCHIVE.mkdir(parents=True, exist_ok=True)
+                if j in todo or not archived(out).exists():
+                    archived(out).parent.mkdir(parents=True, exist_ok=True)
                     with atomic_path(archived(out)) as tmp:
                         compact_fit(fits[k]).to_netcdf(tmp)
             else:
@@ -165,18 +168,26 @@ def main(argv=None):
     try:
         grid = {(m, x): job(m, x, f"{m}-{x}") for m in models for x in liks}
         if args.available:
-            missing = [f"{m}/{x}" for (m, x), j in grid.items() if not on_disk(j, True)]
-            grid = {k: j for k, j in grid.items() if on_disk(j, True)}
+            missing = [f"{m}/{x}" for (m, x), j in grid.items() if not on_disk(j)]
+            grid = {k: j for k, j in grid.items() if on_disk(j)}
             if missing:
                 print(f"--available: reporting without {', '.join(missing)} (not fitted yet)", flush=True)
             args.missing = missing
         fits = fit_all(grid)
         loro = {}
         if args.loro:
+            pairs = [tuple(p.split("/")) for p in args.loro_pairs.split(",") if p] or list(fits)
+            unknown = [f"{m}/{x}" for m, x in pairs if (m, x) not in fits]
+            if unknown:
+                raise SystemExit(f"--loro-pairs: not among the fitted pairs: {', '.join(unknown)}")
             jobs = {(m, x, r.run_id): job(m, x, f"{m}-{x}-without-{r.run_id}", leave_out=r.run_id)
-                    for m, x in fits for r in train.runs}  # fmt: skip
-            held = fit_all(jobs, archive=False)
-            for m, x in fits:
+                    for m, x in pairs for r in train.runs}  # fmt: skip
+            if args.available:  # only the pairs whose twelve leave-one-run-out fits are all on disk
+                done = [k for k in pairs if all(on_disk(jobs[(*k, r.run_id)]) for r in train.runs)]
+                args.loro_missing = [f"{m}/{x}" for m, x in pairs if (m, x) not in done]
+                pairs, jobs = done, {k: j for k, j in jobs.items() if k[:2] in done}
+            held = fit_all(jobs)
+            for m, x in pairs:
                 lpd, scores = [], []
                 for r in train.runs:
                     pred = predict_trajectories(held[m, x, r.run_id], TrajectorySet([r], train.attrs).validate(),
@@ -359,6 +370,11 @@ def write_report(args, fits, loro, train, base, fit):
             L.append(f"| {label[k]} | {lpd[i].sum():.1f} | {np.median([s['rmse'] for s in sc]):.4f} | "
                      f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} |")  # fmt: skip
         L.append("")
+        if args.loro_missing or len(keys) < len(fits):
+            absent = [label[k] for k in fits if k not in loro]
+            L += [f"Leave-one-run-out fits exist for {len(keys)} of the {len(fits)} pairs; not run for: "
+                  f"{', '.join(absent)} (`--loro --loro-pairs MODEL/LIKELIHOOD`, 12 fits each). The stacking weights "
+                  "are over the pairs above only.", ""]  # fmt: skip
     else:
         L += ["## Leave one run out", "", "Not run in this report (rerun with `--loro`: 12 fits per model and "
               "likelihood).", ""]  # fmt: skip
