@@ -319,6 +319,17 @@ def test_speed_model_recovers_its_exponent_from_synthetic_runs():
     assert float(v["sigma_model"]) < 0.003
 
 
+@pytest.mark.extended
+def test_fill_model_recovers_its_fill_length_from_synthetic_runs():
+    """7 synthetic runs made with `ratchet-fill` at fill = 4 cm (its prior median is 2 cm): the MAP
+    finds the fill length and fits to the 2 mm noise. At climb = 0.15 the bound is not reached on
+    these runs (the MAP leaves climb near its prior median, 1), so only fill is asserted; with a
+    binding climb = 0.05 the 4-start MAP stopped in a local optimum (measured: sigma 5.7 mm)."""
+    v = _map_of(sr.RatchetFill(climb=0.15, fill=0.04), "ratchet-fill")
+    assert float(v["fill"]) == pytest.approx(0.04, rel=0.1)
+    assert float(v["sigma_model"]) < 0.003
+
+
 @pytest.mark.slow
 def test_hybrid_map_recovers_the_rise_exponent_and_fits_to_noise():
     """Synthetic runs made with the hybrid (rise x (A/R)^0.8 Gamma^0.4 at the design centre): the
