@@ -300,6 +300,28 @@ def write_report(args, fits, loro, train, base, fit):
         L.append(f"| {label[key]} | {r['in90_min']:.2f} | {r['in50']:.2f} | {r['rmse']:.3f} | {r['width90']:.3f} | "
                  f"{r['innov']:.3f} | {r['C_ratio']:.2f} |")  # fmt: skip
     L.append("")
+    # interpolation against extrapolation in the stroke's peak speed
+    v_train = max(2 * np.pi * r.A * r.f for r in train.runs)
+    inside = np.array([2 * np.pi * r.A * r.f <= v_train for r in val.runs])
+    outside = [f"{r.run_id} (A w = {2 * np.pi * r.A * r.f:.1f} m/s)" for r, i in zip(val.runs, inside) if not i]
+    L += ["## Inside and outside the training runs' stroke speeds", "",
+          f"The fastest training stroke has A w = {v_train:.1f} m/s; "
+          + (f"the validation runs beyond it: {', '.join(outside)}. " if outside else "no validation run is faster. ")
+          + "Per model, the validation runs split by that speed: median RMSE and mean CRPS.", "",
+          "| model / likelihood | median RMSE, inside (m) | mean CRPS, inside (m) | median RMSE, outside (m) "
+          "| mean CRPS, outside (m) |", "|---|---|---|---|---|"]  # fmt: skip
+    split = {}
+    for key in fits:
+        sc = scores[key, "validation"]
+        part = [[s for s, i in zip(sc, inside) if i == want] for want in (True, False)]
+        cell = [(f"{np.median([s['rmse'] for s in q]):.4f}", f"{np.mean([s['crps'] for s in q]):.4f}") if q
+                else ("–", "–") for q in part]  # fmt: skip
+        split[key] = np.mean([s["crps"] for s in part[0]]) if part[0] else np.inf
+        L.append(f"| {label[key]} | {cell[0][0]} | {cell[0][1]} | {cell[1][0]} | {cell[1][1]} |")
+    if outside:
+        b_in = min(split, key=split.get)
+        L += ["", f"Best by mean CRPS on the validation runs inside the training speeds: **{label[b_in]}**."]
+    L.append("")
     # residual structure in sample: why a likelihood that respects trajectories
     L += ["## Residuals of the fitted runs", "",
           "Lag-1 autocorrelation (at the data's 0.05 s spacing) of the residuals of each training run against its "
