@@ -22,6 +22,7 @@ FILLS = [
     sr.RatchetFill(climb=0.15, fill=0.03),
     sr.SpeedAmplitudeRatchetFill(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
 ]
+PERSISTENT = sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
 
 
 def quad(fun, a, b):
@@ -30,8 +31,8 @@ def quad(fun, a, b):
 
 def test_registry_names_and_resolution():
     assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "ratchet",
-                              "speed-amplitude-ratchet", "ratchet-fill", "speed-amplitude-ratchet-fill", "hybrid",
-                              "hybrid-ratchet")  # fmt: skip
+                              "speed-amplitude-ratchet", "ratchet-fill", "speed-amplitude-ratchet-fill",
+                              "persistent-lift", "hybrid", "hybrid-ratchet")  # fmt: skip
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -189,9 +190,34 @@ def test_fill_keeps_the_share_of_the_bounded_rise_that_falling_grains_hold(point
             sr.simulate(0.1, 4.0, 0.3, variant=model.with_values({"fill": bad}))
 
 
+def test_persistent_lift_rises_as_in_regime_a_everywhere_and_sinks_as_derived(points_by_regime, paper):
+    """`persistent-lift`: the rise per stroke is regime A's closed form (times the lever, bounded,
+    kept by the fill factor) in every regime (sharp switches); the sinking is `speed-amplitude`'s; in regime A it is
+    `speed-amplitude-ratchet-fill` value for value; in B it rises more."""
+    from sinkrise._models import _capped_rise
+
+    model = sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
+    parent = sr.SpeedAmplitudeRatchetFill(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
+    more = 0
+    for k in (0, 2, 3):
+        for h, A, f in points_by_regime[k][:8]:
+            w = 2 * np.pi * f
+            p = model.effective_params(paper, A, w)
+            st = sr.stroke(h, A, w, p)
+            sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
+            sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p))
+            assert sink == sink0
+            want = _capped_rise(rise_A(st, p) * (1 + 1.2 * A / p.R), 0.1, A, 4) * sr.fill_factor(w, p.g, 0.03)
+            assert rise == pytest.approx(float(want), rel=1e-12)
+            if k == 0:
+                assert rise == pytest.approx(rise0, rel=1e-12)
+            more += rise > rise0 * (1 + 1e-9)
+    assert more > 0
+
+
 @pytest.mark.parametrize(
     ("model", "field"),
-    [(m, k) for m in EXTENSIONS[:3] + RATCHETS + FILLS for k in m.EXTRA],
+    [(m, k) for m in EXTENSIONS[:3] + RATCHETS + FILLS + [PERSISTENT] for k in m.EXTRA],
     ids=lambda x: x if isinstance(x, str) else x.name,
 )
 def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model, field):

@@ -30,6 +30,7 @@ from ._models import Hybrid as Hybrid
 from ._models import HybridRatchet as HybridRatchet
 from ._models import Model as Model
 from ._models import Paper as Paper
+from ._models import PersistentLift as PersistentLift
 from ._models import RatchetFill as RatchetFill
 from ._models import RatchetRise as RatchetRise
 from ._models import SpeedAmplitude as SpeedAmplitude

@@ -33,6 +33,9 @@ ranges and calibration priors in its `EXTRA` table.
   gravity refill the gap beneath the AO in half a period: Delta h_rise times
   1 - exp(-g / (8 f^2 fill)) (`RatchetFill`), the frequency scale of the void-filling mechanism.
 - `speed-amplitude-ratchet-fill`: `speed-amplitude-ratchet` with the same factor.
+- `persistent-lift`: `speed-amplitude-ratchet-fill` whose lift does not stop at v_c: the rise per
+  stroke is regime A's in every regime, and fluidisation above v_c only adds the sinking
+  (`PersistentLift`).
 - `hybrid`: `derived` times a learned power-law correction of the sink and the rise per stroke in
   the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
 - `hybrid-ratchet`: `speed-amplitude-ratchet` times the same correction (`HybridRatchet`).
@@ -56,7 +59,7 @@ from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
 __all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
-           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
+           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
@@ -363,6 +366,34 @@ class SpeedAmplitudeRatchetFill(SpeedAmplitudeRatchet):
         return sink, rise * fill_factor(st.omega, params.g, self.fill)
 
 
+class PersistentLift(SpeedAmplitudeRatchetFill):
+    """`speed-amplitude-ratchet-fill` whose lift does not stop at v_c: the rise per stroke is the
+    regime-A closed form (Eq. RiseHA, the lift integrated over the whole stroke, with this model's
+    C_eff and lever) in every regime, bounded and kept as in the parent; fluidisation above v_c(h)
+    only adds the sinking (Eq. Hsink, as derived).
+
+    Physical argument: the paper lets the stroke unjam the material ahead of the AO above v_c, so
+    that the lift of the jammed zone stops after t = tau and the rise of a B stroke is only the part
+    of the lift before it (Eq. RiseHBC). The lab DEM's training runs say otherwise: their peak
+    resistance reaches a plateau above 1.5-4 m/s (`dem.analysis.force_estimates`), the paper's
+    sign of fluidisation, yet A = 0.15 m at 10 Hz (A w = 9.4 m/s) rises at 2.7 cm/s and A = 0.1 m
+    at 10 Hz (6.3 m/s) at 0.8 cm/s; the parent models can only fit that by moving v_c(h) above
+    every training stroke, and then any faster stroke falls into a regime B that no run
+    constrained. Here the zone ahead re-forms in each stroke and keeps lifting, while the layer
+    around the AO is fluidised: v_c decides where the AO can also sink, not where it stops rising.
+    The closed form is Eq. RiseHA's, tested against its integral.
+
+    **Fields:** as `SpeedAmplitudeRatchetFill`."""
+
+    name: ClassVar[str] = "persistent-lift"
+
+    def per_stroke(self, st, h, amplitude, params, smooth=None):
+        sink, _ = SpeedAmplitude.per_stroke(self, st, h, amplitude, params, smooth)
+        rise = rise_A(st, params) * self.rise_factor(st, h, amplitude, params)
+        rise = _capped_rise(rise, self.climb, amplitude, self.ORDER)
+        return sink, rise * fill_factor(st.omega, params.g, self.fill)
+
+
 # the design centre of the lab runs, where the hybrid's correction features are 0
 _CENTRE = {"A_R": 0.1 / 0.06, "gamma": (2 * math.pi * 6.0) ** 2 * 0.1 / 9.81, "h_R": 0.3 / 0.06}
 CORRECTION_FEATURES = ("log(A/R)", "log(Gamma), Gamma = w^2 A / g", "log(h/R)")
@@ -481,8 +512,8 @@ class HybridRatchet(SpeedAmplitudeRatchet):
 
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
                                                  SpeedAmplitude(), RatchetRise(), SpeedAmplitudeRatchet(),
-                                                 RatchetFill(), SpeedAmplitudeRatchetFill(), Hybrid(),
-                                                 HybridRatchet())}  # fmt: skip
+                                                 RatchetFill(), SpeedAmplitudeRatchetFill(), PersistentLift(),
+                                                 Hybrid(), HybridRatchet())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 
