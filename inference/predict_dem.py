@@ -144,21 +144,28 @@ def main(argv=None):
         todo = [j for j in jobs.values() if not (args.reuse and on_disk(j))]
         for j in todo:
             Path(j.out).unlink(missing_ok=True)
+
+        def keep(j, fresh):  # the compact copy of a fit just made (fresh), or of one the archive lacks
+            out = Path(j.out)
+            if out.exists() and (fresh or not archived(out).exists()):
+                archived(out).parent.mkdir(parents=True, exist_ok=True)
+                with atomic_path(archived(out)) as tmp:
+                    compact_fit(az.from_netcdf(out)).to_netcdf(tmp)
+
         t0 = time.perf_counter()
-        fan_out(run_fit_job, todo, client, progress=True, desc="fits")
+        # in this process (no scheduler) one fit at a time, each archived when it ends, so that a run
+        # stopped part-way (hours of leave-one-run-out) resumes from the archive on any machine
+        for batch in [[j] for j in todo] if client is None else [todo]:
+            fan_out(run_fit_job, batch, client, progress=True, desc="fits")
+            for j in batch:
+                keep(j, fresh=True)
         if todo:
             print(f"{len(todo)} fits in {time.perf_counter() - t0:.0f} s", flush=True)
         fits = {}
         for k, j in jobs.items():
+            keep(j, fresh=False)
             out = Path(j.out)
-            if out.exists():
-                fits[k] = az.from_netcdf(out)
-                if j in todo or not archived(out).exists():
-                    archived(out).parent.mkdir(parents=True, exist_ok=True)
-                    with atomic_path(archived(out)) as tmp:
-                        compact_fit(fits[k]).to_netcdf(tmp)
-            else:
-                fits[k] = az.from_netcdf(archived(out))
+            fits[k] = az.from_netcdf(out if out.exists() else archived(out))
         return fits
 
     def fit(runs, model, lik, name, seed=args.seed):  # one more fit (the second seed of the best model)
