@@ -21,9 +21,10 @@ seed and reports R-hat over the chains of both. Fits are saved under --out and r
 Every fit is also kept, compact, in the repository: `inference/fits/prediction/NAME.nc` (the
 leave-one-run-out fits under `loro/`; `--loro-pairs` chooses which pairs get them) holds its
 posterior, sample statistics, run metadata and provenance (about 0.2 MB; the predictive and the
-log-likelihood, 6 MB, are left out because the report recomputes predictions from the posterior). `--reuse` reads a fit from --out and, where it
-is not there, from that archive, so the report can be regenerated on a fresh checkout without the
-hours of fitting; each fit's provenance records the commit that made it.
+log-likelihood, 6 MB, are left out because the report recomputes predictions from the posterior).
+`--reuse` reads a fit from --out and, where it is not there, from that archive, so the report can
+be regenerated on a fresh checkout without the hours of fitting; each fit's provenance records the
+commit that made it.
 """
 
 from __future__ import annotations

@@ -25,6 +25,17 @@ FILLS = [
 PERSISTENT = sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
 
 
+def _strokes(points_by_regime, model, paper, n, scales=(1.0,)):
+    """(regime, h, A, f, w, effective params, stroke) at the first `n` points of regimes A, BII
+    and BIII, each amplitude also times `scales`."""
+    for k in (0, 2, 3):
+        for h, A, f in points_by_regime[k][:n]:
+            for A_ in (A * c for c in scales):
+                w = 2 * np.pi * f
+                p = model.effective_params(paper, A_, w)
+                yield k, h, A_, f, w, p, sr.stroke(h, A_, w, p)
+
+
 def quad(fun, a, b):
     return integrate.quad(fun, a, b, epsabs=1e-14, epsrel=1e-12, limit=200)[0]
 
@@ -71,37 +82,31 @@ def test_paper_and_derived_rates_are_unchanged(points_by_regime, paper):
 def test_extension_closed_forms_are_their_integrals(points_by_regime, paper, model):
     """Sink = C_sink <dE>/h with the model's resistance; each rise = double integral from rest of
     the model's F_z / M over its window; summed as Eq. EoM."""
-    for k in (0, 2, 3):
-        for h, A, f in points_by_regime[k][:6]:
-            w = 2 * np.pi * f
-            p = model.effective_params(paper, A, w)
-            st = sr.stroke(h, A, w, p)
-            sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
+    for _, h, A, _, w, p, st in _strokes(points_by_regime, model, paper, 6):
+        sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
 
-            def acc(t):
-                return float(model.lift_acceleration(t, h, A, w, paper))
+        def acc(t):
+            return float(model.lift_acceleration(t, h, A, w, paper))
 
-            def rest(t0, t1):
-                return quad(lambda t: (t1 - t) * acc(t), t0, t1)
+        def rest(t0, t1):
+            return quad(lambda t: (t1 - t) * acc(t), t0, t1)
 
-            T4, tau = np.pi / (2 * w), float(st.a) / w
-            if bool(st.is_B):
-                want_rise = rest(-T4, -tau) + rest(tau, T4)
-                theta = float(st.theta) / w
+        T4, tau = np.pi / (2 * w), float(st.a) / w
+        if bool(st.is_B):
+            want_rise = rest(-T4, -tau) + rest(tau, T4)
+            theta = float(st.theta) / w
 
-                def dE(t):  # beta m v^2 / 2 minus the work of the model's resistance from -tau
-                    work = quad(
-                        lambda s: float(model.resistance_force(s, h, A, w, paper)) * A * w * np.cos(w * s), -tau, t
-                    )
-                    return float(p.beta * p.mass) * (A * w * np.cos(w * t)) ** 2 / 2 - work
+            def dE(t):  # beta m v^2 / 2 minus the work of the model's resistance from -tau
+                work = quad(lambda s: float(model.resistance_force(s, h, A, w, paper)) * A * w * np.cos(w * s), -tau, t)
+                return float(p.beta * p.mass) * (A * w * np.cos(w * t)) ** 2 / 2 - work
 
-                want_sink = float(p.C_sink) * quad(dE, -tau, theta) / (theta + tau) / h
-                want_sink *= float(model.sink_factor(st, h, A, p))  # 1 but for the hybrid's correction
-                np.testing.assert_allclose(sink, want_sink, rtol=1e-7, atol=1e-14)
-            else:
-                want_rise = rest(-T4, T4)
-                assert sink == 0.0
-            np.testing.assert_allclose(rise, want_rise, rtol=1e-8, atol=1e-15)
+            want_sink = float(p.C_sink) * quad(dE, -tau, theta) / (theta + tau) / h
+            want_sink *= float(model.sink_factor(st, h, A, p))  # 1 but for the hybrid's correction
+            np.testing.assert_allclose(sink, want_sink, rtol=1e-7, atol=1e-14)
+        else:
+            want_rise = rest(-T4, T4)
+            assert sink == 0.0
+        np.testing.assert_allclose(rise, want_rise, rtol=1e-8, atol=1e-15)
 
 
 def test_extensions_reduce_to_derived_at_zero(paper, rng):
@@ -129,22 +134,17 @@ def test_ratchet_rise_is_the_smooth_minimum_of_its_parent_and_the_bound(points_b
     smaller, and the parent's exactly as climb -> infinity; the sinking is the parent's."""
     parent = sr.Derived() if isinstance(model, sr.RatchetRise) else sr.SpeedAmplitude(n_speed=0.4, kappa=1.2)
     bound_hit = 0
-    for k in (0, 2, 3):
-        for h, A, f in points_by_regime[k][:8]:
-            for A_ in (A, 0.25 * A):
-                w = 2 * np.pi * f
-                p = model.effective_params(paper, A_, w)
-                st = sr.stroke(h, A_, w, p)
-                sink, rise = (float(x) for x in model.per_stroke(st, h, A_, p, 0.02))
-                sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A_, p, 0.02))
-                cap = model.climb * A_
-                assert sink == sink0
-                want = rise0 / (1.0 + (rise0 / cap) ** 4) ** 0.25
-                assert rise == pytest.approx(want, rel=1e-12)
-                assert rise <= min(rise0, cap) * (1 + 1e-12) and rise >= 2**-0.25 * min(rise0, cap)
-                bound_hit += rise0 > cap
-                far = model.with_values({"climb": 1e9})
-                assert float(far.per_stroke(st, h, A_, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
+    for _, h, A_, _, _, p, st in _strokes(points_by_regime, model, paper, 8, scales=(1.0, 0.25)):
+        sink, rise = (float(x) for x in model.per_stroke(st, h, A_, p, 0.02))
+        sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A_, p, 0.02))
+        cap = model.climb * A_
+        assert sink == sink0
+        want = rise0 / (1.0 + (rise0 / cap) ** 4) ** 0.25
+        assert rise == pytest.approx(want, rel=1e-12)
+        assert rise <= min(rise0, cap) * (1 + 1e-12) and rise >= 2**-0.25 * min(rise0, cap)
+        bound_hit += rise0 > cap
+        far = model.with_values({"climb": 1e9})
+        assert float(far.per_stroke(st, h, A_, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
     assert bound_hit > 0  # the points reach the bound, not only the force-driven side
     # the bound slows the low-frequency rise (A = 0.1 m, 2 Hz) and leaves the high-frequency one
     slow = float(sr.depth_rate(0.3, 0.1, 2.0, paper, model.with_values({"climb": 0.1})))
@@ -164,17 +164,13 @@ def test_fill_keeps_the_share_of_the_bounded_rise_that_falling_grains_hold(point
     gives the parent; the share falls with frequency and with fill; bad fill is a one-line error."""
     parent = sr.RatchetRise(climb=0.15) if isinstance(model, sr.RatchetFill) else RATCHETS[1]
     assert float(sr.free_fall(2 * np.pi * 4.0, 9.81)) == pytest.approx(9.81 / (8 * 16), rel=1e-14)
-    for k in (0, 2, 3):
-        for h, A, f in points_by_regime[k][:8]:
-            w = 2 * np.pi * f
-            p = model.effective_params(paper, A, w)
-            st = sr.stroke(h, A, w, p)
-            sink, rise = (float(x) for x in model.per_stroke(st, h, A, p, 0.02))
-            sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p, 0.02))
-            assert sink == sink0
-            assert rise == pytest.approx(rise0 * (1.0 - np.exp(-paper.g / (8 * f**2) / model.fill)), rel=1e-12)
-            near = model.with_values({"fill": 1e-9})
-            assert float(near.per_stroke(st, h, A, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
+    for _, h, A, f, _, p, st in _strokes(points_by_regime, model, paper, 8):
+        sink, rise = (float(x) for x in model.per_stroke(st, h, A, p, 0.02))
+        sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p, 0.02))
+        assert sink == sink0
+        assert rise == pytest.approx(rise0 * (1.0 - np.exp(-paper.g / (8 * f**2) / model.fill)), rel=1e-12)
+        near = model.with_values({"fill": 1e-9})
+        assert float(near.per_stroke(st, h, A, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
     share = [float(sr.fill_factor(2 * np.pi * f, 9.81, 0.03)) for f in (2.0, 4.0, 8.0, 12.0, 16.0)]
     assert share[0] > 0.999 and all(a > b for a, b in zip(share, share[1:])) and share[-1] < 0.2
     assert float(sr.fill_factor(2 * np.pi * 8.0, 9.81, 0.06)) < share[2]
@@ -192,26 +188,22 @@ def test_fill_keeps_the_share_of_the_bounded_rise_that_falling_grains_hold(point
 
 def test_persistent_lift_rises_as_in_regime_a_everywhere_and_sinks_as_derived(points_by_regime, paper):
     """`persistent-lift`: the rise per stroke is regime A's closed form (times the lever, bounded,
-    kept by the fill factor) in every regime (sharp switches); the sinking is `speed-amplitude`'s; in regime A it is
-    `speed-amplitude-ratchet-fill` value for value; in B it rises more."""
+    kept by the fill factor) in every regime (sharp switches); the sinking is `speed-amplitude`'s;
+    in regime A it is `speed-amplitude-ratchet-fill` value for value; in B it rises more."""
     from sinkrise._models import _capped_rise
 
     model = sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
     parent = sr.SpeedAmplitudeRatchetFill(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
     more = 0
-    for k in (0, 2, 3):
-        for h, A, f in points_by_regime[k][:8]:
-            w = 2 * np.pi * f
-            p = model.effective_params(paper, A, w)
-            st = sr.stroke(h, A, w, p)
-            sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
-            sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p))
-            assert sink == sink0
-            want = _capped_rise(rise_A(st, p) * (1 + 1.2 * A / p.R), 0.1, A, 4) * sr.fill_factor(w, p.g, 0.03)
-            assert rise == pytest.approx(float(want), rel=1e-12)
-            if k == 0:
-                assert rise == pytest.approx(rise0, rel=1e-12)
-            more += rise > rise0 * (1 + 1e-9)
+    for k, h, A, _, w, p, st in _strokes(points_by_regime, model, paper, 8):
+        sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
+        sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p))
+        assert sink == sink0
+        want = _capped_rise(rise_A(st, p) * (1 + 1.2 * A / p.R), 0.1, A, 4) * sr.fill_factor(w, p.g, 0.03)
+        assert rise == pytest.approx(float(want), rel=1e-12)
+        if k == 0:
+            assert rise == pytest.approx(rise0, rel=1e-12)
+        more += rise > rise0 * (1 + 1e-9)
     assert more > 0
 
 
