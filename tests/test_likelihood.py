@@ -2,6 +2,8 @@
 multivariate normal it stands for, its independent limit, its samples' covariance, masking,
 gradients, and its use in the numpyro model and the fit settings."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -227,3 +229,32 @@ def test_ppc_plane_is_drawn_in_the_fitted_runs_own_setup(tmp_path):
         {k: jnp.asarray(v) for k, v in TRUTH.items()}, lab), "derived", 0.02)), rel=1e-9)  # fmt: skip
     other = ppc_plane(idata, [0.1], [3.0], h0=0.5, t1=2.0, n_draws=2, setup={"H": 1.0})
     assert (other.attrs["h0"], other.attrs["H"]) == (0.5, 1.0)
+
+
+def test_the_likelihood_solver_is_accurate_where_a_run_crosses_the_regime_switch():
+    """The fit's diffrax tolerances (`SOLVER_SETTINGS`) against a much tighter solve, on the lab run
+    that crosses the smoothed A/B switch (A = 0.1 m, 8 Hz) at the `persistent-lift` MAP of
+    2026-12-18: at rtol 1e-6 the error was 2.5e-5 m and made the log density rough (see the
+    comment at SOLVER_SETTINGS)."""
+    from sinkrise.calibration import SOLVER_SETTINGS, params_from
+    from sinkrise.data import load
+
+    run = next(
+        r
+        for r in load(Path(__file__).resolve().parents[1] / "data" / "dem" / "lab-trajectories.nc").runs
+        if r.run_id == "lab-A0.100-f8"
+    )
+    theta = {"C": 1406.3, "v_inf": 7.4206, "vc_length": 0.18903, "C_sink": 9.8956e-05, "alpha": 0.64015,
+             "beta": 0.028585, "n_speed": 0.67877, "kappa": 1.1076, "climb": 0.14858, "fill": 0.054064}  # fmt: skip
+    base = sr.Params.paper()
+    p = params_from(theta, base)
+    p = sr.Params(R=run.R, rho_m=run.rho_m, rho_b=p.rho_b, H=base.H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
+                  beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
+    physics = sr.resolve_model("persistent-lift").with_values(theta)
+    t = jnp.asarray(run.t)
+    fit = sr.trajectory(run.A, run.f, run.h0, p, physics, 0.02, save_times=t, **SOLVER_SETTINGS["diffrax"])
+    tight = sr.trajectory(run.A, run.f, run.h0, p, physics, 0.02, save_times=t, rtol=1e-12, atol=1e-14,
+                          max_steps=16384, n_grid=48)  # fmt: skip
+    assert bool(fit.solver_ok) and bool(tight.solver_ok)
+    assert float(fit.h[0] - fit.h[-1]) > 0.1  # it rises through the switch
+    assert np.abs(np.asarray(fit.h - tight.h)).max() < 1e-7

@@ -108,6 +108,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "smooth": "none" if settings.smooth is None else settings.smooth,
         "seed": settings.seed,
         "sampler": json.dumps(dataclasses.asdict(settings)),
+        "solver_settings": json.dumps(SOLVER_SETTINGS[settings.solver]),
         "map_values": json.dumps({k: np.asarray(fit.values[k]).tolist() for k in REPORTED if k in fit.values}),
         "mass_matrix_init": timing["mass_init"],
         "wall_time_map_s": timing["map"],

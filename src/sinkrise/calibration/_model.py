@@ -170,14 +170,24 @@ def params_from(theta: dict, base: Params) -> Params:
 
 
 # the likelihood's solver settings (`trajectory` keywords) for each solver, shared with the
-# diagnostics that re-solve its runs. Quadrature with 96 panels and no Newton step is closer to a
-# tight diffrax solve than diffrax at these tolerances (8.7e-6 against 2.0e-5 m on the 12 lab DEM
-# runs) and its log density and gradient are 1.3-3x faster (`benchmarks/bench_likelihood.py`),
-# but end to end the DEM fit is not reliably faster with it: at seed 0 NUTS adapted a 3-7x smaller
-# step (176 against 42 leapfrog steps per draw, twice the wall time), at seed 1 it was 1.14x faster
-# (benchmarks/README.md), so diffrax, the integrator of record, stays the default.
+# diagnostics that re-solve its runs.
+#
+# diffrax at rtol 1e-10, atol 1e-12 (1e-6 and 1e-8 before 2026-12-18). A run whose AO crosses the
+# smoothed A/B switch on the way (lab A = 0.1 m, 8 Hz, at the `persistent-lift` MAP) was solved
+# in 15 steps at 1e-6 with an error of 2.5e-5 m against a tight solve, and the error changed with
+# the step sequence, so the log density was rough at the scale of the posterior: second
+# differences of 0.03-0.56 at 0.0025 posterior sd (a Gaussian gives 6e-6), NUTS adapted a step
+# of 0.001-0.003 and hit the tree-depth limit (255 leapfrog steps) at every draw, and the chains
+# of one fit stayed in different modes (R-hat 2.7). At 1e-10 the roughness is 1e-4-2e-4, NUTS
+# adapts a step of 0.17 and takes 24-26 leapfrog steps (R-hat <= 1.02 over 2 x (150 + 100)); one
+# log-density gradient costs 10.5 ms against 3.3 ms, a draw about 0.26 s against 0.84 s (one core). The
+# quadrature solver with 96 panels and no Newton step is 3.7e-6 m from a tight diffrax solve on
+# that run (8.7e-6 m as the worst of the 12 lab DEM runs at the paper's point) and its log
+# density and gradient are 1.3-3x faster (`benchmarks/bench_likelihood.py`), but end to end the
+# DEM fit was not reliably faster with it (seed 0: a 3-7x smaller NUTS step, twice the wall time;
+# seed 1: 1.14x faster; benchmarks/README.md), so diffrax, the integrator of record, stays the default.
 SOLVER_SETTINGS = {
-    "diffrax": {"solver": "diffrax", "rtol": 1e-6, "atol": 1e-8, "max_steps": 512, "n_grid": 48},
+    "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
     "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 96, "n_newton": 0},
 }
 DEFAULT_SOLVER = "diffrax"
