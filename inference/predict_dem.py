@@ -427,6 +427,7 @@ def write_report(args, fits, loro, train, base, fit):
         L.append(f"| {label[key]} | {np.median(C):.0f} [{np.quantile(C, 0.03):.0f}, {np.quantile(C, 0.97):.0f}] | "
                  f"{v3[0]:.2f} [{v3[1]:.2f}, {v3[2]:.2f}] | {'; '.join(own) or '–'} |")  # fmt: skip
     L.append("")
+    L += fits_section(fits, label)
     # rise-speed map of the best model with the DEM runs on the same colour scale
     fig_dir = Path(args.figures)
     fig_dir.mkdir(parents=True, exist_ok=True)
@@ -440,6 +441,28 @@ def write_report(args, fits, loro, train, base, fit):
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     Path(args.doc).write_text("\n".join(L))
     print("wrote", args.doc)
+
+
+def fits_section(fits, label) -> list:
+    """Per fit: the commit that made it, the likelihood solver's tolerance, the sampler's size and
+    its cost (mean leapfrog steps per draw, divergences, sampling wall time)."""
+    rows = ["## The fits", "",
+            "Each fit's provenance (from its archived file). Fits made before commit d48f260 solved the likelihood's "
+            "trajectories at rtol 1e-6 (`sinkrise.calibration.SOLVER_SETTINGS`: its comment gives why it changed); "
+            "the report's predictions are recomputed with today's solver either way.", "",
+            "| model / likelihood | commit | solver rtol | chains x (warmup + draws) | leapfrog steps per draw "
+            "| divergent draws | sampling wall time (s) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for key, idata in fits.items():
+        at = idata.posterior.attrs
+        smp = json.loads(at.get("sampler", "{}"))
+        rtol = json.loads(at["solver_settings"]).get("rtol", "–") if "solver_settings" in at else "1e-06"
+        ss = idata.sample_stats
+        steps = f"{float(ss['n_steps'].mean()):.0f}" if "n_steps" in ss else "–"
+        div = int(ss["diverging"].sum()) if "diverging" in ss else 0
+        rows.append(f"| {label[key]} | {at.get('source_commit', '?')} | {rtol} | {smp.get('chains', '?')} x "
+                    f"({smp.get('warmup', '?')} + {smp.get('draws', '?')}) | {steps} | {div} | "
+                    f"{float(at.get('wall_time_sampling_s', float('nan'))):.0f} |")  # fmt: skip
+    return rows + [""]
 
 
 def correction_section(idata, key, name, train, val, fig_dir, plt):
