@@ -217,7 +217,7 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
 # (session 14) its time is NUTS running, not compiling: at 2 x (300 + 1000) (bulk ESS 936-1277,
 # R-hat 1.00) NUTS took 383 of the fit's 482 s on one shared core, so the draws are now 500.
 RECOVERY_DRAWS = 500
-RECOVERY_SETTINGS = ["--chains", "2", "--warmup", "300", "--draws", str(RECOVERY_DRAWS), "--seed", "0", "--solver",
+RECOVERY_SETTINGS = ["--model", "derived", "--chains", "2", "--warmup", "300", "--draws", str(RECOVERY_DRAWS), "--seed", "0", "--solver",
                      "quadrature"]  # fmt: skip
 
 

@@ -199,3 +199,23 @@ def test_map_options_are_checked(tmp_path, capsys):
         FitSettings(map_starts=0)
     with pytest.raises(ValueError, match="`map_steps` must be an integer >= 0"):
         FitSettings(map_steps=-2)
+
+
+def test_calibrate_and_demo_default_to_the_documented_model():
+    """`sinkrise calibrate` and `sinkrise demo` fit `DEFAULT_MODEL` when no --model is given, a
+    registered model that the README names; the Python API's FitSettings keeps `derived`."""
+    import re
+    from pathlib import Path
+
+    from sinkrise.calibration import FitSettings
+    from sinkrise.cli import build_parser
+    from sinkrise.demo import run_demo
+
+    parser = build_parser()
+    assert sr.DEFAULT_MODEL in sr.MODELS
+    assert parser.parse_args(["calibrate", "x.nc", "--out", "p.nc"]).variant == sr.DEFAULT_MODEL
+    assert parser.parse_args(["demo", "out"]).variant == sr.DEFAULT_MODEL
+    assert run_demo.__defaults__[1] == sr.DEFAULT_MODEL
+    assert FitSettings().variant == "derived"
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert re.search(rf"default model of `calibrate` \(and `demo`\) is `{sr.DEFAULT_MODEL}`", readme)

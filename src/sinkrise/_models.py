@@ -59,7 +59,7 @@ from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
 __all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
-           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
+           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "DEFAULT_MODEL", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
@@ -515,6 +515,12 @@ MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResista
                                                  RatchetFill(), SpeedAmplitudeRatchetFill(), PersistentLift(),
                                                  Hybrid(), HybridRatchet())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
+
+# The model `sinkrise calibrate` and `sinkrise demo` fit when none is named: the best by mean CRPS
+# on the validation DEM runs no fit sees, and by leave-one-run-out on the training runs, among the
+# model x likelihood pairs fitted so far, whose fits converge (two seeds agree; docs/dem-prediction.md).
+# The Python API (`calibration.FitSettings`) keeps `derived`, the paper's closed forms re-derived.
+DEFAULT_MODEL = "persistent-lift"
 
 
 def resolve_model(variant) -> Model:

@@ -497,15 +497,16 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="Bayesian calibration (MAP + NUTS) to trajectory data")
     c.add_argument("data", nargs="*", help="datasets (.nc or CSV directories)")
     c.add_argument("--claims", help="fit to a paper's claims instead (e.g. data/paper_claims.json)")
-    from ._models import MODEL_NAMES
+    from ._models import DEFAULT_MODEL, MODEL_NAMES
 
     c.add_argument(
         "--model",
         "--variant",
         dest="variant",
         metavar="NAME",
-        default="derived",
-        help=f"the model to calibrate: {', '.join(MODEL_NAMES)} (default: derived)",
+        default=DEFAULT_MODEL,
+        help=f"the model to calibrate: {', '.join(MODEL_NAMES)} (default: {DEFAULT_MODEL}, the best on the DEM "
+        "validation runs; README)",
     )
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
     c.add_argument("--sampler", default="nuts",
@@ -530,7 +531,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_calibrate)
 
-    from ._models import MODEL_NAMES
+    from ._models import DEFAULT_MODEL, MODEL_NAMES
 
     m = sub.add_parser("demo", help="the main job: calibrate a model to the bundled DEM runs and write a report")
     m.add_argument("out", help="output folder (refused if it exists, unless --force)")
@@ -538,8 +539,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--model",
         dest="variant",
         metavar="NAME",
-        default="derived",
-        help=f"the model: {', '.join(MODEL_NAMES)} (default: derived)",
+        default=DEFAULT_MODEL,
+        help=f"the model: {', '.join(MODEL_NAMES)} (default: {DEFAULT_MODEL})",
     )
     m.add_argument("--chains", type=int, default=2, help="NUTS chains (default 2)")
     m.add_argument("--warmup", type=int, default=100, help="NUTS warm-up per chain (default 100: a short run)")

@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ._models import DEFAULT_MODEL
+
 __all__ = ["BUNDLED", "run_demo"]
 
 BUNDLED = Path(__file__).resolve().parents[2] / "data" / "dem" / "lab-trajectories.nc"
@@ -50,7 +52,7 @@ class _Steps:
             self.bar.close()
 
 
-def run_demo(out, data_path=BUNDLED, model: str = "derived", chains: int = 2, warmup: int = 100, draws: int = 100,
+def run_demo(out, data_path=BUNDLED, model: str = DEFAULT_MODEL, chains: int = 2, warmup: int = 100, draws: int = 100,
              seed: int = 0, grid: tuple[int, int] = (9, 10), ppc_draws: int = 20, progress: bool = True, log=None,
              force: bool = False, solver: str = "diffrax", map_starts: int = 8, map_steps: int = 400) -> Path:  # fmt: skip
     """Run the demo into the folder `out` (refused if it exists, unless `force`); returns the
