@@ -2,6 +2,8 @@
 physics extensions' closed forms against quadrature of their defining integrals, their limits,
 finite gradients across every regime boundary, and their use in simulate and calibration."""
 
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -386,3 +388,19 @@ def test_extension_posterior_covers_its_truth(name):
     want = np.asarray(truth.values()[key])
     assert np.all((lo <= want) & (want <= hi)), (lo, want, hi)
     assert float(az.rhat(idata)[key].max()) < 1.02
+
+
+def test_posterior_table_names_every_parameter_of_an_extension_with_its_unit():
+    """The text report of `calibrate` and `demo` (`posterior_table`) on archived fits of the
+    extensions: each model's own parameters get their unit from `Model.EXTRA`, and a vector
+    parameter (the hybrid's correction) one row per entry (it raised KeyError: 'n_speed' before)."""
+    import arviz as az
+
+    from sinkrise.calibration import posterior_table
+
+    archive = Path(__file__).resolve().parents[1] / "inference" / "fits" / "prediction"
+    table = posterior_table(az.from_netcdf(archive / "persistent-lift-iid.nc"))
+    for name, unit in [("n_speed", "1"), ("kappa", "1"), ("climb", "1"), ("fill", "m"), ("C", "N/m")]:
+        assert f"| {name} | {unit} |" in table, name
+    table = posterior_table(az.from_netcdf(archive / "hybrid-iid.nc"))
+    assert "| correction[1, 2] | 1 |" in table and "| correction_scale | 1 |" in table

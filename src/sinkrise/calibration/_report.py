@@ -7,6 +7,7 @@ import json
 import arviz as az
 import numpy as np
 
+from .._models import MODELS
 from ._diagnostics import diagnostics
 from ._model import REPORTED
 
@@ -14,6 +15,9 @@ __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
 
 UNITS = {"C": "N/m", "v_inf": "m/s", "vc_length": "m", "C_sink": "s²/kg", "alpha": "rad", "beta": "1",
          "sigma_model": "m", "tau_noise": "s"}  # fmt: skip
+# the models' own parameters (`Model.EXTRA`: name -> (unit, ...)) and sites (dimensionless scales)
+UNITS |= {k: v[0] for m in MODELS.values() for k, v in m.EXTRA.items()}
+UNITS |= {k: "1" for m in MODELS.values() for k in m.SITES}
 
 
 def _fmt(x: float) -> str:
@@ -30,12 +34,13 @@ def posterior_table(idata: az.InferenceData, truth: dict | None = None) -> str:
         head += " truth | inside |"
         sep += "---|---|"
     rows = [head, sep]
-    for k in names:
+    for k in s.index:  # a vector parameter (the hybrid's correction) has one row per entry, e.g. correction[1, 0]
         r = s.loc[k]
-        row = (f"| {k} | {UNITS[k]} | {_fmt(r['mean'])} | {_fmt(r['sd'])} | [{_fmt(r['hdi_3%'])}, {_fmt(r['hdi_97%'])}] "
+        base = k.split("[")[0]
+        row = (f"| {k} | {UNITS[base]} | {_fmt(r['mean'])} | {_fmt(r['sd'])} | [{_fmt(r['hdi_3%'])}, {_fmt(r['hdi_97%'])}] "
                f"| {r['r_hat']:.3f} | {r['ess_bulk']:.0f} | {r['ess_tail']:.0f} |")  # fmt: skip
         if truth:
-            t = truth.get(k)
+            t = truth.get(k) if base == k else None
             row += " — | — |" if t is None else f" {_fmt(t)} | {'yes' if r['hdi_3%'] <= t <= r['hdi_97%'] else 'NO'} |"
         rows.append(row)
     return "\n".join(rows)
