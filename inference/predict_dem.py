@@ -113,7 +113,7 @@ def main(argv=None):
     ap.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: the CPU count)")
     args = ap.parse_args(argv)
     args.reuse = args.reuse or args.available
-    args.missing, args.loro_missing = [], []
+    args.missing, args.loro_missing, args.loro_partial = [], [], {}
     models = [m for m in args.models.split(",") if m]
     liks = [x for x in args.likelihoods.split(",") if x]
     for m in models:
@@ -192,6 +192,8 @@ def main(argv=None):
                     for m, x in pairs for r in train.runs}  # fmt: skip
             if args.available:  # only the pairs whose twelve leave-one-run-out fits are all on disk
                 done = [k for k in pairs if all(on_disk(jobs[(*k, r.run_id)]) for r in train.runs)]
+                args.loro_partial = {(m, x): sum(on_disk(jobs[(m, x, r.run_id)]) for r in train.runs)
+                                     for m, x in pairs if (m, x) not in done}  # fmt: skip
                 args.loro_missing = [f"{m}/{x}" for m, x in pairs if (m, x) not in done]
                 pairs, jobs = done, {k: j for k, j in jobs.items() if k[:2] in done}
             held = fit_all(jobs)
@@ -401,7 +403,9 @@ def write_report(args, fits, loro, train, base, fit):
                      f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} |")  # fmt: skip
         L.append("")
         if args.loro_missing or len(keys) < len(fits):
-            absent = [label[k] for k in fits if k not in loro]
+            part = getattr(args, "loro_partial", {})
+            absent = [label[k] + (f" ({part[k]} of {len(train.runs)} fits archived so far)" if part.get(k) else "")
+                      for k in fits if k not in loro]  # fmt: skip
             L += [f"Leave-one-run-out fits exist for {len(keys)} of the {len(fits)} pairs; not run for: "
                   f"{', '.join(absent)} (`--loro --loro-pairs MODEL/LIKELIHOOD`, 12 fits each). The stacking weights "
                   "are over the pairs above only.", ""]  # fmt: skip
