@@ -154,12 +154,9 @@ def main(argv=None):
                     compact_fit(az.from_netcdf(out)).to_netcdf(tmp)
 
         t0 = time.perf_counter()
-        # in this process (no scheduler) one fit at a time, each archived when it ends, so that a run
-        # stopped part-way (hours of leave-one-run-out) resumes from the archive on any machine
-        for batch in [[j] for j in todo] if client is None else [todo]:
-            fan_out(run_fit_job, batch, client, progress=True, desc="fits")
-            for j in batch:
-                keep(j, fresh=True)
+        # each fit archived as it ends (in this process or on the cluster), so that a run stopped
+        # part-way (hours of leave-one-run-out) resumes from the archive on any machine
+        fan_out(run_fit_job, todo, client, progress=True, desc="fits", on_done=lambda i, _: keep(todo[i], fresh=True))
         if todo:
             print(f"{len(todo)} fits in {time.perf_counter() - t0:.0f} s", flush=True)
         fits = {}
@@ -403,7 +400,7 @@ def write_report(args, fits, loro, train, base, fit):
                      f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} |")  # fmt: skip
         L.append("")
         if args.loro_missing or len(keys) < len(fits):
-            part = getattr(args, "loro_partial", {})
+            part = args.loro_partial
             absent = [label[k] + (f" ({part[k]} of {len(train.runs)} fits archived so far)" if part.get(k) else "")
                       for k in fits if k not in loro]  # fmt: skip
             L += [f"Leave-one-run-out fits exist for {len(keys)} of the {len(fits)} pairs; not run for: "

@@ -169,15 +169,22 @@ def test_fit_fan_out_on_a_local_cluster_equals_serial_fits(tmp_path):
 
     for folder in ("serial", "dask"):
         (tmp_path / folder).mkdir()
-    serial = fan_out(run_fit_job, jobs("serial"), None, progress=False)
+    seen = {"serial": [], "dask": []}  # on_done: each job's index and output, its file already written
+
+    def done(folder):
+        return lambda i, out: seen[folder].append((i, out, os.path.exists(out)))
+
+    serial = fan_out(run_fit_job, jobs("serial"), None, progress=False, on_done=done("serial"))
     cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=":0")
     client = Client(cluster)
     try:
-        distributed = fan_out(run_fit_job, jobs("dask"), client, progress=False)
+        distributed = fan_out(run_fit_job, jobs("dask"), client, progress=False, on_done=done("dask"))
     finally:
         client.close()
         cluster.close()
     assert [p.replace("serial", "dask") for p in serial] == distributed
+    assert seen["serial"] == [(i, p, True) for i, p in enumerate(serial)]
+    assert sorted(seen["dask"]) == [(i, p, True) for i, p in enumerate(distributed)]
     for a, b in zip(serial, distributed):
         pa, pb = az.from_netcdf(a).posterior, az.from_netcdf(b).posterior
         for k in ("C", "v_inf", "C_sink", "beta", "sigma_model"):
@@ -207,3 +214,15 @@ def test_slurm_config_makes_the_documented_job_script(tmp_path):
     cfg.write_text(cfg.read_text().replace("ranks_per_run = 4", "ranks_per_run = 32"))
     with pytest.raises(engine.EngineError, match=r"`ranks_per_run` must be in \[1, cores = 16\], got 32"):
         _cluster_from_config("slurm", cfg)
+
+
+def test_fan_out_calls_on_done_as_each_serial_task_ends():
+    """`fan_out(..., on_done=)` (what predict_dem archives each fit with): called once per item,
+    with its index and result, before the next item starts."""
+    from sinkrise.engine import fan_out
+
+    log = []
+    out = fan_out(lambda x: log.append(("run", x)) or x * x, [1, 2, 3], None, progress=False,
+                  on_done=lambda i, r: log.append(("done", i, r)))  # fmt: skip
+    assert out == [1, 4, 9]
+    assert log == [("run", 1), ("done", 0, 1), ("run", 2), ("done", 1, 4), ("run", 3), ("done", 2, 9)]

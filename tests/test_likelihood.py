@@ -246,10 +246,7 @@ def test_the_likelihood_solver_is_accurate_where_a_run_crosses_the_regime_switch
     )
     theta = {"C": 1406.3, "v_inf": 7.4206, "vc_length": 0.18903, "C_sink": 9.8956e-05, "alpha": 0.64015,
              "beta": 0.028585, "n_speed": 0.67877, "kappa": 1.1076, "climb": 0.14858, "fill": 0.054064}  # fmt: skip
-    base = sr.Params.paper()
-    p = params_from(theta, base)
-    p = sr.Params(R=run.R, rho_m=run.rho_m, rho_b=p.rho_b, H=base.H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
-                  beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
+    p = params_from(theta, sr.Params.paper(R=run.R, rho_m=run.rho_m))
     physics = sr.resolve_model("persistent-lift").with_values(theta)
     t = jnp.asarray(run.t)
     fit = sr.trajectory(run.A, run.f, run.h0, p, physics, 0.02, save_times=t, **SOLVER_SETTINGS["diffrax"])

@@ -517,8 +517,8 @@ MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResista
 MODEL_NAMES = tuple(MODELS)
 
 # The model `sinkrise calibrate` and `sinkrise demo` fit when none is named: the best by mean CRPS
-# on the validation DEM runs no fit sees, and by leave-one-run-out on the training runs, among the
-# model x likelihood pairs fitted so far, whose fits converge (two seeds agree; docs/dem-prediction.md).
+# on the validation DEM runs no fit sees, among the model x likelihood pairs fitted so far, and its
+# fit converges (two seeds agree; docs/dem-prediction.md). Its leave-one-run-out is not complete yet.
 # The Python API (`calibration.FitSettings`) keeps `derived`, the paper's closed forms re-derived.
 DEFAULT_MODEL = "persistent-lift"
 
