@@ -1,11 +1,14 @@
 """Benchmark: the calibration likelihood's trajectories with each solver, side by side in one run.
 
     python benchmarks/bench_likelihood.py [--repeat 5]
+    python benchmarks/bench_likelihood.py --fit inference/fits/prediction/persistent-lift-iid.nc
 
-The 12 lab DEM runs (161 observation times each, `derived`, smooth 0.02, the likelihood's settings
+The 12 lab DEM runs (161 observation times each, smooth 0.02, the likelihood's settings
 `sinkrise.calibration.SOLVER_SETTINGS`) at one parameter point: forward time of the summed squared
-residual, its gradient with respect to the six calibrated parameters, and the largest depth
-difference of each solver from diffrax at tight tolerances (rtol 1e-10). Best of `--repeat`.
+residual, its gradient with respect to the calibrated parameters, and the largest depth difference
+of each solver from diffrax at tighter tolerances (rtol 1e-12, atol 1e-14). Best of `--repeat`.
+The point is a fixed `derived` one, or with `--fit` an archived fit's model at its posterior
+median (every calibrated parameter, the model's own included).
 """
 
 from __future__ import annotations
@@ -20,7 +23,7 @@ jax.config.update("jax_enable_x64", True)
 
 import sinkrise as sr  # noqa: E402
 from sinkrise import data  # noqa: E402
-from sinkrise.calibration import make_batch, predict_runs  # noqa: E402
+from sinkrise.calibration import FIT_PARAMS, make_batch, params_from, predict_runs  # noqa: E402
 
 THETA = {"C": 1700.0, "v_inf": 8.0, "vc_length": 0.3, "C_sink": 1e-4, "alpha": 0.65, "beta": 0.3}
 
@@ -39,34 +42,44 @@ def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--data", default="data/dem/lab-trajectories.nc")
+    ap.add_argument("--fit", default=None, help="an archived fit (.nc): its model at its posterior median")
     args = ap.parse_args()
+    model, point = "derived", dict(THETA)
+    if args.fit:
+        import arviz as az
+
+        idata = az.from_netcdf(args.fit)
+        model = idata.posterior.attrs["variant"]
+        names = FIT_PARAMS + tuple(sr.resolve_model(model).EXTRA)
+        point = {k: float(idata.posterior[k].median()) for k in names}
     ts = data.load(args.data)
     base = sr.Params.paper()
     batch = make_batch(ts, base)
-    theta = {k: jnp.asarray(v) for k, v in THETA.items()}
+    theta = {k: jnp.asarray(v) for k, v in point.items()}
     mask = batch.mask
 
     def tight(th):
-        p = sr.calibration.params_from(th, base)
+        p = params_from(th, base)
+        variant = sr.resolve_model(model).with_values(th)
 
         def one(A, f, h0, R, rho_m, H, t):
             q = sr.Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
                           beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
-            return sr.trajectory(A, f, h0, q, "derived", 0.02, save_times=t, rtol=1e-10, atol=1e-12, max_steps=8192).h
+            return sr.trajectory(A, f, h0, q, variant, 0.02, save_times=t, rtol=1e-12, atol=1e-14, max_steps=16384).h
 
         return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
 
     ref = jax.jit(tight)(theta)
-    print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, derived, smooth 0.02")
+    print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, {model}, smooth 0.02")
     rows = {}
     for solver in ("diffrax", "quadrature"):
 
         def loss(th, solver=solver):
-            h = predict_runs(th, batch, base, "derived", 0.02, solver=solver)
+            h = predict_runs(th, batch, base, model, 0.02, solver=solver)
             return jnp.sum(jnp.where(mask, (h - batch.h) ** 2, 0.0))
 
         fwd, grad = jax.jit(loss), jax.jit(jax.grad(loss))
-        pred = jax.jit(lambda th, solver=solver: predict_runs(th, batch, base, "derived", 0.02, solver=solver))
+        pred = jax.jit(lambda th, solver=solver: predict_runs(th, batch, base, model, 0.02, solver=solver))
         err = float(jnp.max(jnp.where(mask, jnp.abs(pred(theta) - ref), 0.0)))
         tf, tg = best(lambda f=fwd: f(theta), args.repeat), best(lambda g=grad: g(theta), args.repeat)
         rows[solver] = (tf, tg)

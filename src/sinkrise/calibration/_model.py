@@ -182,10 +182,12 @@ def params_from(theta: dict, base: Params) -> Params:
 # adapts a step of 0.17 and takes 24-26 leapfrog steps (R-hat <= 1.02 over 2 x (150 + 100)); one
 # log-density gradient costs 10.5 ms against 3.3 ms, a draw about 0.26 s against 0.84 s (one core). The
 # quadrature solver with 96 panels and no Newton step is 3.7e-6 m from a tight diffrax solve on
-# that run (8.7e-6 m as the worst of the 12 lab DEM runs at the paper's point) and its log
-# density and gradient are 1.3-3x faster (`benchmarks/bench_likelihood.py`), but end to end the
-# DEM fit was not reliably faster with it (seed 0: a 3-7x smaller NUTS step, twice the wall time;
-# seed 1: 1.14x faster; benchmarks/README.md), so diffrax, the integrator of record, stays the default.
+# that run (8.7e-6 m as the worst of the 12 lab DEM runs at the paper's point) and its gradient is
+# 5-7x cheaper than diffrax's at 1e-10 (`benchmarks/bench_likelihood.py`), but its log density is
+# rough on that same run (a near-stall of the trajectory), and NUTS with it did not mix on
+# `persistent-lift` (2026-12-18: step 0.005-0.028, 241 leapfrog steps, R-hat 2.25; the derived fit
+# at 1e-6 before: seed 0 a 3-7x smaller step, seed 1 1.14x faster; benchmarks/README.md), so
+# diffrax, the integrator of record, stays the default.
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
     "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 96, "n_newton": 0},
