@@ -167,6 +167,9 @@ def main(argv=None):
             )
             print("left out", r.run_id, rmse, cover, flush=True)
         lines.append("")
+    else:
+        lines += ["Leave-one-run-out was not run for this report (`--loro`); `docs/dem-prediction.md` gives it, "
+                  "with stacking weights, for every model whose 12 leave-one-run-out fits are archived.", ""]  # fmt: skip
     lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
                                          "seed": args.seed}), ""]  # fmt: skip
     Path(args.doc).write_text("\n".join(lines))
