@@ -31,6 +31,9 @@ def test_default_folder_follows_the_environment(monkeypatch, tmp_path):
     assert default_cache_dir() == tmp_path / "xdg" / "sinkrise" / "jax"
     monkeypatch.setenv("SINKRISE_CACHE_DIR", str(tmp_path / "mine"))
     assert default_cache_dir() == tmp_path / "mine"
+    for off in ("off", "OFF", "0", "none"):
+        monkeypatch.setenv("SINKRISE_CACHE_DIR", off)
+        assert default_cache_dir() is None
 
 
 def test_enable_keeps_a_chosen_cache(tmp_path):

@@ -20,10 +20,17 @@ __all__ = ["CACHE_LIMIT_BYTES", "default_cache_dir", "enable_compilation_cache"]
 CACHE_LIMIT_BYTES = 2 * 1024**3  # JAX evicts the least recently used programs beyond this
 
 
-def default_cache_dir() -> Path:
-    """`$SINKRISE_CACHE_DIR`, else `$XDG_CACHE_HOME/sinkrise/jax` (`~/.cache/sinkrise/jax`)."""
-    if os.environ.get("SINKRISE_CACHE_DIR"):
-        return Path(os.environ["SINKRISE_CACHE_DIR"]).expanduser()
+_OFF = ("off", "0", "none")
+
+
+def default_cache_dir() -> Path | None:
+    """`$SINKRISE_CACHE_DIR`, else `$XDG_CACHE_HOME/sinkrise/jax` (`~/.cache/sinkrise/jax`); None
+    where `SINKRISE_CACHE_DIR` turns the cache off (`off`, `0` or `none`)."""
+    chosen = os.environ.get("SINKRISE_CACHE_DIR", "")
+    if chosen.lower() in _OFF:
+        return None
+    if chosen:
+        return Path(chosen).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base).expanduser() / "sinkrise" / "jax"
 
@@ -38,9 +45,9 @@ def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | No
     if current:
         return Path(current)
     if path is None:
-        if os.environ.get("SINKRISE_CACHE_DIR", "").lower() in ("off", "0", "none"):
-            return None
         path = default_cache_dir()
+        if path is None:
+            return None
     path = Path(path)
     try:
         path.mkdir(parents=True, exist_ok=True)
