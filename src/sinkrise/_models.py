@@ -518,7 +518,8 @@ MODEL_NAMES = tuple(MODELS)
 
 # The model `sinkrise calibrate` and `sinkrise demo` fit when none is named: the best by mean CRPS
 # on the validation DEM runs no fit sees, among the model x likelihood pairs fitted so far, and its
-# fit converges (two seeds agree; docs/dem-prediction.md). Its leave-one-run-out is not complete yet.
+# fit converges (two seeds agree; docs/dem-prediction.md); it also leads exact leave-one-run-out on
+# the 12 training runs among the pairs with all 12 fits (elpd 2770 against 1733 for derived/iid).
 # The Python API (`calibration.FitSettings`) keeps `derived`, the paper's closed forms re-derived.
 DEFAULT_MODEL = "persistent-lift"
 
