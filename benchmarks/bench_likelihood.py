@@ -51,7 +51,8 @@ def main():
         idata = az.from_netcdf(args.fit)
         model = idata.posterior.attrs["variant"]
         names = FIT_PARAMS + tuple(sr.resolve_model(model).EXTRA)
-        point = {k: float(idata.posterior[k].median()) for k in names}
+        # per entry: the hybrid's correction is a (2, 3) array
+        point = {k: idata.posterior[k].median(("chain", "draw")).values for k in names}
     ts = data.load(args.data)
     base = sr.Params.paper()
     batch = make_batch(ts, base)
