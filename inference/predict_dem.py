@@ -188,9 +188,9 @@ def main(argv=None):
             jobs = {(m, x, r.run_id): job(m, x, f"{m}-{x}-without-{r.run_id}", leave_out=r.run_id)
                     for m, x in pairs for r in train.runs}  # fmt: skip
             if args.available:  # only the pairs whose twelve leave-one-run-out fits are all on disk
-                done = [k for k in pairs if all(on_disk(jobs[(*k, r.run_id)]) for r in train.runs)]
-                args.loro_partial = {(m, x): sum(on_disk(jobs[(m, x, r.run_id)]) for r in train.runs)
-                                     for m, x in pairs if (m, x) not in done}  # fmt: skip
+                n_on_disk = {k: sum(on_disk(jobs[(*k, r.run_id)]) for r in train.runs) for k in pairs}
+                done = [k for k in pairs if n_on_disk[k] == len(train.runs)]
+                args.loro_partial = {k: n for k, n in n_on_disk.items() if k not in done}
                 args.loro_missing = [f"{m}/{x}" for m, x in pairs if (m, x) not in done]
                 pairs, jobs = done, {k: j for k, j in jobs.items() if k[:2] in done}
             held = fit_all(jobs)
