@@ -20,7 +20,7 @@ jax.config.update("jax_enable_x64", True)
 
 from sinkrise import source_commit  # noqa: E402
 from sinkrise.calibration import FitSettings, calibrate, fit_header, loo_table, posterior_table, save_idata  # noqa: E402
-from sinkrise.data import TrajectorySet, load  # noqa: E402
+from sinkrise.data import TrajectorySet, load, write_text  # noqa: E402
 from sinkrise.synthetic import make_synthetic  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def main(argv=None):
     for variant, idata in fits.items():
         lines += [f"## `{variant}` fit", "", fit_header(idata), "",
                   posterior_table(idata, truth if variant == "derived" else None), ""]  # fmt: skip
-    Path(args.doc).write_text("\n".join(lines))
+    write_text(args.doc, "\n".join(lines))
     print(table)
     print("wrote", args.doc)
 

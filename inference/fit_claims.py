@@ -35,6 +35,7 @@ from sinkrise.calibration import (  # noqa: E402
     save_idata,
     vc_at,
 )
+from sinkrise.data import write_text  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -127,7 +128,7 @@ def main(argv=None):
     lines += ["![posterior predictive fate probabilities](figures/claims-fates.png)", ""]
     lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
                                          "seed": args.seed, "ppc_draws": args.ppc_draws}), ""]  # fmt: skip
-    Path(args.doc).write_text("\n".join(lines))
+    write_text(args.doc, "\n".join(lines))
     print("wrote", args.doc, fig_path)
 
 

@@ -42,7 +42,7 @@ from sinkrise.calibration import (  # noqa: E402
     save_idata,
     vc_at,
 )
-from sinkrise.data import TrajectorySet, load  # noqa: E402
+from sinkrise.data import TrajectorySet, load, write_text  # noqa: E402
 from sinkrise.dem.analysis import force_estimates  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -172,7 +172,7 @@ def main(argv=None):
                   "with stacking weights, for every model whose 12 leave-one-run-out fits are archived.", ""]  # fmt: skip
     lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
                                          "seed": args.seed}), ""]  # fmt: skip
-    Path(args.doc).write_text("\n".join(lines))
+    write_text(args.doc, "\n".join(lines))
     print("wrote", args.doc)
 
 

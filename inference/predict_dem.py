@@ -57,7 +57,7 @@ from sinkrise.calibration import (  # noqa: E402
     stacking_weights,
     vc_at,
 )
-from sinkrise.data import TrajectorySet, atomic_path, load  # noqa: E402
+from sinkrise.data import TrajectorySet, atomic_path, load, write_text  # noqa: E402
 from sinkrise.dem.analysis import force_estimates  # noqa: E402
 from sinkrise.engine import SCHEDULER_HELP, connect, fan_out  # noqa: E402
 
@@ -440,7 +440,7 @@ def write_report(args, fits, loro, train, base, fit):
           "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
     for key in [k for k in fits if k[0] in ("hybrid", "hybrid-ratchet")]:
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
-    Path(args.doc).write_text("\n".join(L))
+    write_text(args.doc, "\n".join(L))
     print("wrote", args.doc)
 
 

@@ -223,6 +223,7 @@ def _sampler_failure_as_user_error():
 
 
 def cmd_calibrate(args):
+    from ._atomic import write_text
     from ._validate import VARIANTS, check_choice
     from .calibration import LIKELIHOODS, SAMPLERS, SOLVER_SETTINGS, FitSettings, calibrate, diagnostics, save_idata
 
@@ -272,7 +273,7 @@ def cmd_calibrate(args):
             idata = calibrate(data, settings, data_files=args.data)
         passed, text, _ = diagnostics(idata)
     save_idata(idata, out, force=args.force)
-    report.write_text(text + "\n")
+    write_text(report, text + "\n")
     if args.json:
         post = idata.posterior
         q = {k: [float(x) for x in post[k].quantile([0.05, 0.5, 0.95]).values] for k in post.data_vars

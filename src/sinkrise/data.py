@@ -33,8 +33,9 @@ from pathlib import Path
 import numpy as np
 
 from ._atomic import atomic_path as atomic_path
+from ._atomic import write_text as write_text
 
-__all__ = ["DataError", "Run", "TrajectorySet", "load", "save", "load_webplotdigitizer", "atomic_path"]
+__all__ = ["DataError", "Run", "TrajectorySet", "load", "save", "load_webplotdigitizer", "atomic_path", "write_text"]
 
 RUN_FIELDS = {  # name: (unit, required, kind)
     "run_id": ("", True, str),
