@@ -23,7 +23,7 @@ jax.config.update("jax_enable_x64", True)
 
 import sinkrise as sr  # noqa: E402
 from sinkrise import data  # noqa: E402
-from sinkrise.calibration import FIT_PARAMS, make_batch, params_from, predict_runs  # noqa: E402
+from sinkrise.calibration import FIT_PARAMS, make_batch, predict_runs  # noqa: E402
 
 THETA = {"C": 1700.0, "v_inf": 8.0, "vc_length": 0.3, "C_sink": 1e-4, "alpha": 0.65, "beta": 0.3}
 
@@ -60,15 +60,8 @@ def main():
     mask = batch.mask
 
     def tight(th):
-        p = params_from(th, base)
-        variant = sr.resolve_model(model).with_values(th)
-
-        def one(A, f, h0, R, rho_m, H, t):
-            q = sr.Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
-                          beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
-            return sr.trajectory(A, f, h0, q, variant, 0.02, save_times=t, rtol=1e-12, atol=1e-14, max_steps=16384).h
-
-        return jax.vmap(one)(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t)
+        reference = {"rtol": 1e-12, "atol": 1e-14, "max_steps": 16384, "n_grid": 256}
+        return predict_runs(th, batch, base, model, 0.02, solver="diffrax", solver_options=reference)
 
     ref = jax.jit(tight)(theta)
     print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, {model}, smooth 0.02")

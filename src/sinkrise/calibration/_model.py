@@ -196,13 +196,16 @@ DEFAULT_SOLVER = "diffrax"
 
 
 def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int | None = None,
-                 solver: str = DEFAULT_SOLVER):  # fmt: skip
+                 solver: str = DEFAULT_SOLVER, solver_options: dict | None = None):  # fmt: skip
     """Model depths at every (padded) observation time of every run, shape (n_runs, n_obs), with the
-    likelihood's `solver` (`SOLVER_SETTINGS`; `n_grid` overrides its equilibrium scan). `variant`
-    is a model name or `Model`; its own parameters are taken from `theta` where it has them."""
+    likelihood's `solver` (`SOLVER_SETTINGS`; `n_grid` overrides its equilibrium scan and
+    `solver_options` any other of `trajectory`'s keywords, e.g. a tighter rtol for a reference).
+    `variant` is a model name or `Model`; its own parameters are taken from `theta` where it has
+    them."""
     p = params_from(theta, base)
     variant = resolve_model(variant).with_values(theta)
     opts = dict(SOLVER_SETTINGS[solver])
+    opts.update(solver_options or {})
     if n_grid is not None:
         opts["n_grid"] = n_grid
 
