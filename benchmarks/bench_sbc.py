@@ -40,8 +40,8 @@ T_OBS = np.linspace(0.0, 10.0, 11)
 
 
 def load(path) -> dict:
-    """A saved SBC file as {"first", "ranks", "truths", "divergences", "ess_min", "missed_modes"} (lists;
-    fields a file predates are NaN)."""
+    """A saved SBC file as {"first", "ranks", "truths", "divergences", "ess_min", "missed_modes",
+    "dead_chains"} (lists; fields a file predates are NaN)."""
     with np.load(path) as f:
         return {
             "first": int(f["first"]) if "first" in f.files else 0,
@@ -49,7 +49,10 @@ def load(path) -> dict:
             "truths": {k[6:]: list(f[k]) for k in f.files if k.startswith("truth_")},
             "divergences": list(f["divergences"]),
             "ess_min": list(f["ess_min"]) if "ess_min" in f.files else [np.nan] * len(f["divergences"]),
-            "missed_modes": list(f["missed_modes"]) if "missed_modes" in f.files else [np.nan] * len(f["divergences"]),
+            **{
+                k: list(f[k]) if k in f.files else [np.nan] * len(f["divergences"])
+                for k in ("missed_modes", "dead_chains")
+            },
         }
 
 
@@ -59,7 +62,8 @@ def save(acc: dict, out) -> None:
         np.savez(tmp, **{f"rank_{k}": np.asarray(v) for k, v in acc["ranks"].items()},
                  **{f"truth_{k}": np.asarray(v) for k, v in acc["truths"].items()}, first=acc["first"],
                  divergences=np.asarray(acc["divergences"]), ess_min=np.asarray(acc["ess_min"]),
-                 missed_modes=np.asarray(acc["missed_modes"], float))  # fmt: skip
+                 missed_modes=np.asarray(acc["missed_modes"], float),
+                 dead_chains=np.asarray(acc["dead_chains"], float))  # fmt: skip
 
 
 def merge(paths) -> dict:
@@ -78,6 +82,7 @@ def merge(paths) -> dict:
         acc["divergences"] += piece["divergences"]
         acc["ess_min"] += piece["ess_min"]
         acc["missed_modes"] += piece["missed_modes"]
+        acc["dead_chains"] += piece["dead_chains"]
     return acc
 
 
@@ -92,6 +97,9 @@ def report(acc: dict, n_rank: int, header: str) -> None:
     clear = recorded & ~flagged
     if recorded.any():
         print(f"# flagged multimodal (MAP optima outside the draws) in {flagged.sum()} of {recorded.sum()}")
+    dead = np.asarray(acc["dead_chains"], float)
+    if np.isfinite(dead).any():  # a chain that diverged at every draw ranks one point, not a posterior
+        print(f"# replicates with a dead chain (every draw divergent): {(dead > 0).sum()} of {np.isfinite(dead).sum()}")
     for k, ranks in acc["ranks"].items():
         ranks = np.asarray(ranks)
         p, counts = rank_uniformity(ranks, n_rank)
@@ -139,7 +147,8 @@ def main():
     t0 = time.perf_counter()
 
     # the ranks so far are saved after every replicate; --resume continues the same sequence
-    acc = {"first": args.first, "ranks": {}, "truths": {}, "divergences": [], "ess_min": [], "missed_modes": []}
+    acc = {"first": args.first, "ranks": {}, "truths": {}, "divergences": [], "ess_min": [], "missed_modes": [],
+           "dead_chains": []}  # fmt: skip
     if Path(args.out).exists() and not args.resume:
         raise SystemExit(f"refusing to overwrite {args.out}: pass --resume to continue it, or another --out")
     if args.resume and Path(args.out).exists():
@@ -153,10 +162,11 @@ def main():
         acc["divergences"].append(record["divergences"])
         acc["ess_min"].append(record["ess_min"])
         acc["missed_modes"].append(record["missed_modes"])
+        acc["dead_chains"].append(record["dead_chains"])
         save(acc, args.out)
         print(f"replicate {i + 1}/{args.n} ({time.perf_counter() - t0:.0f} s): ranks {record['ranks']}, "
               f"divergences {record['divergences']}, min bulk ESS {record['ess_min']:.0f}, "
-              f"missed modes {record['missed_modes']}", flush=True)  # fmt: skip
+              f"missed modes {record['missed_modes']}, dead chains {record['dead_chains']}", flush=True)  # fmt: skip
 
     # one task per replicate (replicate i is the same in any process); saved in sequence order, so
     # an interrupted run resumes after its last contiguous replicate

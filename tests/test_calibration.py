@@ -376,6 +376,7 @@ def test_sbc_replicates_tiny(monkeypatch):
     assert res["truths"]["C"][0] != res["truths"]["C"][1]
     assert res["ess_min"].shape == (2,) and np.all(res["ess_min"] > 0)  # recorded beside the ranks
     assert res["missed_modes"].shape == (2,) and np.all(res["missed_modes"] >= 0)
+    assert res["dead_chains"].shape == (2,) and np.all(res["dead_chains"] == 0)  # every chain moved
     # a run in pieces: replicate 1 alone (start=1) is the same replicate
     last = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0, start=1)
     assert last["truths"]["C"].shape == (1,) and last["truths"]["C"][0] == res["truths"]["C"][1]
@@ -480,6 +481,11 @@ def test_nuts_chains_that_never_moved_are_an_error_not_a_file():
     with pytest.raises(UserError, match="Nothing was written"), _sampler_failure_as_user_error():
         _check_chains_moved(dead)
     _check_chains_moved(SimpleNamespace(sampler="smc", chains=dead.chains))
+    # the same per-chain test that the SBC records beside its ranks
+    from sinkrise.calibration._diagnostics import dead_chains
+
+    assert dead_chains(dead).tolist() == [False, True]
+    assert dead_chains(SimpleNamespace(sampler="smc", chains=dead.chains)).tolist() == [False, False]
 
 
 def test_calibrate_claims_cli_errors(tmp_path, synthetic):

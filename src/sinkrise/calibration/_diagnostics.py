@@ -15,7 +15,17 @@ from . import _programs as programs
 from ._map import MapResult
 from ._model import REPORTED
 
-__all__ = ["optima_outside_draws", "diagnostics"]
+__all__ = ["optima_outside_draws", "dead_chains", "diagnostics"]
+
+
+def dead_chains(fit) -> np.ndarray:
+    """Per chain, True where NUTS diverged at every draw (its step size collapsed, so its "draws"
+    are one point, not a posterior); all False for SMC, whose populations have no trajectories.
+    `fit` is a `SamplerFit` (or anything with `.sampler` and `.chains.diverging`)."""
+    div = np.asarray(fit.chains.diverging, bool)
+    if fit.sampler != "nuts":
+        return np.zeros(div.shape[0], bool)
+    return div.all(axis=1)
 
 
 def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:

@@ -26,7 +26,7 @@ from .._provenance import source_commit
 from .._validate import VARIANTS, check_choice
 from ..data import TrajectorySet
 from . import _programs as programs
-from ._diagnostics import diagnostics, optima_outside_draws
+from ._diagnostics import dead_chains, diagnostics, optima_outside_draws
 from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
@@ -174,10 +174,7 @@ def _check_chains_moved(fit) -> None:
     or non-smooth log density near its start), so its "draws" are one point, not a posterior.
     Measured: the `hybrid` model with the `ou` likelihood on the 12 lab DEM runs (2026-12-17,
     2 x (200 + 200)) ended with step size 4.6e-151 and 400 of 400 draws divergent."""
-    if fit.sampler != "nuts":
-        return
-    div = np.asarray(fit.chains.diverging, bool)
-    dead = div.all(axis=1)
+    dead = dead_chains(fit)
     if dead.any():
         step = np.asarray(fit.chains.step_size)[dead, -1]
         raise FitError(f"NUTS did not move in {int(dead.sum())} of {len(dead)} chain(s): every draw diverged "

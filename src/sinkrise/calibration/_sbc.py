@@ -20,6 +20,7 @@ import numpy as np
 from scipy import stats
 
 from .._params import Params
+from ._diagnostics import dead_chains
 from ._fit import FitSettings
 from ._likelihood import tau_prior, trajectory_likelihood
 from ._model import DEFAULT_SOLVER, FIT_PARAMS, VAR_NAMES, Batch, model, predict_runs, priors
@@ -52,10 +53,11 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
     """Run replicates `start`, ..., `n_replicates - 1` of the SBC sequence of `seed` with sampler
     `settings` (replicate i is the same whatever `start`: a long run can be done in pieces).
     Returns {"ranks": {name: int array}, "truths": {name: array}, "n_rank", "divergences", "wall_s"
-    and "ess_min" (smallest bulk ESS over the parameters) and "missed_modes" (the number of MAP
-    optima outside the draws, `optima_outside_draws`) per replicate run}. `progress(i, record)`
+    and "ess_min" (smallest bulk ESS over the parameters), "missed_modes" (the number of MAP
+    optima outside the draws, `optima_outside_draws`) and "dead_chains" (NUTS chains that diverged
+    at every draw, `dead_chains`: their ranks come from one point) per replicate run}. `progress(i, record)`
     is called after each replicate, with record = {"ranks": {name: rank}, "truths": {name: value},
-    "divergences": int, "wall_s": float, "ess_min": float, "missed_modes": int}."""
+    "divergences": int, "wall_s": float, "ess_min": float, "missed_modes": int, "dead_chains": int}."""
     base = Params.paper() if base is None else base
     template = design_batch(runs, t_obs, base)
     pri = priors()
@@ -64,7 +66,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
     pri["tau_noise"] = tau_prior()
     ranks = {k: [] for k in names}
     truths = {k: [] for k in names}
-    divergences, walls, ess_min, missed = [], [], [], []
+    divergences, walls, ess_min, missed, dead = [], [], [], [], []
     for i in range(n_replicates):
         key, k_theta, k_noise, k_fit = jax.random.split(key, 4)
         if i < start:
@@ -95,10 +97,11 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         ess = az.ess({k: np.asarray(grouped[k]) for k in names})
         ess_min.append(float(min(float(ess[k]) for k in names)))
         missed.append(len(timing["optima_outside_draws"]))
+        dead.append(int(dead_chains(mcmc).sum()))
         if progress is not None:
             progress(i, {"ranks": {k: ranks[k][-1] for k in names}, "truths": {k: truths[k][-1] for k in names},
                          "divergences": divergences[-1], "wall_s": walls[-1], "ess_min": ess_min[-1],
-                         "missed_modes": missed[-1]})  # fmt: skip
+                         "missed_modes": missed[-1], "dead_chains": dead[-1]})  # fmt: skip
     return {
         "ranks": {k: np.asarray(v) for k, v in ranks.items()},
         "truths": {k: np.asarray(v) for k, v in truths.items()},
@@ -107,6 +110,7 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
         "wall_s": np.asarray(walls),
         "ess_min": np.asarray(ess_min),
         "missed_modes": np.asarray(missed),
+        "dead_chains": np.asarray(dead),
     }
 
 
