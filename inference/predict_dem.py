@@ -516,11 +516,10 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
 def rise_map(idata, model, train, val, plt, n_draws: int = 20):
     import jax.numpy as jnp
 
-    from sinkrise import resolve_model, trajectory
-    from sinkrise.calibration import params_from, posterior_draws
+    from sinkrise import trajectory
+    from sinkrise.calibration import fitted_model, params_from, posterior_draws
 
-    at = idata.posterior.attrs
-    smooth = None if at.get("smooth", "none") == "none" else float(at["smooth"])
+    physics, smooth, _ = fitted_model(idata)  # the fit's own model form (its A/B switch)
     A = np.linspace(0.05, 0.2, 16)
     f = np.linspace(2.0, 16.0, 15)
     AA, FF = np.meshgrid(A, f, indexing="ij")
@@ -530,7 +529,7 @@ def rise_map(idata, model, train, val, plt, n_draws: int = 20):
     @jax.jit
     def speeds(theta):
         p = params_from(theta, Params.paper())
-        m = resolve_model(model).with_values(theta)
+        m = physics.with_values(theta)
 
         def cell(a, ff):
             tr = trajectory(a, ff, h0, p, m, smooth, save_times=jnp.array([0.0, 2.0]))

@@ -17,8 +17,10 @@ The model is chosen by `variant`: a registered name or a `Model` (`sinkrise._mod
 Regime switches are sharp by default. `smooth=w` (w > 0, dimensionless) replaces every jump of the
 right-hand side by a logistic blend of width w in the switching variable: 1 - v_c / (A omega) for
 A/B, and gamma (1 - s) - s (1 - s) for the paper's BI/BII. The BII/BIII switch is continuous in
-value (theta = tau on both sides) and stays an exact min. As w -> 0 the smooth model converges to
-the sharp one at every h off the switches.
+value (theta = tau on both sides) and stays an exact min. The B branch is evaluated at
+v_c / (A omega) clipped below 1 (the model's `switch`, `"clipped"` by default), which leaves a
+square-root cusp in dh/dt at the A/B switch, or with `switch="soft"` at a smooth minimum of
+v_c / (A omega) and 1 of the same width w, which does not. As w -> 0 the smooth model converges to the sharp one at every h off the switches.
 """
 
 from __future__ import annotations
@@ -32,17 +34,18 @@ from ._stroke import stroke
 __all__ = ["per_stroke", "depth_rate", "jump_code", "rate_and_code"]
 
 
-def _stroke_of(model, h, amplitude, frequency, params):
+def _stroke_of(model, h, amplitude, frequency, params, smooth=None):
     omega = 2.0 * jnp.pi * frequency
     p = model.effective_params(params, amplitude, omega)
-    return stroke(h, amplitude, omega, p), p
+    soft = None if (_is_sharp(smooth) or model.switch == "clipped") else smooth
+    return stroke(h, amplitude, omega, p, soft=soft), p
 
 
 def per_stroke(h, amplitude, frequency, params: Params, variant="derived", smooth=None):
     """(Delta h_sink, Delta h_rise) per stroke, in m, at depth `h` (m) for x = A sin(2 pi f t)
     with `amplitude` A (m) and `frequency` f (Hz)."""
     m = resolve_model(variant)
-    st, p = _stroke_of(m, h, amplitude, frequency, params)
+    st, p = _stroke_of(m, h, amplitude, frequency, params, smooth)
     return m.per_stroke(st, h, amplitude, p, smooth)
 
 
@@ -77,7 +80,7 @@ def rate_and_code(h, amplitude, frequency, params: Params, variant="derived", sm
     """(`depth_rate`, `jump_code`) at `h` from one evaluation of the stroke quantities: the probe
     of the stop search (`sinkrise._trajectory`), which needs both at every point it visits."""
     m = resolve_model(variant)
-    st, p = _stroke_of(m, h, amplitude, frequency, params)
+    st, p = _stroke_of(m, h, amplitude, frequency, params, smooth)
     sink, rise = m.per_stroke(st, h, amplitude, p, smooth)
     code = m.code(st) if _is_sharp(smooth) else jnp.zeros(jnp.shape(h), dtype=jnp.int32)
     return 2.0 * frequency * (sink - rise), code

@@ -69,12 +69,26 @@ def _is_sharp(smooth) -> bool:
 class Model(eqx.Module):
     """A sink-rise model. Subclasses set `name`, `forms` ("paper" or "derived": which closed forms
     of the sinking and the after-window rise) and, for parameters of their own, `EXTRA`:
-    {field: (unit, low, high, prior)} with the allowed open interval (low, high)."""
+    {field: (unit, low, high, prior)} with the allowed open interval (low, high).
 
+    `switch` (static; the smooth model only, `smooth=w`): how the B branch behaves at the A/B
+    switch A omega = v_c(h). `"clipped"` (the default, and the form of every fit made before
+    2026-12-18): evaluated at r = v_c / (A omega) clipped below 1, which leaves a square-root cusp
+    in dh/dt at r = 1 (the smooth model's dh/dt is continuous there but its slope is not: the B
+    branch's sin(omega tau) = sqrt(1 - r^2) is blended in with weight 1/2). `"soft"`: at a smooth
+    minimum of r and 1 of width w (`sinkrise._stroke.stroke`), so dh/dt is smooth across the
+    switch. The sharp model (`smooth=None`) is the same with either."""
+
+    switch: str = eqx.field(static=True, default="clipped", kw_only=True)
     name: ClassVar[str] = ""
     forms: ClassVar[str] = "derived"
     EXTRA: ClassVar[dict] = {}
     SITES: ClassVar[tuple] = ()  # sample sites a fit reports beyond EXTRA (e.g. a prior's scale)
+    SWITCHES: ClassVar[tuple] = ("soft", "clipped")
+
+    def __check_init__(self):
+        if self.switch not in self.SWITCHES:
+            raise ValueError(f"`switch` must be one of {', '.join(self.SWITCHES)}; got {self.switch!r}")
 
     # hooks of the extensions (identity in the paper's models)
     def effective_params(self, params: Params, amplitude, omega) -> Params:
@@ -432,7 +446,7 @@ class Hybrid(Derived):
     def with_values(self, values: dict) -> Model:
         if "correction" not in values:
             return self
-        return Hybrid(weights=values["correction"])
+        return Hybrid(weights=values["correction"], switch=self.switch)
 
     def features(self, st, h, amplitude, params):
         c = _CENTRE
@@ -492,7 +506,7 @@ class HybridRatchet(SpeedAmplitudeRatchet):
 
     def with_values(self, values: dict) -> Model:
         own = {k: values.get(k, getattr(self, k)) for k in SpeedAmplitudeRatchet.EXTRA}
-        return HybridRatchet(**own, weights=values.get("correction", self.weights))
+        return HybridRatchet(**own, weights=values.get("correction", self.weights), switch=self.switch)
 
     def priors(self) -> dict:
         return {k: spec[3]() for k, spec in SpeedAmplitudeRatchet.EXTRA.items()}

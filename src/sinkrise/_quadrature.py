@@ -38,6 +38,9 @@ non-sign-changing jump that a trajectory crosses).
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -46,7 +49,7 @@ from ._eom import _is_sharp, depth_rate
 from ._params import Params
 from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root, _rejected
 
-__all__ = ["trajectory_quadrature"]
+__all__ = ["trajectory_quadrature", "quadrature_nodes"]
 
 
 def _hermite_monotone(x, xs, ys, slopes):
@@ -89,33 +92,28 @@ def _node_layout(u_scan, weights, n_nodes):
     return u.at[0].set(0.0).at[-1].set(1.0)
 
 
-def trajectory_quadrature(
-    amplitude,
-    frequency,
-    h0,
-    params: Params,
-    variant: str = "derived",
-    smooth=None,
-    t1: float = 30.0,
-    n_save: int = 301,
-    eq_tol: float = 1e-4,
-    n_grid: int = 256,
-    save_times=None,
-    n_nodes: int = 64,
-    order: int = 4,
-    n_newton: int = 1,
-) -> Trajectory:
-    """h(t) of Eq. EoM from h(0) = `h0` by quadrature of t(h) (module docstring); the same
-    arguments and result as `sinkrise.trajectory`, which calls it for `solver="quadrature"`.
+class _Path(NamedTuple):
+    """The parametrised path of one trajectory (`trajectory_quadrature`'s set-up): the guarded
+    inputs, the stop, the path coordinate u and its maps, and the panel nodes in u."""
 
-    **Arguments** (besides those of `trajectory`):
+    amplitude: object
+    frequency: object
+    h0: object
+    p: Params
+    bad: object
+    found: object
+    h_eq: object
+    d: object
+    at_eq0: object
+    boundary: object
+    rate: Callable
+    h_of_u: Callable
+    dh_du: Callable
+    u_nodes: object
+    u_layout: object
 
-    - `n_nodes`: panels of the quadrature in the path coordinate u.
-    - `order`: Gauss-Legendre points per panel.
 
-    **Returns:** a `Trajectory`; `num_steps` is the number of panels, and `solver_ok` is False
-    where dh/dt was not of one sign along the path (a pair of roots closer than the scan spacing).
-    """
+def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes=None) -> _Path:
     dtype = jnp.result_type(float)
     sharp = _is_sharp(smooth)
     # non-finite inputs or scan: solved with stand-ins, reported as NaN (`_trajectory._guarded_root`)
@@ -127,7 +125,6 @@ def trajectory_quadrature(
     def rate(h):
         return depth_rate(h, amplitude, frequency, p, variant, smooth)
 
-    v0 = rate(h0)
     sigma0 = d * (h_eq - h0)  # distance to the equilibrium along the direction of travel
     at_eq0 = found & (sigma0 <= eq_tol)
     boundary = jnp.where(d > 0, p.H - p.R, p.R)
@@ -160,13 +157,64 @@ def trajectory_quadrature(
     log_g = jnp.log(jnp.where((F_ > 0) & (g_scan > 0), g_scan, 1.0))
     weights = jnp.where(before & (F_[1:] > 0) & (F_[:-1] > 0), jnp.abs(jnp.diff(log_g)), 0.0)
     weights = jnp.where(jnp.isfinite(weights), weights, 0.0)
-    u_nodes = _node_layout(u_scan, weights, n_nodes)
+    if u_nodes is None:
+        u_nodes = _node_layout(u_scan, weights, n_nodes)
+    u_layout = u_nodes = jax.lax.stop_gradient(jnp.asarray(u_nodes, dtype))
     if sharp:
         # every jump of dh/dt that the stop search located before the stop becomes a pair of nodes
         ua = jnp.where(jumps, u_of_h(jax.lax.stop_gradient(jump_a)), 1.0)
         ub = jnp.where(jumps, u_of_h(jax.lax.stop_gradient(jump_b)), 1.0)
-        u_nodes = jnp.sort(jnp.concatenate([u_nodes, ua, ub]))
-    u_nodes = jax.lax.stop_gradient(u_nodes)
+        u_nodes = jax.lax.stop_gradient(jnp.sort(jnp.concatenate([u_nodes, ua, ub])))
+    return _Path(amplitude, frequency, h0, p, bad, found, h_eq, d, at_eq0, boundary, rate, h_of_u, dh_du, u_nodes,
+                 u_layout)  # fmt: skip
+
+
+def quadrature_nodes(amplitude, frequency, h0, params: Params, variant: str = "derived", smooth=None,
+                     eq_tol: float = 1e-4, n_grid: int = 256, n_nodes: int = 64):  # fmt: skip
+    """The nodes in the path coordinate u (`n_nodes` + 1 values from 0 to 1, module docstring) that
+    `trajectory_quadrature` lays out from its scan at these arguments, without a gradient (the
+    sharp model's jumps, which it adds as node pairs, are not among them). Passed back as its
+    `u_nodes`, they fix the discretisation: the result is then a smooth function of the parameters
+    (the adaptive layout moves with them, continuously but not smoothly, which a sampler sees as
+    roughness where the quadrature's error is not small)."""
+    return _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes).u_layout
+
+
+def trajectory_quadrature(
+    amplitude,
+    frequency,
+    h0,
+    params: Params,
+    variant: str = "derived",
+    smooth=None,
+    t1: float = 30.0,
+    n_save: int = 301,
+    eq_tol: float = 1e-4,
+    n_grid: int = 256,
+    save_times=None,
+    n_nodes: int = 64,
+    order: int = 4,
+    n_newton: int = 1,
+    u_nodes=None,
+) -> Trajectory:
+    """h(t) of Eq. EoM from h(0) = `h0` by quadrature of t(h) (module docstring); the same
+    arguments and result as `sinkrise.trajectory`, which calls it for `solver="quadrature"`.
+
+    **Arguments** (besides those of `trajectory`):
+
+    - `n_nodes`: panels of the quadrature in the path coordinate u.
+    - `order`: Gauss-Legendre points per panel.
+    - `u_nodes`: optional fixed panel nodes in u (increasing, from 0 to 1; `quadrature_nodes`)
+      instead of the layout from the scan; the sharp model's jumps are still added to them.
+
+    **Returns:** a `Trajectory`; `num_steps` is the number of panels, and `solver_ok` is False
+    where dh/dt was not of one sign along the path (a pair of roots closer than the scan spacing).
+    """
+    (amplitude, frequency, h0, p, bad, found, h_eq, d, at_eq0, boundary, rate, h_of_u, dh_du, u_nodes, _) = _path(
+        amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes
+    )
+    dtype = jnp.result_type(float)
+    v0 = rate(h0)
 
     # Gauss-Legendre on every panel of dt/du = (dh/du) / (dh/dt)
     x, w = (jnp.asarray(v, dtype) for v in np.polynomial.legendre.leggauss(order))

@@ -67,14 +67,23 @@ class Stroke(NamedTuple):
     paper_sinks: jax.Array
 
 
-def stroke(h, amplitude, omega, params: Params) -> Stroke:
-    """Evaluate the stroke geometry at depth `h` (m) for x = `amplitude` sin(`omega` t)."""
+def stroke(h, amplitude, omega, params: Params, soft=None) -> Stroke:
+    """Evaluate the stroke geometry at depth `h` (m) for x = `amplitude` sin(`omega` t).
+
+    `soft`: None (the B branch at r clipped into [0, 1), exact) or a width w > 0: the B branch at
+    r_b = 1 - w softplus((1 - r) / w), a smooth minimum of r and 1 that the smooth model's
+    logistic A/B blend of the same width uses (`Model.switch`). With the clip, sin(omega tau) =
+    sqrt(1 - r^2) has an infinite slope at r = 1 and is frozen beyond it, so the smooth model's
+    dh/dt, which blends the B branch with weight 1/2 at r = 1, has a square-root cusp there."""
     p = params
     vc = p.vc(h)
     m = p.mass
     r = vc / (amplitude * omega)
     is_B = r < 1.0
-    r_b = jnp.clip(r, 0.0, 1.0 - _R_MARGIN)
+    if soft is None:
+        r_b = jnp.clip(r, 0.0, 1.0 - _R_MARGIN)
+    else:  # still clipped at 1 - margin: far into A (r > 1 + 19 w) where the blend weight is < 1e-8
+        r_b = jnp.clip(1.0 - soft * jax.nn.softplus((1.0 - r) / soft), 0.0, 1.0 - _R_MARGIN)
     s = jnp.sqrt(1.0 - r_b**2)
     c = r_b
     a = jnp.arctan2(s, c)

@@ -59,6 +59,7 @@ from ._map import laplace_covariance as laplace_covariance
 from ._map import map_fit as map_fit
 from ._meta import base_from as base_from
 from ._meta import constant_data as constant_data
+from ._meta import fitted_model as fitted_model
 from ._meta import is_posterior as is_posterior
 from ._meta import observation_times as observation_times
 from ._meta import runs_of as runs_of

@@ -126,7 +126,7 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
-    mcmc, fit, timing = run_sampler(claims_model, (claims, base, settings.variant, settings.smooth), settings, key)
+    mcmc, fit, timing = run_sampler(claims_model, (claims, base, settings.model, settings.smooth), settings, key)
     _check_chains_moved(mcmc)
     idata = mcmc.to_inference_data(log_likelihood=False)
     prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])

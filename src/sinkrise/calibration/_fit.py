@@ -21,6 +21,7 @@ import jax
 import numpy as np
 
 from .. import __version__
+from .._models import Model, resolve_model
 from .._params import Params
 from .._provenance import source_commit
 from .._validate import VARIANTS, check_choice
@@ -78,6 +79,7 @@ class FitSettings:
     progress: bool = True
     solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
     likelihood: str = "iid"  # the error model: "iid" or "ou" (errors correlated in time; `_likelihood`)
+    switch: str = "clipped"  # the smooth model's A/B switch: "clipped" or "soft" (`sinkrise.Model`)
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
 
@@ -88,12 +90,18 @@ class FitSettings:
             raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
         check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)
         check_choice("likelihood", self.likelihood, LIKELIHOODS, ValueError)
+        check_choice("switch", self.switch, Model.SWITCHES, ValueError)
         if not (int(self.smc_steps) >= 1):
             raise ValueError(f"`smc_steps` must be >= 1, got {self.smc_steps}")
         if not (int(self.map_starts) >= 1):
             raise ValueError(f"`map_starts` must be an integer >= 1, got {self.map_starts}")
         if not (int(self.map_steps) >= 0):
             raise ValueError(f"`map_steps` must be an integer >= 0, got {self.map_steps}")
+
+    @property
+    def model(self) -> Model:
+        """The `Model` fitted: the registered `variant` with this `switch`."""
+        return dataclasses.replace(resolve_model(self.variant), switch=self.switch)
 
 
 def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=()) -> dict:
@@ -106,6 +114,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "variant": settings.variant,
         "likelihood": settings.likelihood,
         "smooth": "none" if settings.smooth is None else settings.smooth,
+        "smooth_switch": settings.switch,
         "seed": settings.seed,
         "sampler": json.dumps(dataclasses.asdict(settings)),
         "solver_settings": json.dumps(SOLVER_SETTINGS[settings.solver]),
@@ -129,7 +138,7 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     batch = make_batch(data, base, pad_to)
     key = jax.random.PRNGKey(settings.seed)
     k_fit, k_pp = jax.random.split(key)
-    args = (batch, base, settings.variant, settings.smooth)
+    args = (batch, base, settings.model, settings.smooth)
     mcmc, fit, timing = run_sampler(model, (*args, True, settings.solver, settings.likelihood), settings, k_fit)
     _check_chains_moved(mcmc)
     samples = mcmc.get_samples()

@@ -70,10 +70,21 @@ def observation_times(idata: az.InferenceData) -> tuple[np.ndarray, np.ndarray]:
 
 
 def fitted_model(idata: az.InferenceData) -> tuple:
-    """(model name, smooth width or None, likelihood name) recorded by the fit."""
+    """(model, smooth width or None, likelihood name) recorded by the fit. The model is the
+    registered `Model` of the recorded name with the fit's `switch` (`Model`): `"clipped"` for a
+    fit that does not record one (made before the switch was a choice, 2026-12-18), so that every
+    fit is predicted with the model it was fitted with."""
+    import dataclasses
+
+    from .._models import resolve_model
+
     at = idata.posterior.attrs
     sm = at.get("smooth", "none")
-    return at.get("variant", "derived"), (None if sm == "none" else float(sm)), at.get("likelihood", "iid")
+    model = resolve_model(at.get("variant", "derived"))
+    switch = at.get("smooth_switch", "clipped")
+    if switch != model.switch:
+        model = dataclasses.replace(model, switch=switch)
+    return model, (None if sm == "none" else float(sm)), at.get("likelihood", "iid")
 
 
 def base_from(idata: az.InferenceData) -> Params:

@@ -130,7 +130,8 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
         out,
         coords={"amplitude": ("amplitude", A, {"units": "m"}), "frequency": ("frequency", f, {"units": "Hz"})},
         attrs={
-            "variant": variant,
+            "variant": resolve_model(variant).name,
+            "smooth_switch": resolve_model(variant).switch,
             "h0": h0,
             "R": float(base.R),
             "rho_m": float(base.rho_m),

@@ -73,14 +73,14 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
             continue
         ks = jax.random.split(k_theta, len(names))
         theta = {k: pri[k].sample(kk) for k, kk in zip(names, ks)}
-        h = simulate_design({k: theta[k] for k in FIT_PARAMS}, template, base, settings.variant,
+        h = simulate_design({k: theta[k] for k in FIT_PARAMS}, template, base, settings.model,
                       settings.smooth, settings.solver)  # fmt: skip
         if settings.likelihood == "iid":
             h = h + theta["sigma_model"] * jax.random.normal(k_noise, h.shape)
         else:  # errors correlated in time, drawn from the likelihood itself
             h = trajectory_likelihood("ou", h, template, theta["sigma_model"], theta["tau_noise"]).sample(k_noise)
         batch = template._replace(h=h)
-        args = (batch, base, settings.variant, settings.smooth, True, settings.solver, settings.likelihood)
+        args = (batch, base, settings.model, settings.smooth, True, settings.solver, settings.likelihood)
         mcmc, _, timing = run_sampler(model, args, settings, k_fit)
         samples = mcmc.get_samples()
         n = len(samples["C"])
