@@ -124,3 +124,12 @@ def test_fits_record_their_switch_and_are_predicted_with_it(median_point):
         FitSettings(switch="smooth")
     with pytest.raises(ValueError, match="switch"):
         sr.Derived(switch="cusp")
+
+
+def test_cli_rejects_an_unknown_switch(tmp_path, capsys):
+    from sinkrise.cli import main
+
+    out = tmp_path / "p.nc"
+    code = main(["calibrate", "data/dem/lab-trajectories.nc", "--switch", "smooth", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "`--switch` must be one of soft, clipped" in err[0] and not out.exists()

@@ -224,6 +224,7 @@ def _sampler_failure_as_user_error():
 
 def cmd_calibrate(args):
     from ._atomic import write_text
+    from ._models import Model
     from ._validate import VARIANTS, check_choice
     from .calibration import LIKELIHOODS, SAMPLERS, SOLVER_SETTINGS, FitSettings, calibrate, diagnostics, save_idata
 
@@ -237,6 +238,7 @@ def cmd_calibrate(args):
     check_choice("--sampler", args.sampler, SAMPLERS, UserError)
     check_choice("--solver", args.solver, SOLVER_SETTINGS, UserError)
     check_choice("--likelihood", args.likelihood, LIKELIHOODS, UserError)
+    check_choice("--switch", args.switch, Model.SWITCHES, UserError)
     if args.claims and args.likelihood != "iid":
         raise UserError("`--likelihood` applies to trajectory data; a claims fit has its own likelihood")
     if args.sampler == "smc" and args.draws < 2:
@@ -247,7 +249,8 @@ def cmd_calibrate(args):
 
     settings = FitSettings(variant=args.variant, smooth=smooth, sampler=args.sampler, chains=args.chains,
                            warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
-                           solver=args.solver, likelihood=args.likelihood, map_starts=args.map_starts,
+                           solver=args.solver, likelihood=args.likelihood, switch=args.switch,
+                           map_starts=args.map_starts,
                            map_steps=args.map_steps)  # fmt: skip
     if args.claims:
         from .calibration import calibrate_claims, fate_check, load_claims
@@ -510,6 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
         "validation runs; README)",
     )
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
+    c.add_argument("--switch", default="clipped",
+                   help="the smooth model's A/B switch: clipped (default, as every fit so far: a square-root "
+                        "cusp in dh/dt where A w = v_c(h)) or soft (smooth there; docs/equations.md)")  # fmt: skip
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
                         "draws = particles per population, no warmup")  # fmt: skip
