@@ -14,6 +14,7 @@ median (every calibrated parameter, the model's own included).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 
 import jax
@@ -23,7 +24,7 @@ jax.config.update("jax_enable_x64", True)
 
 import sinkrise as sr  # noqa: E402
 from sinkrise import data  # noqa: E402
-from sinkrise.calibration import FIT_PARAMS, make_batch, predict_runs  # noqa: E402
+from sinkrise.calibration import FIT_PARAMS, fitted_model, make_batch, predict_runs  # noqa: E402
 
 THETA = {"C": 1700.0, "v_inf": 8.0, "vc_length": 0.3, "C_sink": 1e-4, "alpha": 0.65, "beta": 0.3}
 
@@ -43,16 +44,21 @@ def main():
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--data", default="data/dem/lab-trajectories.nc")
     ap.add_argument("--fit", default=None, help="an archived fit (.nc): its model at its posterior median")
+    ap.add_argument("--switch", default=None, choices=sr.Model.SWITCHES,
+                    help="the smooth model's A/B switch (default: the fit's, else clipped)")  # fmt: skip
     args = ap.parse_args()
     model, point = "derived", dict(THETA)
     if args.fit:
         import arviz as az
 
         idata = az.from_netcdf(args.fit)
-        model = idata.posterior.attrs["variant"]
-        names = FIT_PARAMS + tuple(sr.resolve_model(model).EXTRA)
+        model = fitted_model(idata)[0]
+        names = FIT_PARAMS + tuple(model.EXTRA)
         # per entry: the hybrid's correction is a (2, 3) array
         point = {k: idata.posterior[k].median(("chain", "draw")).values for k in names}
+    model = sr.resolve_model(model)
+    if args.switch:
+        model = dataclasses.replace(model, switch=args.switch)
     ts = data.load(args.data)
     base = sr.Params.paper()
     batch = make_batch(ts, base)
@@ -64,7 +70,8 @@ def main():
         return predict_runs(th, batch, base, model, 0.02, solver="diffrax", solver_options=reference)
 
     ref = jax.jit(tight)(theta)
-    print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, {model}, smooth 0.02")
+    print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, {model.name} "
+          f"(switch {model.switch}), smooth 0.02")  # fmt: skip
     rows = {}
     for solver in ("diffrax", "quadrature"):
 

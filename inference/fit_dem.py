@@ -28,8 +28,10 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
-from sinkrise import Params, source_commit  # noqa: E402
+from sinkrise import Model, Params, source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402
+    DEFAULT_SOLVER,
+    SOLVER_SETTINGS,
     FitSettings,
     calibrate,
     diagnostics,
@@ -64,6 +66,10 @@ def main(argv=None):
     ap.add_argument("--warmup", type=int, default=300)
     ap.add_argument("--draws", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--solver", default=DEFAULT_SOLVER, choices=tuple(SOLVER_SETTINGS),
+                    help="the likelihood's trajectory solver (default: calibration.DEFAULT_SOLVER)")  # fmt: skip
+    ap.add_argument("--switch", default="clipped", choices=Model.SWITCHES,
+                    help="the smooth model's A/B switch (sinkrise.Model; default clipped)")  # fmt: skip
     ap.add_argument("--loro", action="store_true", help="leave-one-run-out check (one fit per run)")
     ap.add_argument("--loro-runs", default="", help="comma-separated run ids to leave out (default: every run)")
     ap.add_argument("--loro-chains", type=int, default=2)
@@ -86,7 +92,8 @@ def main(argv=None):
             (args.loro_chains, args.loro_warmup, args.loro_draws) if loro else (args.chains, args.warmup, args.draws)
         )
         settings = FitSettings(variant=variant, chains=chains, warmup=warmup, draws=draws, seed=args.seed,
-                               map_starts=8 if loro else FitSettings.map_starts, progress=False)  # fmt: skip
+                               map_starts=8 if loro else FitSettings.map_starts, progress=False,
+                               solver=args.solver, switch=args.switch)  # fmt: skip
         # every fit padded to the longest run: leave-one-run-out fits share compiled programs
         idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data],
                           pad_to=max(len(r.t) for r in ts.runs))  # fmt: skip

@@ -46,6 +46,14 @@ def posterior_table(idata: az.InferenceData, truth: dict | None = None) -> str:
     return "\n".join(rows)
 
 
+def _form(st: dict) -> str:
+    """The smooth model's A/B switch and the likelihood's solver of a fit's sampler settings (fits
+    made before they were recorded: clipped, diffrax)."""
+    if st.get("smooth") in (None, "none"):
+        return f", solver {st.get('solver', 'diffrax')}"
+    return f" ({st.get('switch', 'clipped')} A/B switch), solver {st.get('solver', 'diffrax')}"
+
+
 def fit_header(idata: az.InferenceData) -> str:
     """Sampler settings, wall times and the diagnostics verdict of one fit."""
     at = idata.posterior.attrs
@@ -56,11 +64,11 @@ def fit_header(idata: az.InferenceData) -> str:
     steps = None if name is None else float(np.asarray(idata.sample_stats[name]).mean())
     if st.get("sampler", "nuts") == "smc":
         line = (f"tempered SMC, {st['chains']} populations × {st['draws']} particles, seed {st['seed']}, "
-                f"smooth {st['smooth']}, likelihood `{st.get('likelihood', 'iid')}`; {_stages(at)} stages; MAP {at['wall_time_map_s']:.0f} s, "
+                f"smooth {st['smooth']}{_form(st)}, likelihood `{st.get('likelihood', 'iid')}`; {_stages(at)} stages; MAP {at['wall_time_map_s']:.0f} s, "
                 f"SMC {at['wall_time_sampling_s']:.0f} s (2-core CPU)")  # fmt: skip
     else:
         line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
-                f"smooth {st['smooth']}, likelihood `{st.get('likelihood', 'iid')}`, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
+                f"smooth {st['smooth']}{_form(st)}, likelihood `{st.get('likelihood', 'iid')}`, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
                 f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
         if steps is not None:
             line += f"; mean leapfrog steps per draw {steps:.0f}"
