@@ -85,7 +85,8 @@ def main(argv=None):
     axes[0].set_ylabel("probability")
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    fig_path = ROOT / "docs" / "figures" / "claims-fates.png"
+    fig_path = Path(args.doc).parent / "figures" / "claims-fates.png"  # beside the report
+    fig_path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(fig_path, dpi=110)
 
     fates = claims["fates"]

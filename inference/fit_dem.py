@@ -112,7 +112,8 @@ def main(argv=None):
     table, cmp = loo_table(fits)
     for variant, idata in fits.items():
         fig = plot_run_bands(idata)
-        fig_path = ROOT / "docs" / "figures" / f"dem-bands-{variant}.png"
+        fig_path = Path(args.doc).parent / "figures" / f"dem-bands-{variant}.png"  # beside the report
+        fig_path.parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(fig_path, dpi=100)
         v3 = vc_at(idata, 0.3)
         C = idata.posterior["C"].values.ravel()
