@@ -144,3 +144,23 @@ def test_no_nan_gradient_over_the_plane():
 def test_unknown_solver_is_a_clear_error():
     with pytest.raises(sr.ParameterError, match="`solver` must be one of diffrax, quadrature"):
         sr.simulate(0.1, 4.0, 0.5, solver="rk4")
+
+
+def test_fixed_nodes_reproduce_the_layout_and_stay_fixed():
+    """`quadrature_nodes` is the layout `trajectory_quadrature` makes from its scan: passed back as
+    `u_nodes` at the same point it gives the same trajectory; at another point the given nodes are
+    kept (the result differs from the adaptive one, but only by the discretisation)."""
+    from sinkrise._quadrature import quadrature_nodes, trajectory_quadrature
+
+    p = sr.Params.paper()
+    kw = dict(smooth=0.02, t1=20.0, n_save=41, n_grid=64, n_nodes=48, n_newton=0)
+    u = quadrature_nodes(0.1, 4.0, 0.5, p, "derived", 0.02, n_grid=64, n_nodes=48)
+    assert u.shape == (49,) and float(u[0]) == 0.0 and float(u[-1]) == 1.0 and bool(jnp.all(jnp.diff(u) >= 0))
+    adaptive = trajectory_quadrature(0.1, 4.0, 0.5, p, "derived", **kw)
+    fixed = trajectory_quadrature(0.1, 4.0, 0.5, p, "derived", u_nodes=u, **kw)
+    np.testing.assert_array_equal(np.asarray(fixed.h), np.asarray(adaptive.h))
+    q = sr.Params.paper(C=1.3 * p.C)
+    other = trajectory_quadrature(0.1, 4.0, 0.5, q, "derived", u_nodes=u, **kw)
+    own = trajectory_quadrature(0.1, 4.0, 0.5, q, "derived", **kw)
+    assert not np.array_equal(np.asarray(other.h), np.asarray(own.h))
+    np.testing.assert_allclose(np.asarray(other.h), np.asarray(own.h), atol=1e-4)
