@@ -296,7 +296,9 @@ def write_report(args, fits, loro, train, base, fit):
         L.append(f"| two fits with seeds {seeds} agree (R-hat < 1.01 over both) | {'yes' if rmax < 1.01 else '**no**'} "
                  f"| max R-hat {rmax:.3f} |")  # fmt: skip
     else:
-        L.append("| two fits with different seeds agree (R-hat < 1.01) | not run | rerun with `--seeds 0,1` |")
+        own = summary[best]["rhat"]  # a second seed cannot agree where the fit's own chains do not
+        L.append(f"| two fits with different seeds agree (R-hat < 1.01) | not run{'' if own < 1.01 else ' (**no** within this fit)'} "
+                 f"| this fit's own max R-hat {own:.3f}; rerun with `--seeds 0,1` |")  # fmt: skip
     L.append("")
     # misses of every model
     L += ["## How far each model misses the targets (validation runs)", "",
