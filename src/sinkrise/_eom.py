@@ -20,7 +20,8 @@ A/B, and gamma (1 - s) - s (1 - s) for the paper's BI/BII. The BII/BIII switch i
 value (theta = tau on both sides) and stays an exact min. The B branch is evaluated at
 v_c / (A omega) clipped below 1 (the model's `switch`, `"clipped"` by default), which leaves a
 square-root cusp in dh/dt at the A/B switch, or with `switch="soft"` at a smooth minimum of
-v_c / (A omega) and 1 of the same width w, which does not. As w -> 0 the smooth model converges to the sharp one at every h off the switches.
+v_c / (A omega) and 1 of the same width w, which does not. As w -> 0 the smooth model converges
+to the sharp one at every h off the switches.
 """
 
 from __future__ import annotations

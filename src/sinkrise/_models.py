@@ -87,6 +87,8 @@ class Model(eqx.Module):
     SWITCHES: ClassVar[tuple] = ("soft", "clipped")
 
     def __check_init__(self):
+        # check_choice's message; not check_choice itself: _validate imports this module, and the
+        # registry below builds models while it is being imported
         if self.switch not in self.SWITCHES:
             raise ValueError(f"`switch` must be one of {', '.join(self.SWITCHES)}; got {self.switch!r}")
 

@@ -13,12 +13,14 @@ Files written before this group existed carry the same facts as JSON attributes 
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import arviz as az
 import numpy as np
 import xarray as xr
 
+from .._models import resolve_model
 from .._params import FIELD_UNITS, Params
 from ..data import RUN_FIELDS
 
@@ -74,16 +76,9 @@ def fitted_model(idata: az.InferenceData) -> tuple:
     registered `Model` of the recorded name with the fit's `switch` (`Model`): `"clipped"` for a
     fit that does not record one (made before the switch was a choice, 2026-12-18), so that every
     fit is predicted with the model it was fitted with."""
-    import dataclasses
-
-    from .._models import resolve_model
-
     at = idata.posterior.attrs
     sm = at.get("smooth", "none")
-    model = resolve_model(at.get("variant", "derived"))
-    switch = at.get("smooth_switch", "clipped")
-    if switch != model.switch:
-        model = dataclasses.replace(model, switch=switch)
+    model = dataclasses.replace(resolve_model(at.get("variant", "derived")), switch=at.get("smooth_switch", "clipped"))
     return model, (None if sm == "none" else float(sm)), at.get("likelihood", "iid")
 
 

@@ -107,6 +107,7 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
         return jax.vmap(cell)(jnp.asarray(AA), jnp.asarray(FF))
 
     v, fate, heq = jax.lax.map(one_draw, draws)
+    physics_form = resolve_model(variant)
     shape = (len(draws["C"]), len(A), len(f))
     v, fate, heq = (np.asarray(x).reshape(shape) for x in (v, fate, heq))
     dims = ("amplitude", "frequency")
@@ -130,8 +131,8 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
         out,
         coords={"amplitude": ("amplitude", A, {"units": "m"}), "frequency": ("frequency", f, {"units": "Hz"})},
         attrs={
-            "variant": resolve_model(variant).name,
-            "smooth_switch": resolve_model(variant).switch,
+            "variant": physics_form.name,
+            "smooth_switch": physics_form.switch,
             "h0": h0,
             "R": float(base.R),
             "rho_m": float(base.rho_m),
