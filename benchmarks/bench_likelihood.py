@@ -45,7 +45,7 @@ def main():
     ap.add_argument("--data", default="data/dem/lab-trajectories.nc")
     ap.add_argument("--fit", default=None, help="an archived fit (.nc): its model at its posterior median")
     ap.add_argument("--switch", default=None, choices=sr.Model.SWITCHES,
-                    help="the smooth model's A/B switch (default: the fit's, else clipped)")  # fmt: skip
+                    help="the smooth model's A/B switch (default: the fit's, else sinkrise.DEFAULT_SWITCH)")  # fmt: skip
     args = ap.parse_args()
     model, point = "derived", dict(THETA)
     if args.fit:

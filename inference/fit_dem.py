@@ -28,7 +28,7 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
-from sinkrise import Model, Params, source_commit  # noqa: E402
+from sinkrise import DEFAULT_SWITCH, Model, Params, source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402
     DEFAULT_SOLVER,
     SOLVER_SETTINGS,
@@ -68,8 +68,8 @@ def main(argv=None):
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--solver", default=DEFAULT_SOLVER, choices=tuple(SOLVER_SETTINGS),
                     help="the likelihood's trajectory solver (default: calibration.DEFAULT_SOLVER)")  # fmt: skip
-    ap.add_argument("--switch", default="clipped", choices=Model.SWITCHES,
-                    help="the smooth model's A/B switch (sinkrise.Model; default clipped)")  # fmt: skip
+    ap.add_argument("--switch", default=DEFAULT_SWITCH, choices=Model.SWITCHES,
+                    help="the smooth model's A/B switch (sinkrise.Model; default sinkrise.DEFAULT_SWITCH)")  # fmt: skip
     ap.add_argument("--loro", action="store_true", help="leave-one-run-out check (one fit per run)")
     ap.add_argument("--loro-runs", default="", help="comma-separated run ids to leave out (default: every run)")
     ap.add_argument("--loro-chains", type=int, default=2)

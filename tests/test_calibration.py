@@ -51,7 +51,7 @@ def test_predictions_match_simulate_and_stop_at_boundary(synthetic):
 def test_quadrature_likelihood_matches_diffrax(synthetic):
     """The likelihood's two solvers (`FitSettings.solver`, `--solver`) predict the same depths
     (both within ~2e-5 m of a tight solve at the likelihood's settings, against depth noise of
-    2 mm) and give a finite log density and gradient; one default (diffrax) everywhere."""
+    2 mm) and give a finite log density and gradient; one default (quadrature) everywhere."""
     base = sr.Params.paper()
     batch = make_batch(synthetic, base)
     theta = {k: jnp.asarray(v) for k, v in TRUTH.items()}
@@ -61,9 +61,10 @@ def test_quadrature_likelihood_matches_diffrax(synthetic):
     np.testing.assert_allclose(quad[m], ref[m], atol=5e-5)
     from sinkrise.cli import build_parser
 
-    assert sr.calibration.DEFAULT_SOLVER == FitSettings().solver == "diffrax"
-    cli_default = build_parser().parse_args(["calibrate", "x.nc", "--out", "p.nc"]).solver
-    assert cli_default == sr.calibration.DEFAULT_SOLVER
+    assert sr.calibration.DEFAULT_SOLVER == FitSettings().solver == "quadrature"
+    parser = build_parser()
+    assert parser.parse_args(["calibrate", "x.nc", "--out", "p.nc"]).solver == sr.calibration.DEFAULT_SOLVER
+    assert parser.parse_args(["demo", "--out", "d"]).solver == sr.calibration.DEFAULT_SOLVER
     values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
 
     def log_joint(v, solver):

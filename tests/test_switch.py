@@ -1,5 +1,5 @@
-"""The smooth model's A/B switch (`Model.switch`): "clipped" (the default and the form of every
-fit made before 2026-12-18) leaves a square-root cusp in dh/dt where A omega = v_c(h); "soft"
+"""The smooth model's A/B switch (`Model.switch`): "clipped" (the form of every fit made before
+2026-12-18) leaves a square-root cusp in dh/dt where A omega = v_c(h); "soft" (the default since)
 evaluates the B branch at a smooth minimum of r = v_c / (A omega) and 1, which does not. Checked at
 the point that made the likelihood rough: `persistent-lift` at its archived posterior median on
 lab A = 0.1 m, 8 Hz (benchmarks/README.md, "The smooth model's A/B switch")."""
@@ -120,6 +120,12 @@ def test_fits_record_their_switch_and_are_predicted_with_it(median_point):
     assert FitSettings(variant="ratchet", switch="soft").model == dataclasses.replace(
         sr.resolve_model("ratchet"), switch="soft"
     )
+    # the default everywhere is soft: the Model, the fit's settings and calibrate's option
+    from sinkrise.cli import build_parser
+
+    args = build_parser().parse_args(["calibrate", "x.nc", "--out", "p.nc"])
+    assert sr.DEFAULT_SWITCH == sr.Derived().switch == FitSettings().switch == args.switch == "soft"
+    assert FitSettings().model.switch == "soft"
     with pytest.raises(ValueError, match="switch.*soft, clipped.*'smooth'"):
         FitSettings(switch="smooth")
     with pytest.raises(ValueError, match="switch"):

@@ -23,6 +23,7 @@ from ._eom import jump_code as jump_code
 from ._eom import per_stroke as per_stroke
 from ._models import CORRECTION_FEATURES as CORRECTION_FEATURES
 from ._models import DEFAULT_MODEL as DEFAULT_MODEL
+from ._models import DEFAULT_SWITCH as DEFAULT_SWITCH
 from ._models import MODEL_NAMES as MODEL_NAMES
 from ._models import MODELS as MODELS
 from ._models import AmplitudeRise as AmplitudeRise

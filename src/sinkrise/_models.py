@@ -59,11 +59,17 @@ from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
 __all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
-           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "DEFAULT_MODEL", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
+           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "DEFAULT_MODEL", "DEFAULT_SWITCH", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
     return smooth is None or (isinstance(smooth, (int, float)) and smooth == 0)
+
+
+# the smooth model's A/B switch unless a caller names one (`Model.switch`): "soft" since
+# 2026-12-18 (the clipped form's cusp made the likelihood rough for NUTS; benchmarks/README.md,
+# "Session 22"); fits record theirs (`smooth_switch`) and are read back with it
+DEFAULT_SWITCH = "soft"
 
 
 class Model(eqx.Module):
@@ -72,14 +78,15 @@ class Model(eqx.Module):
     {field: (unit, low, high, prior)} with the allowed open interval (low, high).
 
     `switch` (static; the smooth model only, `smooth=w`): how the B branch behaves at the A/B
-    switch A omega = v_c(h). `"clipped"` (the default, and the form of every fit made before
-    2026-12-18): evaluated at r = v_c / (A omega) clipped below 1, which leaves a square-root cusp
-    in dh/dt at r = 1 (the smooth model's dh/dt is continuous there but its slope is not: the B
-    branch's sin(omega tau) = sqrt(1 - r^2) is blended in with weight 1/2). `"soft"`: at a smooth
-    minimum of r and 1 of width w (`sinkrise._stroke.stroke`), so dh/dt is smooth across the
-    switch. The sharp model (`smooth=None`) is the same with either."""
+    switch A omega = v_c(h). `"soft"` (`DEFAULT_SWITCH`, the default since 2026-12-18): at a
+    smooth minimum of r = v_c / (A omega) and 1 of width w (`sinkrise._stroke.stroke`), so dh/dt
+    is smooth across the switch. `"clipped"` (the form of every fit made before 2026-12-18):
+    evaluated at r clipped below 1, which leaves a square-root cusp in dh/dt at r = 1 (the smooth
+    model's dh/dt is continuous there but its slope is not: the B branch's
+    sin(omega tau) = sqrt(1 - r^2) is blended in with weight 1/2). The sharp model
+    (`smooth=None`) is the same with either."""
 
-    switch: str = eqx.field(static=True, default="clipped", kw_only=True)
+    switch: str = eqx.field(static=True, default=DEFAULT_SWITCH, kw_only=True)
     name: ClassVar[str] = ""
     forms: ClassVar[str] = "derived"
     EXTRA: ClassVar[dict] = {}

@@ -501,7 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="Bayesian calibration (MAP + NUTS) to trajectory data")
     c.add_argument("data", nargs="*", help="datasets (.nc or CSV directories)")
     c.add_argument("--claims", help="fit to a paper's claims instead (e.g. data/paper_claims.json)")
-    from ._models import DEFAULT_MODEL, MODEL_NAMES
+    from ._models import DEFAULT_MODEL, DEFAULT_SWITCH, MODEL_NAMES
 
     c.add_argument(
         "--model",
@@ -513,16 +513,17 @@ def build_parser() -> argparse.ArgumentParser:
         "validation runs; README)",
     )
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
-    c.add_argument("--switch", default="clipped",
-                   help="the smooth model's A/B switch: clipped (default, as every fit so far: a square-root "
-                        "cusp in dh/dt where A w = v_c(h)) or soft (smooth there; docs/equations.md)")  # fmt: skip
+    c.add_argument("--switch", default=DEFAULT_SWITCH,
+                   help="the smooth model's A/B switch: soft (default: smooth where A w = v_c(h)) or clipped "
+                        "(the form of every fit before 2026-12-18: a square-root cusp in dh/dt there; "
+                        "docs/equations.md)")  # fmt: skip
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
                         "draws = particles per population, no warmup")  # fmt: skip
-    c.add_argument("--solver", default="diffrax",  # calibration.DEFAULT_SOLVER (tested)
-                   help="the likelihood's trajectory solver: diffrax (time stepping, default) or "
-                        "quadrature (t(h) integrated and inverted: a faster log density, but NUTS takes "
-                        "smaller steps with it on the DEM fit; benchmarks/README.md)")  # fmt: skip
+    c.add_argument("--solver", default="quadrature",  # calibration.DEFAULT_SOLVER (tested)
+                   help="the likelihood's trajectory solver: quadrature (t(h) integrated and inverted, "
+                        "default: with the soft switch a DEM fit is ~3x faster than with diffrax, same "
+                        "posterior; benchmarks/README.md) or diffrax (time stepping)")  # fmt: skip
     c.add_argument("--likelihood", default="iid",
                    help="error model of a trajectory: iid (independent, default) or ou (errors correlated in "
                         "time, an Ornstein-Uhlenbeck process with fitted correlation time tau_noise)")  # fmt: skip
@@ -557,8 +558,8 @@ def build_parser() -> argparse.ArgumentParser:
     m.add_argument("--na", type=int, default=9, help="amplitudes of the maps (default 9)")
     m.add_argument("--nf", type=int, default=10, help="frequencies of the maps (default 10)")
     m.add_argument("--ppc-draws", type=int, default=20, help="posterior draws per map cell (default 20)")
-    m.add_argument("--solver", choices=("diffrax", "quadrature"), default="diffrax",
-                   help="the likelihood's trajectory solver (as for calibrate)")  # fmt: skip
+    m.add_argument("--solver", choices=("diffrax", "quadrature"), default="quadrature",  # as calibrate's
+                   help="the likelihood's trajectory solver (as for calibrate; default quadrature)")  # fmt: skip
     m.add_argument("--quiet", action="store_true", help="no progress bars")
     m.add_argument("--force", action="store_true", help="write into an existing folder")
     m.set_defaults(func=cmd_demo)

@@ -21,7 +21,7 @@ import jax
 import numpy as np
 
 from .. import __version__
-from .._models import Model, resolve_model
+from .._models import DEFAULT_SWITCH, Model, resolve_model
 from .._params import Params
 from .._provenance import source_commit
 from .._validate import VARIANTS, check_choice
@@ -79,7 +79,7 @@ class FitSettings:
     progress: bool = True
     solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
     likelihood: str = "iid"  # the error model: "iid" or "ou" (errors correlated in time; `_likelihood`)
-    switch: str = "clipped"  # the smooth model's A/B switch: "clipped" or "soft" (`sinkrise.Model`)
+    switch: str = DEFAULT_SWITCH  # the smooth model's A/B switch: "soft" or "clipped" (`sinkrise.Model`)
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
 

@@ -183,16 +183,20 @@ def params_from(theta: dict, base: Params) -> Params:
 # log-density gradient costs 10.5 ms against 3.3 ms, a draw about 0.26 s against 0.84 s (one core). The
 # quadrature solver with 96 panels and no Newton step is 3.7e-6 m from a tight diffrax solve on
 # that run (8.7e-6 m as the worst of the 12 lab DEM runs at the paper's point) and its gradient is
-# 5-7x cheaper than diffrax's at 1e-10 (`benchmarks/bench_likelihood.py`), but its log density is
-# rough on that same run (a near-stall of the trajectory), and NUTS with it did not mix on
-# `persistent-lift` (2026-12-18: step 0.005-0.028, 241 leapfrog steps, R-hat 2.25; the derived fit
-# at 1e-6 before: seed 0 a 3-7x smaller step, seed 1 1.14x faster; benchmarks/README.md), so
-# diffrax, the integrator of record, stays the default.
+# 5-7x cheaper than diffrax's at 1e-10 (`benchmarks/bench_likelihood.py`). With the clipped A/B
+# switch its log density was rough on that same run and NUTS did not mix on `persistent-lift`
+# (step 0.005-0.028, 241 leapfrog steps, R-hat 2.25); the roughness was the clipped switch's
+# square-root cusp, not the quadrature's. With the soft switch (`sinkrise.DEFAULT_SWITCH`) the
+# quadrature is 1.7e-8 m from a tight solve on that run and a `persistent-lift` fit of the 12 lab
+# runs is 2.9x faster than with diffrax, with the same posterior (18 against 20 leapfrog steps,
+# R-hat 1.023 / 1.011; benchmarks/README.md, "Session 22"), so it is the likelihood's default since
+# 2026-12-18. diffrax stays the integrator of record (`simulate`'s default, and the reference the
+# tests hold the quadrature to).
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
     "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 96, "n_newton": 0},
 }
-DEFAULT_SOLVER = "diffrax"
+DEFAULT_SOLVER = "quadrature"
 
 
 def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, n_grid: int | None = None,
