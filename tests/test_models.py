@@ -11,6 +11,7 @@ import pytest
 from scipy import integrate
 
 import sinkrise as sr
+from sinkrise._eom import _stroke_of
 from sinkrise._rise import rise_A, rise_B_after_derived, rise_B_before
 from sinkrise._sink import sink_derived
 
@@ -263,8 +264,7 @@ def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid
             g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, hybrid.with_values({"correction": W}),
                                                             smooth))(jnp.asarray(HYBRID.weights)))  # fmt: skip
             assert np.all(np.isfinite(g))
-            p = hybrid.effective_params(paper, 0.07, w)
-            st = sr.stroke(h, 0.07, w, p)
+            st, p = _stroke_of(hybrid, h, 0.07, 4.0, paper, smooth)  # the stroke at the model's own switch
             phi = np.asarray(hybrid.features(st, h, 0.07, p))
             sink, rise = (float(x) for x in hybrid.per_stroke(st, h, 0.07, p, smooth))
             np.testing.assert_allclose(g, 2 * 4.0 * np.stack([sink * phi, -rise * phi]), rtol=1e-10, atol=1e-16)
