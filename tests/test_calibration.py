@@ -3,8 +3,10 @@ from synthetic data with fixed keys (the 5-run recovery fit and the tiny SBC are
 `.ci/run` after the default run; the longer recoveries are `slow`: `python -m pytest -m slow`)."""
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import arviz as az
 import jax
@@ -408,6 +410,13 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     np.testing.assert_allclose(idata.observed_data["h"].values[0, : len(ts.runs[0].t)], ts.runs[0].h)
     assert idata.posterior.attrs["variant"] == "derived" and len(idata.posterior.attrs["data_sha256"]) > 10
     assert idata.posterior.attrs["source_commit"] == sr.source_commit()  # which code made it
+    # the cores its wall times had, in its report's header; an archive that did not record them says so
+    from sinkrise.calibration._report import fit_header
+
+    cores = int(idata.posterior.attrs["cpu_cores"])
+    assert 1 <= cores <= (os.cpu_count() or 1) and f"s ({cores}-core CPU)" in fit_header(idata)
+    archive = Path(__file__).resolve().parents[1] / "inference" / "fits" / "prediction" / "derived-iid.nc"
+    assert "(cores not recorded)" in fit_header(az.from_netcdf(archive))
     # the run metadata is plain arrays with dims and units in constant_data, readable without sinkrise
     cd = idata.constant_data
     assert list(cd["run"].values) == ids and cd["t"].dims == ("run", "obs") and cd["t"].attrs["units"] == "s"

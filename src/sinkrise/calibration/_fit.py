@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 
 import arviz as az
 import jax
@@ -104,6 +105,14 @@ class FitSettings:
         return dataclasses.replace(resolve_model(self.variant), switch=self.switch)
 
 
+def _cores() -> int:
+    """The CPU cores this process may run on (its affinity, not the machine's count)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform
+        return os.cpu_count() or 1
+
+
 def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=()) -> dict:
     """Provenance attributes common to every fit: package version, data hashes, variant, smooth,
     seed, sampler settings, MAP values, mass-matrix start, wall times and the fixed parameters."""
@@ -122,6 +131,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "mass_matrix_init": timing["mass_init"],
         "wall_time_map_s": timing["map"],
         "wall_time_sampling_s": timing["sample"],
+        "cpu_cores": _cores(),  # the cores the wall times had (a process pinned with taskset has fewer)
         **({"wall_time_nuts_s": timing["nuts"]} if "nuts" in timing else {}),
         **{k: json.dumps(v) for k, v in timing.items() if k.startswith("smc_")},
         "map_optima_outside_draws": json.dumps(timing.get("optima_outside_draws", [])),

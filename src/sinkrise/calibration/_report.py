@@ -54,6 +54,13 @@ def _form(st: dict) -> str:
     return f" ({st.get('switch', 'clipped')} A/B switch), solver {st.get('solver', 'diffrax')}"
 
 
+def _cpu(at) -> str:
+    """The cores a fit's wall times had, as the fit recorded them (fits before 2026-12-18 did not:
+    those ran on the 2-core development machine, beside other jobs or not)."""
+    n = at.get("cpu_cores")
+    return f" ({int(n)}-core CPU)" if n is not None else " (cores not recorded)"
+
+
 def fit_header(idata: az.InferenceData) -> str:
     """Sampler settings, wall times and the diagnostics verdict of one fit."""
     at = idata.posterior.attrs
@@ -65,11 +72,11 @@ def fit_header(idata: az.InferenceData) -> str:
     if st.get("sampler", "nuts") == "smc":
         line = (f"tempered SMC, {st['chains']} populations × {st['draws']} particles, seed {st['seed']}, "
                 f"smooth {st['smooth']}{_form(st)}, likelihood `{st.get('likelihood', 'iid')}`; {_stages(at)} stages; MAP {at['wall_time_map_s']:.0f} s, "
-                f"SMC {at['wall_time_sampling_s']:.0f} s (2-core CPU)")  # fmt: skip
+                f"SMC {at['wall_time_sampling_s']:.0f} s{_cpu(at)}")  # fmt: skip
     else:
         line = (f"{st['chains']} chains × ({st['warmup']} warmup + {st['draws']} draws), seed {st['seed']}, "
                 f"smooth {st['smooth']}{_form(st)}, likelihood `{st.get('likelihood', 'iid')}`, target accept {st['target_accept']}; MAP + Laplace {at['wall_time_map_s']:.0f} s, "
-                f"NUTS {at['wall_time_nuts_s']:.0f} s (2-core CPU); divergences {div}")  # fmt: skip
+                f"NUTS {at['wall_time_nuts_s']:.0f} s{_cpu(at)}; divergences {div}")  # fmt: skip
         if steps is not None:
             line += f"; mean leapfrog steps per draw {steps:.0f}"
     return line + "\n\n" + ("Diagnostics: **passed**" if passed else "Diagnostics: **" + text.splitlines()[0] + "**")
