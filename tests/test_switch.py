@@ -111,10 +111,13 @@ def test_fits_record_their_switch_and_are_predicted_with_it(median_point):
     """A fit that records no switch (every archive before 2026-12-18) is read back as "clipped";
     FitSettings records its own and refuses an unknown one, naming it."""
     idata, _, _ = median_point
-    assert "smooth_switch" not in idata.posterior.attrs
-    model, smooth, likelihood = fitted_model(idata)
-    assert (model.name, model.switch, smooth, likelihood) == ("persistent-lift", "clipped", 0.02, "iid")
-    tagged = idata.copy()
+    assert idata.posterior.attrs["smooth_switch"] == "soft"  # refitted 2026-12-18 with the soft switch
+    assert fitted_model(idata)[0].switch == "soft"
+    old = az.from_netcdf(ARCHIVE.with_name("speed-amplitude-ratchet-iid.nc"))  # fitted before the choice
+    assert "smooth_switch" not in old.posterior.attrs
+    model, smooth, likelihood = fitted_model(old)
+    assert (model.name, model.switch, smooth, likelihood) == ("speed-amplitude-ratchet", "clipped", 0.02, "iid")
+    tagged = old.copy()
     tagged.posterior.attrs["smooth_switch"] = "soft"
     assert fitted_model(tagged)[0].switch == "soft"
     assert FitSettings(variant="ratchet", switch="soft").model == dataclasses.replace(
