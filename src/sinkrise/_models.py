@@ -543,8 +543,9 @@ MODEL_NAMES = tuple(MODELS)
 # on the validation DEM runs no fit sees, among the model x likelihood pairs fitted so far, and its
 # fit converges (two seeds agree; docs/dem-prediction.md); it also leads exact leave-one-run-out on
 # the 12 training runs among the pairs with all 12 fits (elpd 2770 against 1733 for derived/iid).
-# Its OU-likelihood fit scores a little better on the validation runs but has not converged (R-hat
-# 1.84), so calibrate's default likelihood stays iid (README).
+# Its OU-likelihood fit scores about the same on the validation runs (CRPS 1.55 against 1.53 cm)
+# and converges since the soft switch (R-hat 1.009 over two seeds); calibrate's default likelihood
+# stays iid, the better of the two by the report's criterion (README).
 # The Python API (`calibration.FitSettings`) keeps `derived`, the paper's closed forms re-derived.
 DEFAULT_MODEL = "persistent-lift"
 
