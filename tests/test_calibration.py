@@ -66,7 +66,7 @@ def test_quadrature_likelihood_matches_diffrax(synthetic):
     assert sr.calibration.DEFAULT_SOLVER == FitSettings().solver == "quadrature"
     parser = build_parser()
     assert parser.parse_args(["calibrate", "x.nc", "--out", "p.nc"]).solver == sr.calibration.DEFAULT_SOLVER
-    assert parser.parse_args(["demo", "--out", "d"]).solver == sr.calibration.DEFAULT_SOLVER
+    assert parser.parse_args(["demo", "d"]).solver == sr.calibration.DEFAULT_SOLVER
     values = sr.calibration.sampling_values(dict(TRUTH, sigma_model=0.002))
 
     def log_joint(v, solver):
