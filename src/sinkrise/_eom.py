@@ -20,8 +20,8 @@ A/B, and gamma (1 - s) - s (1 - s) for the paper's BI/BII. The BII/BIII switch i
 value (theta = tau on both sides) and stays an exact min. The B branch is evaluated at
 a smooth minimum of v_c / (A omega) and 1 of the same width w (the model's `switch`, `"soft"` by
 default), or with `switch="clipped"` at v_c / (A omega) clipped below 1, which leaves a
-square-root cusp in dh/dt at the A/B switch (the form of every fit before 2026-12-18). As w -> 0 the smooth model converges
-to the sharp one at every h off the switches.
+square-root cusp in dh/dt at the A/B switch (the form of every fit before 2026-12-18). As
+w -> 0 the smooth model converges to the sharp one at every h off the switches.
 """
 
 from __future__ import annotations

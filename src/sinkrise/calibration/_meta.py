@@ -24,6 +24,9 @@ from .._models import resolve_model
 from .._params import FIELD_UNITS, Params
 from ..data import RUN_FIELDS
 
+# the A/B switch of a fit that records none (`smooth_switch`): every fit before 2026-12-18
+UNRECORDED_SWITCH = "clipped"
+
 __all__ = ["RUN_UNITS", "BASE_UNITS", "constant_data", "runs_of", "observation_times", "base_from", "is_posterior",
            "fitted_model"]  # fmt: skip
 
@@ -78,7 +81,9 @@ def fitted_model(idata: az.InferenceData) -> tuple:
     fit is predicted with the model it was fitted with."""
     at = idata.posterior.attrs
     sm = at.get("smooth", "none")
-    model = dataclasses.replace(resolve_model(at.get("variant", "derived")), switch=at.get("smooth_switch", "clipped"))
+    model = dataclasses.replace(
+        resolve_model(at.get("variant", "derived")), switch=at.get("smooth_switch", UNRECORDED_SWITCH)
+    )
     return model, (None if sm == "none" else float(sm)), at.get("likelihood", "iid")
 
 

@@ -9,6 +9,7 @@ import numpy as np
 
 from .._models import MODELS
 from ._diagnostics import diagnostics
+from ._meta import UNRECORDED_SWITCH
 from ._model import REPORTED
 
 __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
@@ -51,7 +52,7 @@ def _form(st: dict) -> str:
     made before they were recorded: clipped, diffrax)."""
     if st.get("smooth") in (None, "none"):
         return f", solver {st.get('solver', 'diffrax')}"
-    return f" ({st.get('switch', 'clipped')} A/B switch), solver {st.get('solver', 'diffrax')}"
+    return f" ({st.get('switch', UNRECORDED_SWITCH)} A/B switch), solver {st.get('solver', 'diffrax')}"
 
 
 def _cpu(at) -> str:
