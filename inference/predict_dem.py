@@ -50,6 +50,7 @@ from sinkrise.calibration import (  # noqa: E402
     FitJob,
     FitSettings,
     compact_fit,
+    fitted_model,
     log_predictive_density,
     predict_trajectories,
     run_fit_job,
@@ -448,22 +449,30 @@ def write_report(args, fits, loro, train, base, fit):
 
 
 def fits_section(fits, label) -> list:
-    """Per fit: the commit that made it, the likelihood solver's tolerance, the sampler's size and
-    its cost (mean leapfrog steps per draw, divergences, sampling wall time)."""
+    """Per fit: the commit that made it, the likelihood's solver (diffrax and its rtol, or the
+    quadrature and its panels) and A/B switch, the sampler's size and its cost (mean leapfrog
+    steps per draw, divergences, sampling wall time)."""
     rows = ["## The fits", "",
-            "Each fit's provenance (from its archived file). Fits made before commit d48f260 solved the likelihood's "
-            "trajectories at rtol 1e-6 (`sinkrise.calibration.SOLVER_SETTINGS`: its comment gives why it changed); "
-            "the report's predictions are recomputed with today's solver either way.", "",
-            "| model / likelihood | commit | solver rtol | chains x (warmup + draws) | leapfrog steps per draw "
-            "| divergent draws | sampling wall time (s) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+            "Each fit's provenance (from its archived file): the likelihood's trajectory solver and the smooth model's "
+            "A/B switch it was fitted with (`sinkrise.calibration.SOLVER_SETTINGS`: its comment gives why they "
+            "changed). The report's predictions are recomputed with today's likelihood solver "
+            "(`sinkrise.calibration.DEFAULT_SOLVER`) and each fit's own switch.", "",
+            "| model / likelihood | commit | likelihood solver | A/B switch | chains x (warmup + draws) "
+            "| leapfrog steps per draw | divergent draws | sampling wall time (s) |",
+            "|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for key, idata in fits.items():
         at = idata.posterior.attrs
         smp = json.loads(at.get("sampler", "{}"))
-        rtol = json.loads(at["solver_settings"]).get("rtol", "–") if "solver_settings" in at else "1e-06"
+        solver = json.loads(at.get("solver_settings", '{"solver": "diffrax", "rtol": 1e-06}'))
+        if solver.get("solver", "diffrax") == "diffrax":
+            solver = f"diffrax, rtol {solver.get('rtol', '?'):g}"
+        else:
+            solver = f"quadrature, {solver.get('n_nodes', '?')} panels"
+        switch = fitted_model(idata)[0].switch  # the one it was fitted and is predicted with
         ss = idata.sample_stats
         steps = f"{float(ss['n_steps'].mean()):.0f}" if "n_steps" in ss else "–"
         div = int(ss["diverging"].sum()) if "diverging" in ss else 0
-        rows.append(f"| {label[key]} | {at.get('source_commit', '?')} | {rtol} | {smp.get('chains', '?')} x "
+        rows.append(f"| {label[key]} | {at.get('source_commit', '?')} | {solver} | {switch} | {smp.get('chains', '?')} x "
                     f"({smp.get('warmup', '?')} + {smp.get('draws', '?')}) | {steps} | {div} | "
                     f"{float(at.get('wall_time_sampling_s', float('nan'))):.0f} |")  # fmt: skip
     return rows + [""]

@@ -93,7 +93,8 @@ def test_soft_switch_removes_the_cusp_of_the_smooth_model(median_point, run):
 def test_quadrature_meets_diffrax_on_the_run_that_crosses_the_switch(median_point, run):
     """Depths of lab A = 0.1 m, 8 Hz at its observation times: the quadrature at the likelihood's
     settings against diffrax at rtol 1e-12. With the cusp (clipped) the quadrature is ~1e-5 m off
-    (its Gauss panels straddle the cusp); with the soft switch it agrees to < 2e-7 m."""
+    at 96 panels (its Gauss panels straddle the cusp); with the soft switch it agrees to < 2e-7 m
+    at 96 and to < 2e-6 m at the likelihood's 32 (measured 6e-7 m)."""
     from sinkrise.calibration import SOLVER_SETTINGS
 
     _, p, theta = median_point
@@ -101,10 +102,14 @@ def test_quadrature_meets_diffrax_on_the_run_that_crosses_the_switch(median_poin
     err = {}
     for s, m in _models(theta).items():
         ref = sr.trajectory(A, F, run.h0, p, m, 0.02, save_times=t, rtol=1e-12, atol=1e-14, max_steps=16384).h
-        quad = sr.trajectory(A, F, run.h0, p, m, 0.02, save_times=t, **SOLVER_SETTINGS["quadrature"]).h
-        err[s] = float(jnp.max(jnp.abs(quad - ref)))
-    assert err["clipped"] > 1e-6, err
-    assert err["soft"] < 2e-7, err
+        for n in (96, SOLVER_SETTINGS["quadrature"]["n_nodes"]):
+            opts = SOLVER_SETTINGS["quadrature"] | {"n_nodes": n}
+            quad = sr.trajectory(A, F, run.h0, p, m, 0.02, save_times=t, **opts).h
+            err[s, n] = float(jnp.max(jnp.abs(quad - ref)))
+    assert SOLVER_SETTINGS["quadrature"]["n_nodes"] == 32
+    assert err["clipped", 96] > 1e-6, err
+    assert err["soft", 96] < 2e-7, err
+    assert err["soft", 32] < 2e-6, err
 
 
 def test_fits_record_their_switch_and_are_predicted_with_it(median_point):

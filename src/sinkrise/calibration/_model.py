@@ -192,9 +192,16 @@ def params_from(theta: dict, base: Params) -> Params:
 # R-hat 1.023 / 1.011; benchmarks/README.md, "Session 22"), so it is the likelihood's default since
 # 2026-12-18. diffrax stays the integrator of record (`simulate`'s default, and the reference the
 # tests hold the quadrature to).
+#
+# 32 panels since 2026-12-19 (96 before; the 96 were set against the clipped switch's cusp). With
+# the soft switch, at 16 posterior draws of each `persistent-lift` fit on the 12 runs, 32 panels
+# are at most 2.8e-6 m from diffrax at rtol 1e-12 (96: 9.3e-8 m; the data's noise scale is >= 6 mm),
+# and a `persistent-lift / iid` fit (2 x (300 + 300), seed 0, one core) adapts the same step
+# (0.34, 0.30 against 0.32, 0.33) and tree (13.7 against 13.3 leapfrog steps) with the same
+# posterior in 181 s of NUTS against 315 s (benchmarks/README.md, "Session 24").
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
-    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 96, "n_newton": 0},
+    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 32, "n_newton": 0},
 }
 DEFAULT_SOLVER = "quadrature"
 
