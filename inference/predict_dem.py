@@ -1,7 +1,7 @@
 """Predict DEM runs that no fit has seen, for every model and likelihood; write docs/dem-prediction.md.
 
     python inference/predict_dem.py [--models paper,derived,speed,amplitude,speed-amplitude,ratchet,...]
-                                    [--likelihoods iid,ou] [--chains 2 --warmup 200 --draws 200]
+                                    [--likelihoods iid,ou,rate] [--chains 2 --warmup 200 --draws 200]
                                     [--loro] [--seeds 0,1] [--out results/prediction] [--reuse]
 
 This is the validation step, the one place that reads the validation runs
@@ -225,7 +225,9 @@ def write_report(args, fits, loro, train, base, fit):
     preds = {}
     for key, idata in fits.items():
         for name, ts in sets.items():
-            preds[key, name] = predict_trajectories(idata, ts, n_draws=args.n_pred)
+            # the training runs with their own fitted rates under `"rate"` (a new run draws one)
+            preds[key, name] = predict_trajectories(idata, ts, n_draws=args.n_pred,
+                                                    rates="fitted" if name == "training" else "new")  # fmt: skip
     scores = {k: run_scores(p) for k, p in preds.items()}
     C_dem, C_se, vc_rows, n_strokes = force_estimates(DEM / "lab-ao.nc", bins=VC_BINS)
     label = {k: f"{k[0]} / {k[1]}" for k in fits}
@@ -247,7 +249,8 @@ def write_report(args, fits, loro, train, base, fit):
           "Per model and likelihood, over the validation runs: median RMSE of the predictive median, the smallest "
           "per-run share inside the 90 % band, the pooled shares inside the 50 % and 90 % bands, the mean 90 % band "
           "width, mean CRPS; the noise scale (sigma_model, and for `ou` the innovation at the data's 0.05 s "
-          "spacing); posterior C against the DEM force data.", "",
+          "spacing; `rate` fits give each run its own dh/dt scale e^b, b ~ N(0, sigma_rate^2), and predict a new "
+          "run with a new b); posterior C against the DEM force data.", "",
           "| model / likelihood | median RMSE (m) | min in 90 % | pooled in 50 % | pooled in 90 % | mean 90 % width (m) "
           "| CRPS (m) | sigma_model (m) | innovation (m) | C (N/m) | C / C_DEM | max R-hat |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip

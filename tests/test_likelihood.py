@@ -105,7 +105,7 @@ def test_model_with_ou_likelihood_has_tau_and_one_value_per_run():
         trajectory_likelihood("ar2", batch.h, batch, 0.01)
     with pytest.raises(ValueError, match="`likelihood` must be one of iid, ou"):
         FitSettings(likelihood="gp")
-    assert LIKELIHOODS == ("iid", "ou") and FitSettings().likelihood == "iid"
+    assert LIKELIHOODS == ("iid", "ou", "rate") and FitSettings().likelihood == "iid"
 
 
 def test_cli_rejects_an_unknown_likelihood(tmp_path, capsys):

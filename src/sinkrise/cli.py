@@ -525,8 +525,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "default: with the soft switch a DEM fit is ~3x faster than with diffrax, same "
                         "posterior; benchmarks/README.md) or diffrax (time stepping)")  # fmt: skip
     c.add_argument("--likelihood", default="iid",
-                   help="error model of a trajectory: iid (independent, default) or ou (errors correlated in "
-                        "time, an Ornstein-Uhlenbeck process with fitted correlation time tau_noise)")  # fmt: skip
+                   help="error model of a trajectory: iid (independent, default), ou (errors correlated in "
+                        "time, an Ornstein-Uhlenbeck process with fitted correlation time tau_noise) or rate "
+                        "(independent errors, each run's dh/dt scaled by its own e^b, b ~ N(0, sigma_rate^2))")  # fmt: skip
     c.add_argument("--chains", type=int, default=4, help="NUTS chains (SMC: particle populations)")
     c.add_argument("--draws", type=int, default=500, help="draws per chain after warm-up (SMC: particles)")
     c.add_argument("--warmup", type=int, default=500, help="NUTS warm-up (adaptation) steps per chain")

@@ -14,7 +14,7 @@ notebooks use is exported here; the underscored modules are implementation.
   `Batch`, `predict_runs`, `FIT_PARAMS`, `NOISE_NAMES`, `REPORTED`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER`
   (the likelihood's solver).
 - Likelihoods of a trajectory (`_likelihood`): `LIKELIHOODS`, `trajectory_likelihood`,
-  `OUResiduals` (errors correlated in time), `tau_prior`.
+  `OUResiduals` (errors correlated in time), `tau_prior`, `rate_prior`, `rate_scaled` (a run's own rate).
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
   `smc_chains`, `SmcError`, `SmcResult`.
 - Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
@@ -51,6 +51,8 @@ from ._io import file_sha256 as file_sha256
 from ._io import save_idata as save_idata
 from ._likelihood import LIKELIHOODS as LIKELIHOODS
 from ._likelihood import OUResiduals as OUResiduals
+from ._likelihood import rate_prior as rate_prior
+from ._likelihood import rate_scaled as rate_scaled
 from ._likelihood import tau_prior as tau_prior
 from ._likelihood import trajectory_likelihood as trajectory_likelihood
 from ._map import MapResult as MapResult
@@ -68,6 +70,7 @@ from ._model import FIT_PARAMS as FIT_PARAMS
 from ._model import MODEL_PARAMS as MODEL_PARAMS
 from ._model import NOISE_NAMES as NOISE_NAMES
 from ._model import REPORTED as REPORTED
+from ._model import RUN_EFFECTS as RUN_EFFECTS
 from ._model import SOLVER_SETTINGS as SOLVER_SETTINGS
 from ._model import VAR_NAMES as VAR_NAMES
 from ._model import Batch as Batch

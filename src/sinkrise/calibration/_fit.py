@@ -79,7 +79,7 @@ class FitSettings:
     ppc_draws: int | None = None  # posterior predictive draws; None: every draw, by chain (LOO-PIT needs it)
     progress: bool = True
     solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
-    likelihood: str = "iid"  # the error model: "iid" or "ou" (errors correlated in time; `_likelihood`)
+    likelihood: str = "iid"  # the error model: "iid", "ou" (errors correlated in time) or "rate" (a rate per run)
     switch: str = DEFAULT_SWITCH  # the smooth model's A/B switch: "soft" or "clipped" (`sinkrise.Model`)
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
     smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
@@ -163,7 +163,8 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
         programs.predictive(model, (*args, False, settings.solver, settings.likelihood), thinned, k_pp)["h"]
     )
     idata = mcmc.to_inference_data(log_likelihood=["h"], observed={"h": np.asarray(batch.h)},
-                                   coords={"run": run_ids}, dims={"h": ["run", "obs"]})  # fmt: skip
+                                   coords={"run": run_ids}, dims={"h": ["run", "obs"], "rate_z": ["run"],
+                                                                        "log_rate": ["run"]})  # fmt: skip
     _check_finite(pp, np.asarray(batch.mask), "posterior predictive depth")
     _check_finite(idata.log_likelihood["h"].values, None, "log-likelihood")
     # every draw: shaped (chain, draw) like the posterior, so that arviz pairs it with the

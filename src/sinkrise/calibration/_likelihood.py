@@ -1,5 +1,6 @@
-"""Likelihoods of one observed trajectory given the model's depths: independent errors, or errors
-correlated in time (an Ornstein-Uhlenbeck process), selected by name (`LIKELIHOODS`).
+"""Likelihoods of one observed trajectory given the model's depths: independent errors, errors
+correlated in time (an Ornstein-Uhlenbeck process), or independent errors about a run whose rate
+is its own (a per-run random effect), selected by name (`LIKELIHOODS`).
 
 Why a structured likelihood: the residuals of a DEM run against a smooth EoM are a stroke-scale
 wobble and a slow drift, strongly autocorrelated (lag-1 autocorrelation at the 0.05 s sampling of
@@ -12,7 +13,15 @@ densities (leave-one-run-out, stacking) far too peaked.
            per-point sigma) and e an OU process, stationary N(0, s^2), with
            Cov[e(t), e(t')] = s^2 exp(-|t - t'| / tau).
 
-`s` is `sigma_model` (m) in both; `tau` is `tau_noise` (s). As tau -> 0 the OU errors at distinct
+`"rate"`:  h_i = m(e^{b_r} t_i) + e_i,    e_i as in `"iid"`, and b_r = sigma_rate z_r, z_r ~ N(0, 1)
+           per run r: run r's dh/dt is the model's times e^{b_r}. The EoM is autonomous
+           (dh/dt = F(h)), so scaling it by e^b is the same trajectory at e^b t: the same stop,
+           reached sooner or later, one solve per run as before (`rate_scaled`). A run no fit has
+           seen gets b ~ N(0, sigma_rate^2): its predictive carries the spread of rates between
+           runs that the physics does not explain, and it reduces to `"iid"` as sigma_rate -> 0
+           (tested).
+
+`s` is `sigma_model` (m) in all three; `tau` is `tau_noise` (s). As tau -> 0 the OU errors at distinct
 times decorrelate and `"ou"` becomes `"iid"` exactly (tested). The OU density is evaluated by
 the exact scalar Kalman filter over the observation times (O(n), no n x n matrix); it equals the
 dense multivariate normal (tested). Between observations i-1 and i (dt apart) the innovation of
@@ -33,15 +42,29 @@ import numpyro.distributions as dist
 from numpyro.distributions import constraints
 from numpyro.distributions.util import promote_shapes
 
-__all__ = ["LIKELIHOODS", "OUResiduals", "trajectory_likelihood", "tau_prior"]
+__all__ = ["LIKELIHOODS", "OUResiduals", "trajectory_likelihood", "tau_prior", "rate_prior", "rate_scaled"]
 
-LIKELIHOODS = ("iid", "ou")
+LIKELIHOODS = ("iid", "ou", "rate")
 
 
 def tau_prior() -> dist.Distribution:
     """`tau_noise ~ LogNormal(log 0.5, 1.0)` s: positive; from a stroke (0.05-0.5 s at 2-20 Hz) to
     a slow drift over the run (several seconds) within two prior scales."""
     return dist.LogNormal(math.log(0.5), 1.0)
+
+
+def rate_prior() -> dist.Distribution:
+    """`sigma_rate ~ HalfNormal(0.5)` (1, the sd of a run's log-rate): rates within a factor
+    e^0.5 = 1.6 of the model's are typical, a factor 2-3 (the misfit of the paper's EoM on the
+    fast lab risers, issue 13) two prior scales out."""
+    return dist.HalfNormal(0.5)
+
+
+def rate_scaled(batch, log_rate):
+    """`batch` (a `Batch`) with every run's times scaled by e^{log_rate} (shape (run,) or
+    broadcastable): the model's depths at those times are the trajectory of a run whose dh/dt is
+    e^{log_rate} times the model's (`"rate"` likelihood)."""
+    return batch._replace(t=batch.t * jnp.exp(jnp.asarray(log_rate))[..., None])
 
 
 class OUResiduals(dist.Distribution):
@@ -128,7 +151,7 @@ class OUResiduals(dist.Distribution):
 
 def trajectory_likelihood(name: str, h_pred, batch, sigma_model, tau_noise=None) -> dist.Distribution:
     """The per-run distribution of the observed depths (event shape (n_obs,), batch = runs)."""
-    if name == "iid":
+    if name in ("iid", "rate"):  # "rate": the run's own rate is in h_pred (`rate_scaled`)
         sd = jnp.sqrt(batch.sigma**2 + sigma_model**2)
         return dist.Normal(h_pred, sd).mask(batch.mask).to_event(1)
     if name == "ou":

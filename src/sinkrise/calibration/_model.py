@@ -68,12 +68,13 @@ from .._models import MODELS, resolve_model
 from .._params import Params, SaturatingVc
 from .._trajectory import trajectory
 from ..data import TrajectorySet
-from ._likelihood import LIKELIHOODS, tau_prior, trajectory_likelihood
+from ._likelihood import LIKELIHOODS, rate_prior, rate_scaled, tau_prior, trajectory_likelihood
 
 __all__ = [
     "FIT_PARAMS",
     "VAR_NAMES",
     "NOISE_NAMES",
+    "RUN_EFFECTS",
     "MODEL_PARAMS",
     "REPORTED",
     "LIKELIHOODS",
@@ -89,10 +90,16 @@ __all__ = [
 
 FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 VAR_NAMES = [*FIT_PARAMS, "sigma_model"]  # every sampled quantity a fit reports
-NOISE_NAMES = ("sigma_model", "tau_noise")  # the error model's parameters (tau_noise: `"ou"` only)
+NOISE_NAMES = ("sigma_model", "tau_noise", "sigma_rate")  # the error model's (tau_noise: `"ou"`, sigma_rate: `"rate"`)
+RUN_EFFECTS = ("log_rate",)  # per-run sites (dim `run`): each run's log-rate under `"rate"`
 # the physics extensions' own parameters (`sinkrise._models`), sampled where the fitted model has them
 MODEL_PARAMS = tuple(dict.fromkeys(k for m in MODELS.values() for k in (*m.EXTRA, *m.SITES)))
-REPORTED = [*FIT_PARAMS, *MODEL_PARAMS, *NOISE_NAMES]  # what tables and diagnostics show, where the fit has it
+REPORTED = [
+    *FIT_PARAMS,
+    *MODEL_PARAMS,
+    *NOISE_NAMES,
+    *RUN_EFFECTS,
+]  # what tables and diagnostics show, where the fit has it
 # Base densities of the sampling coordinates (any proper density works: it is divided out again);
 # their medians (C = 1770 N/m, C_sink = 1e-4 s^2/kg, beta = 0.3) start the MAP fit.
 _LOG_C_RISE = (math.log(1770.0 * math.sin(2 * 0.65)), 0.6)
@@ -344,15 +351,23 @@ def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, obs
           solver: str = DEFAULT_SOLVER, likelihood: str = "iid"):  # fmt: skip
     """numpyro model. `observed=False` draws the depths (prior/posterior predictive); `solver`
     names the trajectory solver of the likelihood (`SOLVER_SETTINGS`); `likelihood` its error
-    model (`"iid"` or `"ou"`, `sinkrise.calibration._likelihood`; `"ou"` adds the site
-    `tau_noise`, the errors' correlation time in s, with prior `tau_prior()`)."""
+    model (`"iid"`, `"ou"` or `"rate"`, `sinkrise.calibration._likelihood`; `"ou"` adds the site
+    `tau_noise`, the errors' correlation time in s, with prior `tau_prior()`; `"rate"` adds
+    `sigma_rate` (prior `rate_prior()`) and per run `rate_z` ~ N(0, 1), non-centred, with the
+    run's log-rate `log_rate` = sigma_rate rate_z as a deterministic site)."""
     pri = priors()
     theta = sample_theta()
     physics = resolve_model(variant)
     theta |= physics.sample_own()
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
     tau_noise = numpyro.sample("tau_noise", tau_prior()) if likelihood == "ou" else None
-    h_pred = predict_runs(theta, batch, base, variant, smooth, solver=solver)
+    solved = batch
+    if likelihood == "rate":
+        sigma_rate = numpyro.sample("sigma_rate", rate_prior())
+        with numpyro.plate("run", batch.A.shape[0]):
+            z = numpyro.sample("rate_z", dist.Normal(0.0, 1.0))
+        solved = rate_scaled(batch, numpyro.deterministic("log_rate", sigma_rate * z))
+    h_pred = predict_runs(theta, solved, base, variant, smooth, solver=solver)
     lik = trajectory_likelihood(likelihood, h_pred, batch, sigma_model, tau_noise)
     with numpyro.plate("run", batch.A.shape[0]):
         numpyro.sample("h", lik, obs=batch.h if observed else None)

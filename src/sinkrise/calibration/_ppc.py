@@ -13,18 +13,18 @@ from .._models import resolve_model
 from .._simulate import af_grid
 from .._trajectory import FATES, trajectory
 from ._meta import base_from, fitted_model, observation_times, runs_of
-from ._model import FIT_PARAMS, MODEL_PARAMS, NOISE_NAMES, params_from
+from ._model import FIT_PARAMS, MODEL_PARAMS, NOISE_NAMES, RUN_EFFECTS, params_from
 
 __all__ = ["posterior_draws", "data_setup", "observed_rise", "loo_pit_inputs", "ppc_plane"]
 
 
 def posterior_draws(idata: az.InferenceData, n: int) -> dict:
     """`n` draws spread evenly over all chains and draws, as {name: array(n, ...)}: the physical
-    parameters, the model's own and the error model's (where the fit has them)."""
+    parameters, the model's own, the error model's and the per-run effects (where the fit has them)."""
     post = idata.posterior.stack(sample=("chain", "draw"))
     total = post.sizes["sample"]
     take = np.linspace(0, total - 1, min(n, total)).astype(int)
-    names = [k for k in (*FIT_PARAMS, *MODEL_PARAMS, *NOISE_NAMES) if k in post]
+    names = [k for k in (*FIT_PARAMS, *MODEL_PARAMS, *NOISE_NAMES, *RUN_EFFECTS) if k in post]
     return {k: jnp.asarray(post[k].transpose("sample", ...).values[take]) for k in names}
 
 
@@ -74,6 +74,8 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
               ) -> xr.Dataset:  # fmt: skip
     """Posterior predictive over (A, f): the initial velocity (median, 5 % and 95 %), the fate
     probabilities and the equilibrium depth (median over draws that equilibrate, and 90 % interval).
+    A fit with the `"rate"` likelihood predicts each cell as a new run: its initial velocity is
+    scaled by e^b, b ~ N(0, sigma_rate^2) per draw and cell (fates and stops do not change).
 
     The plane is drawn in the fitted runs' own set-up (`data_setup`: their h0, R, rho_m and bed
     depth H) unless `setup` (a dict with any of those keys) or `h0` says otherwise; a fit without
@@ -110,6 +112,9 @@ def ppc_plane(idata: az.InferenceData, amplitudes, frequencies, h0: float | None
     physics_form = resolve_model(variant)
     shape = (len(draws["C"]), len(A), len(f))
     v, fate, heq = (np.asarray(x).reshape(shape) for x in (v, fate, heq))
+    if "sigma_rate" in draws:  # `"rate"` fits: every cell is a new run, with a rate of its own (same fate and stop)
+        z = np.asarray(jax.random.normal(jax.random.PRNGKey(0), shape))
+        v = v * np.exp(np.asarray(draws["sigma_rate"])[:, None, None] * z)
     dims = ("amplitude", "frequency")
     out = {
         "v_median": (dims, np.median(v, 0), {"units": "m/s"}),

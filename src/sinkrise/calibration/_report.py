@@ -15,7 +15,7 @@ from ._model import REPORTED
 __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
 
 UNITS = {"C": "N/m", "v_inf": "m/s", "vc_length": "m", "C_sink": "s²/kg", "alpha": "rad", "beta": "1",
-         "sigma_model": "m", "tau_noise": "s"}  # fmt: skip
+         "sigma_model": "m", "tau_noise": "s", "sigma_rate": "1", "log_rate": "1"}  # fmt: skip
 # the models' own parameters (`Model.EXTRA`: name -> (unit, ...)) and sites (dimensionless scales)
 UNITS |= {k: v[0] for m in MODELS.values() for k, v in m.EXTRA.items()}
 UNITS |= {k: "1" for m in MODELS.values() for k in m.SITES}

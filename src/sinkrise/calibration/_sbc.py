@@ -62,6 +62,9 @@ def sbc(n_replicates: int, runs, t_obs, settings: FitSettings, n_rank: int = 19,
     template = design_batch(runs, t_obs, base)
     pri = priors()
     key = jax.random.PRNGKey(seed)
+    if settings.likelihood not in ("iid", "ou"):
+        raise ValueError(f"simulation-based calibration supports the likelihoods 'iid' and 'ou', got "
+                         f"{settings.likelihood!r}")  # fmt: skip
     names = [*VAR_NAMES, "tau_noise"] if settings.likelihood == "ou" else list(VAR_NAMES)
     pri["tau_noise"] = tau_prior()
     ranks = {k: [] for k in names}
