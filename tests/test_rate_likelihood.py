@@ -147,3 +147,31 @@ def test_the_predictive_density_integrates_the_rate_out(base, runs):
         np.testing.assert_allclose(got, direct, atol=1e-4)  # the solver's own 1e-6 m wiggles in h(e^b t)
         at_zero = np.asarray(trajectory_likelihood("iid", solve(jnp.zeros(1), s)[0], batch, 0.002).log_prob(batch.h))
         assert np.all(np.isfinite(got)) and np.all(np.abs(got - at_zero) > 0.1)
+
+
+@pytest.mark.extended
+def test_the_map_recovers_each_runs_rate_from_synthetic_runs(base):
+    """7 synthetic runs of `derived` at the truth, each observed as a run whose dh/dt is e^{b_r}
+    times the model's (its times divided by e^{b_r}, b_r from -0.4 to 0.4): the `"rate"` MAP finds
+    the runs' rates relative to each other and fits to the 2 mm noise; the `"iid"` MAP cannot. A
+    common shift of every b_r trades with the physical parameters, which scale every run's rate
+    (measured: all recovered b_r 0.11-0.22 below the truth), so the b_r are compared centred."""
+    import dataclasses
+
+    from sinkrise.calibration import map_fit
+    from sinkrise.data import TrajectorySet
+
+    runs = [(0.1, 3.0, 0.5), (0.1, 12.0, 0.5), (0.15, 6.0, 0.5), (0.2, 4.0, 0.4), (0.08, 15.0, 0.3),
+            (0.05, 4.0, 0.4), (0.2, 2.0, 0.5)]  # fmt: skip
+    b = np.array([0.4, -0.3, 0.2, -0.1, 0.0, 0.3, -0.4])
+    ts = make_synthetic(runs=runs, seed=2)
+    ts = TrajectorySet([dataclasses.replace(r, t=r.t * np.exp(-bk)) for r, bk in zip(ts.runs, b)], ts.attrs)
+    batch = make_batch(ts.validate(), base)
+    fits = {}
+    for likelihood in ("rate", "iid"):
+        args = (batch, base, "derived", 0.02, True, "quadrature", likelihood)
+        fits[likelihood] = map_fit(model, args, jax.random.PRNGKey(0), steps=600, n_starts=4, n_screen=64).values
+    got = np.asarray(fits["rate"]["log_rate"])
+    assert np.corrcoef(got, b)[0, 1] > 0.95
+    np.testing.assert_allclose(got - got.mean(), b - b.mean(), atol=0.1)
+    assert float(fits["rate"]["sigma_model"]) < 0.003 < float(fits["iid"]["sigma_model"])
