@@ -175,3 +175,25 @@ def test_the_map_recovers_each_runs_rate_from_synthetic_runs(base):
     assert np.corrcoef(got, b)[0, 1] > 0.95
     np.testing.assert_allclose(got - got.mean(), b - b.mean(), atol=0.1)
     assert float(fits["rate"]["sigma_model"]) < 0.003 < float(fits["iid"]["sigma_model"])
+
+
+@pytest.mark.extended
+def test_calibrate_and_ppc_with_the_rate_likelihood(tmp_path, runs):
+    """`sinkrise calibrate --likelihood rate` writes a posterior whose per-run log-rates carry the
+    runs' ids and whose report lists them; `sinkrise ppc` draws its maps and bands from it."""
+    from sinkrise.cli import main
+
+    data = tmp_path / "syn.nc"
+    sr.data.save(runs, data)
+    post = tmp_path / "post.nc"
+    args = ["calibrate", str(data), "--model", "derived", "--likelihood", "rate", "--chains", "1", "--warmup", "20",
+            "--draws", "20", "--map-starts", "2", "--map-steps", "50", "--quiet", "--out", str(post)]  # fmt: skip
+    assert main(args) == 0
+    idata = az.from_netcdf(post)
+    assert idata.posterior["log_rate"].dims == ("chain", "draw", "run")
+    assert list(idata.posterior["log_rate"]["run"].values) == [r.run_id for r in runs.runs]
+    report = post.with_suffix(".txt").read_text()
+    assert "sigma_rate" in report and f"log_rate[{runs.runs[0].run_id}]" in report
+    out = tmp_path / "ppc"
+    assert main(["ppc", str(post), "--out", str(out), "--na", "2", "--nf", "2", "--draws", "4", "--t1", "5"]) == 0
+    assert (out / "ppc-plane.png").exists() and (out / "ppc-runs.png").exists()
