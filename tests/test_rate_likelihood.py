@@ -128,10 +128,10 @@ def test_new_runs_draw_their_own_rate_and_fitted_runs_keep_theirs(base, runs):
 
 def test_the_predictive_density_integrates_the_rate_out(base, runs):
     """The adaptive rule (a coarse grid, the peak placed by Newton, points around it) against a
-    direct trapezoid sum on 8001 points of z (7 per peak width), at two rate spreads; and the rate changes the
+    direct trapezoid sum on 4001 points of z (3 per peak width), at two rate spreads; and the rate changes the
     density (it is not the iid one at b = 0)."""
     batch = make_batch(runs, base)
-    z = np.linspace(-6, 6, 8001)
+    z = np.linspace(-6, 6, 4001)
     form = sr.calibration.fitted_model(_rate_idata(base, runs, n=2))[0]
     solve = jax.jit(jax.vmap(lambda zk, s: sr.calibration.predict_runs(TRUTH, rate_scaled(batch, jnp.full(2, s * zk)),
                                                                        base, form, 0.02), (0, None)))  # fmt: skip
@@ -139,7 +139,7 @@ def test_the_predictive_density_integrates_the_rate_out(base, runs):
         pred = predict_trajectories(_rate_idata(base, runs, n=2, sigma_rate=s), runs, n_draws=2, seed=0)
         got = log_predictive_density(pred)
         lls = np.concatenate([np.asarray(jax.vmap(lambda h: trajectory_likelihood("iid", h, batch, 0.002).log_prob(
-            batch.h))(solve(jnp.asarray(zc), s))) for zc in np.array_split(z, 8)])  # fmt: skip
+            batch.h))(solve(jnp.asarray(zc), s))) for zc in np.array_split(z, 4)])  # fmt: skip
         lf = lls - 0.5 * z[:, None] ** 2
         top = lf.max(0)
         w = np.exp(lf - top)

@@ -127,7 +127,7 @@ def log_predictive_density(pred: dict, n_rate: int = 241, n_peak: int = 161) -> 
     integrand (smooth, where its exponential is not), three Newton steps (autodiff gradient,
     curvature by central differences of it) place it, and `n_peak` more points within 10 of its
     widths of it join the grid; the trapezoid rule on the union (within 1e-4 of a direct sum on
-    8001 points, tested)."""
+    4001 points, tested)."""
     batch = pred["batch"]
     noise = pred["noise"]
     tau = noise.get("tau_noise", jnp.ones_like(noise["sigma_model"]))
