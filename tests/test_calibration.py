@@ -214,20 +214,22 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
     assert main(["ppc", str(bad), "--out", str(tmp_path / "ppc")]) == 2
 
 
-# 2 chains x (300 + 500) with the quadrature likelihood (within 1e-4 m of diffrax, against 2 mm
-# noise; the diffrax likelihood is fitted end to end by the SBC test). Vectorised chains move in
-# lockstep, so 2 long chains beat 4 short ones. Since the fit shares one gradient program
-# (session 14) its time is NUTS running, not compiling: at 2 x (300 + 1000) (bulk ESS 936-1277,
-# R-hat 1.00) NUTS took 383 of the fit's 482 s on one shared core, so the draws are now 500.
-RECOVERY_DRAWS = 500
-RECOVERY_SETTINGS = ["--model", "derived", "--chains", "2", "--warmup", "300", "--draws", str(RECOVERY_DRAWS), "--seed", "0", "--solver",
-                     "quadrature"]  # fmt: skip
+# The quadrature likelihood (32 panels: within 3e-6 m of diffrax, against 2 mm noise; the diffrax
+# likelihood is fitted end to end by the SBC test). Since the fit shares one gradient program
+# (session 14) its time is NUTS running, not compiling. It was 2 chains x (300 + 500) (vectorised
+# chains move in lockstep, so 2 long chains were cheaper than 4 short ones); now 4 chains, the fewest
+# R-hat's authors recommend for its 1.01 threshold: at 2 chains the estimate is noisy at this ESS
+# (~450): the 32-panel likelihood gave R-hat 1.016 on v_inf with every truth inside its HDI, and
+# 4 x (300 + 250), the same 1000 draws, 1.006 in 6 min 16 s on a core shared with a fit (2026-12-20).
+RECOVERY_CHAINS, RECOVERY_DRAWS = 4, 250
+RECOVERY_SETTINGS = ["--model", "derived", "--chains", str(RECOVERY_CHAINS), "--warmup", "300", "--draws",
+                     str(RECOVERY_DRAWS), "--seed", "0", "--solver", "quadrature"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
 def recovery_fit(tmp_path_factory):
     """One CLI fit shared by the recovery and end-to-end tests: the 5 synthetic runs of
-    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 2 chains x (300 + 500)."""
+    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 4 chains x (300 + 250)."""
     tmp = tmp_path_factory.mktemp("recovery")
     ts = make_synthetic(seed=0)
     src = data.save(ts, tmp / "syn.nc")
@@ -401,9 +403,9 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     ids = [r.run_id for r in ts.runs]
     assert list(idata.log_likelihood.data_vars) == ["h"]  # trajectories only: what LOO should see
     assert list(idata.log_likelihood["run"].values) == ids and list(idata.observed_data["run"].values) == ids
-    assert idata.log_likelihood["h"].shape == (2, RECOVERY_DRAWS, len(ts))
+    assert idata.log_likelihood["h"].shape == (RECOVERY_CHAINS, RECOVERY_DRAWS, len(ts))
     # every draw's posterior predictive, by chain: arviz's LOO-PIT runs on it
-    assert idata.posterior_predictive["h"].shape[:3] == (2, RECOVERY_DRAWS, len(ts))
+    assert idata.posterior_predictive["h"].shape[:3] == (RECOVERY_CHAINS, RECOVERY_DRAWS, len(ts))
     pit = az.loo_pit(**sr.calibration.loo_pit_inputs(idata))
     assert pit.shape == (sum(len(r.t) for r in ts.runs),) and 0.25 < float(np.mean(pit)) < 0.75
     az.plot_loo_pit(**sr.calibration.loo_pit_inputs(idata))
@@ -415,7 +417,13 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
 
     cores = int(idata.posterior.attrs["cpu_cores"])
     assert 1 <= cores <= (os.cpu_count() or 1) and f"s ({cores}-core CPU)" in fit_header(idata)
-    archive = Path(__file__).resolve().parents[1] / "inference" / "fits" / "prediction" / "derived-iid.nc"
+    archive = (
+        Path(__file__).resolve().parents[1]
+        / "inference"
+        / "fits"
+        / "prediction"
+        / "speed-amplitude-ratchet-iid-seed1.nc"
+    )
     assert "(cores not recorded)" in fit_header(az.from_netcdf(archive))
     # the run metadata is plain arrays with dims and units in constant_data, readable without sinkrise
     cd = idata.constant_data

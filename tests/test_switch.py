@@ -118,7 +118,7 @@ def test_fits_record_their_switch_and_are_predicted_with_it(median_point):
     idata, _, _ = median_point
     assert idata.posterior.attrs["smooth_switch"] == "soft"  # refitted 2026-12-18 with the soft switch
     assert fitted_model(idata)[0].switch == "soft"
-    old = az.from_netcdf(ARCHIVE.with_name("speed-amplitude-ratchet-iid.nc"))  # fitted before the choice
+    old = az.from_netcdf(ARCHIVE.with_name("speed-amplitude-ratchet-iid-seed1.nc"))  # fitted before the choice
     assert "smooth_switch" not in old.posterior.attrs
     model, smooth, likelihood = fitted_model(old)
     assert (model.name, model.switch, smooth, likelihood) == ("speed-amplitude-ratchet", "clipped", 0.02, "iid")
