@@ -40,6 +40,8 @@ def predict_trajectories(idata: az.InferenceData, ts: TrajectorySet, n_draws: in
     the same id (every run of `ts` must be one the fit saw)."""
     from ._model import DEFAULT_SOLVER
 
+    if rates not in ("new", "fitted"):
+        raise ValueError(f"`rates` must be 'new' or 'fitted', got {rates!r}")
     base = base_from(idata) if base is None else base
     variant, smooth, likelihood = fitted_model(idata)
     batch = make_batch(ts, base)
@@ -49,13 +51,11 @@ def predict_trajectories(idata: az.InferenceData, ts: TrajectorySet, n_draws: in
     n = len(draws["C"])
     k_noise, k_rate = jax.random.split(jax.random.PRNGKey(seed))
     log_rate = jnp.zeros((n, batch.A.shape[0]))
-    if rates not in ("new", "fitted"):
-        raise ValueError(f"`rates` must be 'new' or 'fitted', got {rates!r}")
     if "sigma_rate" in noise and rates == "new":
         log_rate = noise["sigma_rate"][:, None] * jax.random.normal(k_rate, log_rate.shape)
     elif "sigma_rate" in noise:
         fitted = draws["log_rate"]  # (draw, fitted run)
-        ids = [str(r) for r in idata.posterior["log_rate"].coords[idata.posterior["log_rate"].dims[-1]].values]
+        ids = [str(r) for r in idata.posterior["run"].values]
         unknown = [r.run_id for r in ts.runs if r.run_id not in ids]
         if unknown:
             raise ValueError(f"rates='fitted': runs {unknown} are not among the fit's runs {ids}")
@@ -135,11 +135,11 @@ def log_predictive_density(pred: dict, n_rate: int = 241, n_peak: int = 161) -> 
     def one(h, sig, t):
         return trajectory_likelihood(pred["likelihood"], jnp.asarray(h), batch, sig, t).log_prob(batch.h)
 
-    if pred["likelihood"] != "rate":
-        ll = np.asarray(jax.vmap(one)(jnp.asarray(pred["model"]), noise["sigma_model"], tau))  # (draws, run)
-        return logsumexp(ll, axis=0) - np.log(ll.shape[0])
-    ll = np.asarray(_rate_lpd(pred["draws"], noise["sigma_model"], noise["sigma_rate"], batch, *pred["form"],
-                              n_rate, n_peak))  # fmt: skip
+    if pred["likelihood"] == "rate":  # the rate integrated out per draw
+        ll = _rate_lpd(pred["draws"], noise["sigma_model"], noise["sigma_rate"], batch, *pred["form"], n_rate, n_peak)
+    else:
+        ll = jax.vmap(one)(jnp.asarray(pred["model"]), noise["sigma_model"], tau)
+    ll = np.asarray(ll)  # (draws, run)
     return logsumexp(ll, axis=0) - np.log(ll.shape[0])
 
 
