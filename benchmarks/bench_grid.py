@@ -179,7 +179,7 @@ def main():
     finite_grad = all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree_util.tree_leaves(g))
 
     # the same ratio for small batches: one trajectory and a 5-run calibration-sized batch
-    def small_ratio(m):
+    def small_ratio(m, opts=opts):
         idx_small = np.linspace(0, a.size - 1, m).astype(int)
         sa, sf, sh = a[idx_small], ff[idx_small], h0[idx_small]
 
@@ -219,10 +219,15 @@ def main():
     def loss_q(params):
         return jnp.mean((trajectory_batch(a, ff, h0, params, **qopts).h - 0.5) ** 2)
 
-    fq, gq = jax.jit(loss_q), jax.jit(jax.grad(loss_q))
+    def loss_q_disc(params):  # reverse mode through the discretisation (`adjoint=False`), the reference
+        return jnp.mean((trajectory_batch(a, ff, h0, params, **dict(qopts, adjoint=False)).h - 0.5) ** 2)
+
+    fq, gq, gq_disc = jax.jit(loss_q), jax.jit(jax.grad(loss_q)), jax.jit(jax.grad(loss_q_disc))
     fq(pa).block_until_ready()
-    jax.tree_util.tree_leaves(gq(pa))[0].block_until_ready()
-    tfq, tgq = [], []
+    g_adj, g_disc = gq(pa), gq_disc(pa)
+    grad_diff = max(float(jnp.max(jnp.abs(x - y)) / jnp.maximum(jnp.max(jnp.abs(y)), 1e-300))
+                    for x, y in zip(jax.tree_util.tree_leaves(g_adj), jax.tree_util.tree_leaves(g_disc)))  # fmt: skip
+    tfq, tgq, tgq_disc = [], [], []
     for _ in range(args.repeat):
         t0 = time.perf_counter()
         fq(pa).block_until_ready()
@@ -230,6 +235,11 @@ def main():
         t0 = time.perf_counter()
         jax.tree_util.tree_leaves(gq(pa))[0].block_until_ready()
         tgq.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        jax.tree_util.tree_leaves(gq_disc(pa))[0].block_until_ready()
+        tgq_disc.append(time.perf_counter() - t0)
+    small_q = {m: small_ratio(m, qopts) for m in (1, 5)}
+    small_q_disc = {m: small_ratio(m, dict(qopts, adjoint=False)) for m in (1, 5)}
 
     rng = np.random.default_rng(0)
     idx = rng.choice(a.size, size=min(args.sample, a.size), replace=False)
@@ -268,12 +278,15 @@ def main():
     print(f"quadrature ({args.nodes} panels, 1 Newton step): steady {t_q:.3f} s; SPEED-UP vs diffrax {t_sr / t_q:.2f}x "
           f"(target >= 10x); max |h difference| {dq.max():.2e} m, 95th percentile {np.quantile(dq, 0.95):.2e} m "
           f"(target <= 1e-5 m); fates equal {fate_q}/{a.size}; all solver_ok {bool(np.all(q.solver_ok))}")  # fmt: skip
-    print(f"quadrature gradient: forward {min(tfq):.3f} s, grad {min(tgq):.3f} s, RATIO {min(tgq) / min(tfq):.2f} "
-          f"(target <= 3); grad vs diffrax's grad {min(tg) / min(tgq):.2f}x faster")  # fmt: skip
-    for m, (sf_, sg_) in small.items():
-        print(
-            f"gradient, {m} trajectory(ies): forward {1e3 * sf_:.2f} ms, grad {1e3 * sg_:.2f} ms, RATIO {sg_ / sf_:.2f}"
-        )
+    print(f"quadrature gradient (exact sensitivities): forward {min(tfq):.3f} s, grad {min(tgq):.3f} s, "
+          f"RATIO {min(tgq) / min(tfq):.2f} (target <= 3); grad vs diffrax's grad {min(tg) / min(tgq):.2f}x faster")  # fmt: skip
+    print(f"quadrature gradient through the discretisation (adjoint=False): grad {min(tgq_disc):.3f} s, "
+          f"RATIO {min(tgq_disc) / min(tfq):.2f}; largest difference of the two gradients, relative to the "
+          f"largest component: {grad_diff:.1e}")  # fmt: skip
+    for name, table in (("diffrax", small), ("quadrature", small_q), ("quadrature, adjoint=False", small_q_disc)):
+        for m, (sf_, sg_) in table.items():
+            print(f"gradient, {name}, {m} trajectory(ies): forward {1e3 * sf_:.2f} ms, grad {1e3 * sg_:.2f} ms, "
+                  f"RATIO {sg_ / sf_:.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ import time
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 jax.config.update("jax_enable_x64", True)
 
@@ -73,21 +74,29 @@ def main():
     print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, {model.name} "
           f"(switch {model.switch}), smooth 0.02")  # fmt: skip
     rows = {}
-    for solver in ("diffrax", "quadrature"):
+    # the quadrature's gradient from its exact sensitivities (the default) and through its
+    # discretisation (`adjoint=False`), side by side
+    for label, solver, extra in (("diffrax", "diffrax", None), ("quadrature", "quadrature", None),
+                                 ("quad-disc", "quadrature", {"adjoint": False})):  # fmt: skip
 
-        def loss(th, solver=solver):
-            h = predict_runs(th, batch, base, model, 0.02, solver=solver)
+        def loss(th, solver=solver, extra=extra):
+            h = predict_runs(th, batch, base, model, 0.02, solver=solver, solver_options=extra)
             return jnp.sum(jnp.where(mask, (h - batch.h) ** 2, 0.0))
 
         fwd, grad = jax.jit(loss), jax.jit(jax.grad(loss))
         pred = jax.jit(lambda th, solver=solver: predict_runs(th, batch, base, model, 0.02, solver=solver))
         err = float(jnp.max(jnp.where(mask, jnp.abs(pred(theta) - ref), 0.0)))
         tf, tg = best(lambda f=fwd: f(theta), args.repeat), best(lambda g=grad: g(theta), args.repeat)
-        rows[solver] = (tf, tg)
-        print(f"{solver:10s}: forward {1e3 * tf:7.2f} ms, gradient {1e3 * tg:7.2f} ms (ratio {tg / tf:.2f}); "
+        rows[label] = (tf, tg, grad(theta))
+        print(f"{label:10s}: forward {1e3 * tf:7.2f} ms, gradient {1e3 * tg:7.2f} ms (ratio {tg / tf:.2f}); "
               f"max |h - tight diffrax| {err:.1e} m")  # fmt: skip
-    (fd, gd), (fq, gq) = rows["diffrax"], rows["quadrature"]
+    (fd, gd, g_d), (fq, gq, g_q), (_, gq0, g_q0) = rows["diffrax"], rows["quadrature"], rows["quad-disc"]
     print(f"SPEED-UP quadrature vs diffrax: forward {fd / fq:.2f}x, gradient {gd / gq:.2f}x")
+    print(f"quadrature gradient, exact sensitivities vs through the discretisation: {gq0 / gq:.2f}x faster")
+    for name, other in (("diffrax", g_d), ("quad-disc", g_q0)):
+        diff = max(float(np.max(np.abs(np.asarray(g_q[k]) - np.asarray(other[k]))))
+                   / max(float(np.max(np.abs(np.asarray(other[k])))), 1e-300) for k in g_q)  # fmt: skip
+        print(f"largest relative difference of the quadrature's gradient from {name}'s: {diff:.1e}")
 
 
 if __name__ == "__main__":

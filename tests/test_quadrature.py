@@ -44,7 +44,10 @@ def test_error_converges_with_nodes():
 # and a pair of regular roots closer than the scan spacing (smooth paper variant)
 CELL_STOPS = {
     ("paper", None): (0.1576923076923077, 1.4871794871794872, 0.0990158518),
-    ("paper", 0.02): (0.07564102564102565, 4.897435897435898, 0.1841604077),
+    # with the logistic switch of dcbe515 this point had a root sharing a scan cell with another;
+    # with today's soft switch (`sinkrise.DEFAULT_SWITCH`) dh/dt has one sign change on the way,
+    # at 0.1809553 m (a 200001-point scan), which both solvers find
+    ("paper", 0.02): (0.07564102564102565, 4.897435897435898, 0.1809553329),
 }
 
 
@@ -122,6 +125,79 @@ def test_gradient_matches_finite_differences_and_diffrax():
     jac_d = jax.jit(jax.jacrev(lambda c, cs: _losses(c, cs, p, "diffrax"), argnums=(0, 1)))
     ref = np.stack([np.asarray(x) for x in jac_d(p.C, p.C_sink)], axis=1)
     np.testing.assert_allclose(g, ref, rtol=3e-2)
+
+
+# sharp: a trajectory that crosses regime jumps on its way (moving at t1), two that stop at an
+# equilibrium, one that reaches the bottom; smooth: the same points with the soft switch
+ADJOINT_CASES = [(0.097, 4.93, None), (0.068, 5.59, None), (0.049, 6.24, None), (0.1, 12.0, None),
+                 (0.097, 4.93, 0.02), (0.05, 6.0, 0.02), (0.15, 3.0, 0.02)]  # fmt: skip
+
+
+@pytest.mark.parametrize("A,f,smooth", ADJOINT_CASES)
+def test_adjoint_gradient_matches_finite_differences(A, f, smooth):
+    """The exact-sensitivity gradient (`adjoint=True`, the default) of the depths at the save
+    times against central differences of the same solver's values (which move the nodes, hence
+    1e-3), and with the soft switch against reverse mode through the discretisation
+    (`adjoint=False`, 1e-4). Soft switch: C, v_inf, the amplitude, the frequency and h0. Sharp: C
+    and h0 only, the inputs that do not move the A/B switch, since neither solver differentiates
+    the location of a jump that a trajectory crosses (`sinkrise._quadrature`); on these crossing
+    trajectories the adjoint's dL/dC is within 1e-3 of the differences where diffrax's reverse mode
+    (its steps straddle the jump) was measured 1.3-5x off."""
+    import equinox as eqx
+
+    from sinkrise._quadrature import trajectory_quadrature
+
+    p = _as_array_params(sr.Params.paper())
+    w = jnp.linspace(1.0, 2.0, 21)
+
+    def loss(x, adjoint=True):
+        C, v_inf, a, ff, h0 = x
+        q = eqx.tree_at(lambda t: (t.C, t.vc.v_inf), p, (C, v_inf))
+        tr = trajectory_quadrature(a, ff, h0, q, "derived", smooth, t1=20.0, n_save=21, n_nodes=64, n_newton=1,
+                                   adjoint=adjoint)  # fmt: skip
+        return jnp.sum(w * tr.h**2)
+
+    x = jnp.array([float(p.C), float(p.vc.v_inf), A, f, 0.5])
+    g = jax.jit(jax.grad(loss))(x)
+    assert bool(jnp.all(jnp.isfinite(g)))
+    f_ = jax.jit(loss)
+    # the sharp model's node pairs at its jumps move with the parameters: a wider step averages that out
+    idx, eps = ([0, 4], 1e-3 * x) if smooth is None else (list(range(5)), 1e-5 * x)
+    fd = jnp.array([(f_(x.at[i].add(eps[i])) - f_(x.at[i].add(-eps[i]))) / (2 * eps[i]) for i in range(5)])
+    scale = jnp.abs(fd * x)[jnp.array(idx)]  # relative sensitivities x dL/dx, so units do not matter
+    np.testing.assert_allclose(np.asarray(g * x)[idx], np.asarray(fd * x)[idx], rtol=1e-3,
+                               atol=1e-3 * float(scale.max()))  # fmt: skip
+    if smooth is not None:
+        g_disc = jax.jit(jax.grad(lambda y: loss(y, adjoint=False)))(x)
+        np.testing.assert_allclose(np.asarray(g * x), np.asarray(g_disc * x), rtol=1e-4,
+                                   atol=1e-4 * float(scale.max()))  # fmt: skip
+
+
+def test_adjoint_event_time_and_values():
+    """The exact-sensitivity path leaves every value unchanged (to rounding: value + (linear part -
+    its value)), and the event time's gradient (a
+    bottom, a surface and an equilibrium, soft switch) matches central differences."""
+    import equinox as eqx
+
+    from sinkrise._quadrature import trajectory_quadrature
+
+    p = _as_array_params(sr.Params.paper())
+    kw = dict(t1=80.0, n_save=31, n_nodes=64, n_newton=1)
+    for A, f in [(0.1, 12.0), (0.1, 2.0), (0.1, 6.0)]:  # bottom, surface, equilibrium
+        a, b = (trajectory_quadrature(A, f, 0.5, p, "derived", 0.02, adjoint=adj, **kw) for adj in (True, False))
+        for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)):
+            np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-15)  # rounding only
+
+        def t_end(C, A=A, f=f):
+            q = eqx.tree_at(lambda t: t.C, p, C)
+            return trajectory_quadrature(A, f, 0.5, q, "derived", 0.02, **kw).event_time
+
+        C = p.C
+        assert np.isfinite(float(t_end(C)))
+        g = float(jax.grad(t_end)(C))
+        eps = 1e-5 * float(C)
+        fd = (float(t_end(C + eps)) - float(t_end(C - eps))) / (2 * eps)
+        np.testing.assert_allclose(g, fd, rtol=1e-3)
 
 
 @pytest.mark.slow

@@ -28,12 +28,24 @@ interpolant of the nodes (t_j, u_j) with the exact slopes du/dt = 1 / (dt/du) at
 follows from u. Near a regular root u is linear in t, so the exponential approach is resolved
 exactly up to the Hermite error of a nearly linear function.
 
-Gradients. The node positions in u are a choice of discretisation (the integral does not depend
-on them), so they carry no gradient; everything else does: the stop (the equilibrium depth with
-its implicit-function gradient, or R and H - R), the integrand at the Gauss points and at the
-nodes. Values, the event time and the equilibrium depth are differentiable with the conventions
-of the diffrax solver (in the sharp model neither solver differentiates the location of a
-non-sign-changing jump that a trajectory crosses).
+Gradients. By default (`adjoint=True`) every value is computed without a gradient and the
+gradient comes from the exact sensitivities of t(h) = integral from h0 to h of dh' / F(h'): at
+fixed t, dh/dtheta = F(h) S(h) with S(h) = integral of (dF/dtheta) / F^2 dh' (theta any parameter,
+the amplitude or the frequency), dh/dh0 = F(h) / F(h0), dh/dt = F(h) (save times may carry a
+gradient: the `rate` likelihood scales them), and the event time's from the same S and
+its end depth (`_adjoint`). S is integrated on the same panels and interpolated inside one by a
+cubic Hermite, so reverse mode costs one vector-Jacobian product of dh/dt at the Gauss points and
+the nodes; the scan, the interpolation and the Newton steps carry no gradient. With
+`adjoint=False` reverse mode runs through the discretisation instead (the node positions in u, a
+choice of discretisation, carry no gradient; everything else does). The two agree to 1e-4 with the
+soft switch; on the sharp model's trajectories that cross a jump the adjoint matches central
+differences where reverse mode through either solver's steps does not (tests/test_quadrature.py).
+The stop keeps its own gradient (the equilibrium depth with its implicit-function gradient, or
+R and H - R), and values, the event time and the equilibrium depth are differentiable with the
+conventions of the diffrax solver (in the sharp model neither solver differentiates the location
+of a non-sign-changing jump that a trajectory crosses). The adjoint has a custom rule for reverse
+mode only through `stop_gradient`, so forward mode (`jax.jvp`) sees the same surrogate and is
+just as exact.
 """
 
 from __future__ import annotations
@@ -111,6 +123,40 @@ class _Path(NamedTuple):
     dh_du: Callable
     u_nodes: object
     u_layout: object
+
+
+def _adjoint(h_path, t_end, ts, u_t, j, f_t, half, w, dhdu_g, rg_live, rg, u_nodes, dhdu_n, r_nodes_live, r_nodes,
+             ok_n, h0, h_nodes_live):  # fmt: skip
+    """The depths at the save times and the end time, with their values unchanged and their
+    gradients from the exact sensitivities of t(h) = integral from h0 to h of dh' / F(h'):
+
+        dh(t)/dtheta = F(h) S(h),  S(h) = integral from h0 to h of (dF/dtheta)(h') / F(h')^2 dh',
+        dh(t)/dh0 = F(h) / F(h0),  dh(t)/dt = F(h),  dt_end/dtheta = -S(h_end) + (dh_end/dtheta) / F(h_end) - ...
+
+    for theta any of the parameters, the amplitude and the frequency (module docstring,
+    "Gradients"). S is integrated on the quadrature's own panels (Gauss points `rg_live`, the rate
+    with a gradient at depths without one) and interpolated inside a panel by the cubic Hermite
+    of its values and slopes at the nodes, so that a reverse pass costs one vector-Jacobian product
+    of dh/dt at the Gauss points and the nodes. The result is a surrogate: value + (linear part -
+    its value), whose gradient is the sensitivity."""
+    sg = jax.lax.stop_gradient
+    # S at the nodes and its slope dS/du there, linear in the live rates
+    s_panel = half * jnp.sum(w[None, :] * dhdu_g * rg_live / (rg * rg), axis=1)
+    s_nodes = jnp.concatenate([jnp.zeros(1, s_panel.dtype), jnp.cumsum(s_panel)])
+    rn_safe = jnp.where(ok_n, r_nodes, 1.0)
+    ds_du = jnp.where(ok_n, dhdu_n * r_nodes_live / (rn_safe * rn_safe), 0.0)
+    # S at each save time: cubic Hermite on its panel [u_j, u_j+1]
+    u0, u1 = u_nodes[j], u_nodes[j + 1]
+    du = u1 - u0
+    s = jnp.clip((u_t - u0) / jnp.where(du > 0, du, 1.0), 0.0, 1.0)
+    h00, h10 = (1 + 2 * s) * (1 - s) ** 2, s * (1 - s) ** 2
+    h01, h11 = s * s * (3 - 2 * s), s * s * (s - 1)
+    s_t = h00 * s_nodes[j] + h10 * du * ds_du[j] + h01 * s_nodes[j + 1] + h11 * du * ds_du[j + 1]
+    f0 = rn_safe[0]
+    lin_h = f_t * (s_t + h0 / f0 + ts)  # dh/dt_k = F(h_k): the save times may carry a gradient too
+    # the end: its own depth moves with the stop (the equilibrium's implicit gradient, or R, H - R)
+    lin_t = -s_nodes[-1] - h0 / f0 + h_nodes_live[-1] / rn_safe[-1]
+    return sg(h_path) + lin_h - sg(lin_h), sg(t_end) + lin_t - sg(lin_t)
 
 
 def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes=None) -> _Path:
@@ -196,6 +242,7 @@ def trajectory_quadrature(
     order: int = 4,
     n_newton: int = 1,
     u_nodes=None,
+    adjoint: bool = True,
 ) -> Trajectory:
     """h(t) of Eq. EoM from h(0) = `h0` by quadrature of t(h) (module docstring); the same
     arguments and result as `sinkrise.trajectory`, which calls it for `solver="quadrature"`.
@@ -206,6 +253,9 @@ def trajectory_quadrature(
     - `order`: Gauss-Legendre points per panel.
     - `u_nodes`: optional fixed panel nodes in u (increasing, from 0 to 1; `quadrature_nodes`)
       instead of the layout from the scan; the sharp model's jumps are still added to them.
+    - `adjoint`: gradients from the exact sensitivities of t(h) (module docstring), one
+      reverse pass through dh/dt at the quadrature's points; False differentiates through the
+      discretisation instead (the reference the tests and `benchmarks/bench_grid.py` compare).
 
     **Returns:** a `Trajectory`; `num_steps` is the number of panels, and `solver_ok` is False
     where dh/dt was not of one sign along the path (a pair of roots closer than the scan spacing).
@@ -215,22 +265,32 @@ def trajectory_quadrature(
     )
     dtype = jnp.result_type(float)
     v0 = rate(h0)
+    # `adjoint`: every value below is computed without a gradient, and the gradient comes from the
+    # exact sensitivities of t(h) (module docstring, "Gradients"); otherwise reverse mode runs
+    # through the discretisation itself
+    sg = jax.lax.stop_gradient if adjoint else (lambda v: v)
 
     # Gauss-Legendre on every panel of dt/du = (dh/du) / (dh/dt)
     x, w = (jnp.asarray(v, dtype) for v in np.polynomial.legendre.leggauss(order))
     lo, hi = u_nodes[:-1], u_nodes[1:]
     half = 0.5 * (hi - lo)
     ug = (0.5 * (hi + lo))[:, None] + half[:, None] * x[None, :]
-    hg = h_of_u(ug)
-    rg = jax.vmap(jax.vmap(rate))(hg)
+    hg = sg(h_of_u(ug))
+    rg_live = jax.vmap(jax.vmap(rate))(hg)  # depends on the parameters, amplitude and frequency only
+    rg = sg(rg_live)
     ok_g = d * rg > 0
-    dt_du = dh_du(ug) / jnp.where(ok_g, rg, 1.0)  # double-where: a wrong-signed rate is flagged below
+    rg_safe = jnp.where(ok_g, rg, 1.0)  # double-where: a wrong-signed rate is flagged below
+    dhdu_g = sg(dh_du(ug))
+    dt_du = dhdu_g / rg_safe
     dt = half * jnp.sum(w[None, :] * dt_du, axis=1)
     t_nodes = jnp.concatenate([jnp.zeros(1, dtype), jnp.cumsum(dt)])
-    h_nodes = h_of_u(u_nodes)
-    r_nodes = jax.vmap(rate)(h_nodes)
+    h_nodes_live = h_of_u(u_nodes)
+    h_nodes = sg(h_nodes_live)
+    r_nodes_live = jax.vmap(rate)(h_nodes)
+    r_nodes = sg(r_nodes_live)
     ok_n = d * r_nodes > 0
-    du_dt = jnp.where(ok_n, r_nodes / jnp.where(ok_n, dh_du(u_nodes), 1.0), 0.0)
+    dhdu_n = sg(dh_du(u_nodes))
+    du_dt = jnp.where(ok_n, r_nodes / jnp.where(ok_n, dhdu_n, 1.0), 0.0)
     solver_ok = at_eq0 | (jnp.all(ok_g) & jnp.all(ok_n) & jnp.isfinite(t_nodes[-1]))
 
     if save_times is None:
@@ -238,23 +298,33 @@ def trajectory_quadrature(
     else:
         ts = jnp.asarray(save_times, dtype)
     t_end = t_nodes[-1]
-    u_t = jax.vmap(lambda tau: _hermite_monotone(tau, t_nodes, u_nodes, du_dt))(ts)
+    u_t, du_dt_t = jax.jvp(jax.vmap(lambda tau: _hermite_monotone(tau, t_nodes, u_nodes, du_dt)), (ts,),
+                           (jnp.ones_like(ts),))  # fmt: skip
     # Newton on t(u) = tau inside each save time's panel, from the Hermite value: t(u) by
     # Gauss-Legendre from the panel's left node, dt/du at u from the integrand
     j = jnp.clip(jnp.searchsorted(t_nodes, ts, side="right") - 1, 0, t_nodes.shape[0] - 2)
     u_left, t_left = u_nodes[j], t_nodes[j]
 
     def g(u):
-        r = rate(h_of_u(u))
-        return dh_du(u) / jnp.where(d * r > 0, r, d)
+        r = sg(rate(sg(h_of_u(u))))
+        return sg(dh_du(u)) / jnp.where(d * r > 0, r, d)
 
     for _ in range(n_newton):
         half_n = 0.5 * (u_t - u_left)
         un = (0.5 * (u_t + u_left))[:, None] + half_n[:, None] * x[None, :]
         t_u = t_left + half_n * jnp.sum(w[None, :] * jax.vmap(jax.vmap(g))(un), axis=1)
-        step = (t_u - ts) / jax.vmap(g)(u_t)
+        g_t = jax.vmap(g)(u_t)
+        du_dt_t = 1.0 / g_t  # du/dt at the save times, one Newton step behind (no new evaluation)
+        step = (t_u - ts) / g_t
         u_t = jnp.clip(u_t - step, u_left, u_nodes[j + 1])
+    u_t = sg(u_t)
     h_path = h_of_u(u_t)
+    if adjoint:
+        # dh/dt at the save depths: du/dt (the Hermite interpolant's slope, or the last Newton
+        # step's) times dh/du, as accurate as the depths themselves
+        f_t = sg(du_dt_t * dh_du(u_t))
+        h_path, t_end = _adjoint(h_path, t_end, ts, u_t, j, f_t, half, w, dhdu_g, rg_live, rg_safe, u_nodes, dhdu_n,
+                                 r_nodes_live, r_nodes, ok_n, h0, h_nodes_live)  # fmt: skip
     has_event = at_eq0 | (t_end <= ts[-1])
     # where the path ends; `moving` when the save times end first
     fate = jnp.where(has_event, jnp.where(found, EQUILIBRIUM, jnp.where(d > 0, BOTTOM, SURFACE)), MOVING)

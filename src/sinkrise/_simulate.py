@@ -37,7 +37,7 @@ def require_x64() -> None:
 
 
 _OPTIONS = ("variant", "smooth", "t1", "n_save", "rtol", "atol", "eq_tol", "max_steps", "n_grid", "checkpoints",
-            "solver", "n_nodes", "n_newton")  # fmt: skip
+            "solver", "n_nodes", "n_newton", "adjoint")  # fmt: skip
 
 
 # equinox's filter_jit: arrays are traced, everything else (the options, a model's Python-float
