@@ -206,9 +206,19 @@ def params_from(theta: dict, base: Params) -> Params:
 # and a `persistent-lift / iid` fit (2 x (300 + 300), seed 0, one core) adapts the same step
 # (0.34, 0.30 against 0.32, 0.33) and tree (13.7 against 13.3 leapfrog steps) with the same
 # posterior in 181 s of NUTS against 315 s (benchmarks/README.md, "Session 24").
+#
+# `adjoint: False` since 2026-12-20: the quadrature's default gradient (its exact sensitivities,
+# `sinkrise._quadrature`) is the derivative of the exact t(h), not of the discretised value that
+# NUTS's acceptance step evaluates, and in the fit it bought nothing. `inference/fit_dem.py`
+# (2 x (150 + 150), seed 0, one pinned core): derived NUTS 138 s, 38 leapfrog steps, 3 divergences
+# against 102 s, 35, 0 through the discretisation (session 25's run); one `paper` chain adapted a
+# step of 0.003 and stuck (R-hat 2.11) in a region where the value is discontinuous in C_sink and
+# alpha (central differences -3.7e6 against gradients of 1.3e4 from either path). Per evaluation
+# of the 12-run likelihood at the derived posterior (2 points vmapped, as NUTS's chains): gradient
+# 4.77 ms against 5.12 ms, forward 2.12 against 1.76 ms (benchmarks/README.md, "Session 26").
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
-    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 32, "n_newton": 0},
+    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 32, "n_newton": 0, "adjoint": False},
 }
 DEFAULT_SOLVER = "quadrature"
 
