@@ -74,10 +74,14 @@ def main():
     print(f"# likelihood trajectories: {batch.A.shape[0]} runs x {batch.t.shape[1]} times, {model.name} "
           f"(switch {model.switch}), smooth 0.02")  # fmt: skip
     rows = {}
-    # the quadrature's gradient from its exact sensitivities (the default) and through its
-    # discretisation (`adjoint=False`), side by side
+    # the quadrature's gradient as the likelihood takes it (through its discretisation,
+    # `SOLVER_SETTINGS`) and from its exact sensitivities (`adjoint=True`), side by side; the
+    # quadrature-adjoint pair runs twice in alternating order, since the first program timed in a
+    # process was measured up to 30 % slower than an identical one after it
     for label, solver, extra in (("diffrax", "diffrax", None), ("quadrature", "quadrature", None),
-                                 ("quad-disc", "quadrature", {"adjoint": False})):  # fmt: skip
+                                 ("quad-adj", "quadrature", {"adjoint": True}),
+                                 ("quad-adj", "quadrature", {"adjoint": True}),
+                                 ("quadrature", "quadrature", None)):  # fmt: skip
 
         def loss(th, solver=solver, extra=extra):
             h = predict_runs(th, batch, base, model, 0.02, solver=solver, solver_options=extra)
@@ -87,16 +91,20 @@ def main():
         pred = jax.jit(lambda th, solver=solver: predict_runs(th, batch, base, model, 0.02, solver=solver))
         err = float(jnp.max(jnp.where(mask, jnp.abs(pred(theta) - ref), 0.0)))
         tf, tg = best(lambda f=fwd: f(theta), args.repeat), best(lambda g=grad: g(theta), args.repeat)
+        prev = rows.get(label)
+        if prev is not None:  # best of both passes
+            tf, tg = min(tf, prev[0]), min(tg, prev[1])
         rows[label] = (tf, tg, grad(theta))
         print(f"{label:10s}: forward {1e3 * tf:7.2f} ms, gradient {1e3 * tg:7.2f} ms (ratio {tg / tf:.2f}); "
               f"max |h - tight diffrax| {err:.1e} m")  # fmt: skip
-    (fd, gd, g_d), (fq, gq, g_q), (_, gq0, g_q0) = rows["diffrax"], rows["quadrature"], rows["quad-disc"]
+    (fd, gd, g_d), (fq, gq, g_q), (fa, ga, g_a) = rows["diffrax"], rows["quadrature"], rows["quad-adj"]
     print(f"SPEED-UP quadrature vs diffrax: forward {fd / fq:.2f}x, gradient {gd / gq:.2f}x")
-    print(f"quadrature gradient, exact sensitivities vs through the discretisation: {gq0 / gq:.2f}x faster")
-    for name, other in (("diffrax", g_d), ("quad-disc", g_q0)):
+    print(f"quadrature gradient, exact sensitivities (adjoint=True) vs the likelihood's: {gq / ga:.2f}x faster "
+          f"(forward {fq / fa:.2f}x); best of two passes each")  # fmt: skip
+    for name, other in (("diffrax", g_d), ("quad-adj", g_a)):
         diff = max(float(np.max(np.abs(np.asarray(g_q[k]) - np.asarray(other[k]))))
                    / max(float(np.max(np.abs(np.asarray(other[k])))), 1e-300) for k in g_q)  # fmt: skip
-        print(f"largest relative difference of the quadrature's gradient from {name}'s: {diff:.1e}")
+        print(f"largest relative difference of the likelihood's quadrature gradient from {name}'s: {diff:.1e}")
 
 
 if __name__ == "__main__":
