@@ -43,9 +43,9 @@ differences where reverse mode through either solver's steps does not (tests/tes
 The stop keeps its own gradient (the equilibrium depth with its implicit-function gradient, or
 R and H - R), and values, the event time and the equilibrium depth are differentiable with the
 conventions of the diffrax solver (in the sharp model neither solver differentiates the location
-of a non-sign-changing jump that a trajectory crosses). The adjoint has a custom rule for reverse
-mode only through `stop_gradient`, so forward mode (`jax.jvp`) sees the same surrogate and is
-just as exact.
+of a non-sign-changing jump that a trajectory crosses). The adjoint is a surrogate built with
+`stop_gradient` (value + (linear part - its value)), not a custom VJP, so forward mode
+(`jax.jvp`) gets the same exact sensitivities.
 """
 
 from __future__ import annotations
@@ -62,6 +62,11 @@ from ._params import Params
 from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root, _rejected
 
 __all__ = ["trajectory_quadrature", "quadrature_nodes"]
+
+
+def _hermite_basis(s):
+    """The cubic Hermite basis (h00, h10, h01, h11) at s in [0, 1]."""
+    return (1 + 2 * s) * (1 - s) ** 2, s * (1 - s) ** 2, s * s * (3 - 2 * s), s * s * (s - 1)
 
 
 def _hermite_monotone(x, xs, ys, slopes):
@@ -82,10 +87,7 @@ def _hermite_monotone(x, xs, ys, slopes):
     m0 = jnp.where(delta > 0, a * scale * delta, 0.0)
     m1 = jnp.where(delta > 0, b * scale * delta, 0.0)
     s = jnp.clip((x - x0) / dx_safe, 0.0, 1.0)
-    h00 = (1 + 2 * s) * (1 - s) ** 2
-    h10 = s * (1 - s) ** 2
-    h01 = s * s * (3 - 2 * s)
-    h11 = s * s * (s - 1)
+    h00, h10, h01, h11 = _hermite_basis(s)
     y = h00 * y0 + h10 * dx * m0 + h01 * y1 + h11 * dx * m1
     return jnp.where(ok, jnp.clip(y, y0, y1), y0)
 
@@ -131,7 +133,8 @@ def _adjoint(h_path, t_end, ts, u_t, j, f_t, half, w, dhdu_g, rg_live, rg, u_nod
     gradients from the exact sensitivities of t(h) = integral from h0 to h of dh' / F(h'):
 
         dh(t)/dtheta = F(h) S(h),  S(h) = integral from h0 to h of (dF/dtheta)(h') / F(h')^2 dh',
-        dh(t)/dh0 = F(h) / F(h0),  dh(t)/dt = F(h),  dt_end/dtheta = -S(h_end) + (dh_end/dtheta) / F(h_end) - ...
+        dh(t)/dh0 = F(h) / F(h0),  dh(t)/dt = F(h),
+        dt_end = -S(h_end) dtheta + d(h_end) / F(h_end) - d(h0) / F(h0)
 
     for theta any of the parameters, the amplitude and the frequency (module docstring,
     "Gradients"). S is integrated on the quadrature's own panels (Gauss points `rg_live`, the rate
@@ -149,8 +152,7 @@ def _adjoint(h_path, t_end, ts, u_t, j, f_t, half, w, dhdu_g, rg_live, rg, u_nod
     u0, u1 = u_nodes[j], u_nodes[j + 1]
     du = u1 - u0
     s = jnp.clip((u_t - u0) / jnp.where(du > 0, du, 1.0), 0.0, 1.0)
-    h00, h10 = (1 + 2 * s) * (1 - s) ** 2, s * (1 - s) ** 2
-    h01, h11 = s * s * (3 - 2 * s), s * s * (s - 1)
+    h00, h10, h01, h11 = _hermite_basis(s)
     s_t = h00 * s_nodes[j] + h10 * du * ds_du[j] + h01 * s_nodes[j + 1] + h11 * du * ds_du[j + 1]
     f0 = rn_safe[0]
     lin_h = f_t * (s_t + h0 / f0 + ts)  # dh/dt_k = F(h_k): the save times may carry a gradient too
@@ -298,8 +300,11 @@ def trajectory_quadrature(
     else:
         ts = jnp.asarray(save_times, dtype)
     t_end = t_nodes[-1]
-    u_t, du_dt_t = jax.jvp(jax.vmap(lambda tau: _hermite_monotone(tau, t_nodes, u_nodes, du_dt)), (ts,),
-                           (jnp.ones_like(ts),))  # fmt: skip
+    interp = jax.vmap(lambda tau: _hermite_monotone(tau, t_nodes, u_nodes, du_dt))
+    if adjoint:  # its slope du/dt at the save times gives dh/dt there (`_adjoint`)
+        u_t, du_dt_t = jax.jvp(interp, (ts,), (jnp.ones_like(ts),))
+    else:
+        u_t = interp(ts)
     # Newton on t(u) = tau inside each save time's panel, from the Hermite value: t(u) by
     # Gauss-Legendre from the panel's left node, dt/du at u from the integrand
     j = jnp.clip(jnp.searchsorted(t_nodes, ts, side="right") - 1, 0, t_nodes.shape[0] - 2)
