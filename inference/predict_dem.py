@@ -30,6 +30,7 @@ commit that made it.
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import time
 from pathlib import Path
@@ -78,6 +79,17 @@ def rise_speed(t, h, t_end=2.0):
     t, h = np.asarray(t), np.asarray(h)
     k = min(int(np.searchsorted(t, t_end)), len(t) - 1)
     return float((h[0] - h[k]) / max(t[k] - t[0], 1e-9))
+
+
+def release_compiled():
+    """Drop JAX's compiled programs between models. Each XLA executable holds memory maps, and a
+    report over 27 fits (and their leave-one-run-out fits) passed the kernel's `vm.max_map_count`
+    (65530 by default) after 16-19 min: LLVM "Cannot allocate memory" and a segfault with 18 GiB
+    free (session 26); 300 small programs take 1400 maps here, and this call gives back all but 80.
+    Called when the report moves to the next model (the likelihoods of one model share their
+    trajectory programs) and before each pair's leave-one-run-out predictions."""
+    jax.clear_caches()
+    gc.collect()
 
 
 def archived(out: Path) -> Path:
@@ -197,6 +209,7 @@ def main(argv=None):
                 pairs, jobs = done, {k: j for k, j in jobs.items() if k[:2] in done}
             held = fit_all(jobs)
             for m, x in pairs:
+                release_compiled()
                 lpd, scores = [], []
                 for r in train.runs:
                     pred = predict_trajectories(held[m, x, r.run_id], TrajectorySet([r], train.attrs).validate(),
@@ -223,7 +236,9 @@ def write_report(args, fits, loro, train, base, fit):
     finite = load(FINITE_SIZE) if FINITE_SIZE.exists() else None
     sets = {"validation": val, **({"finite-size": finite} if finite is not None else {}), "training": train}
     preds = {}
-    for key, idata in fits.items():
+    for i, (key, idata) in enumerate(fits.items()):
+        if i and key[0] != list(fits)[i - 1][0]:
+            release_compiled()
         for name, ts in sets.items():
             # the training runs with their own fitted rates under `"rate"` (a new run draws one)
             preds[key, name] = predict_trajectories(idata, ts, n_draws=args.n_pred,
@@ -540,19 +555,25 @@ def rise_map(idata, model, train, val, plt, n_draws: int = 20):
     AA, FF = np.meshgrid(A, f, indexing="ij")
     h0 = float(train.runs[0].h0)
     draws = posterior_draws(idata, n_draws)
+    # a `rate` fit predicts a new run with its own dh/dt scale e^b, b ~ N(0, sigma_rate^2): the
+    # depth at 2 s is the model's at 2 e^b s; one b per posterior draw (fixed key), as the report's
+    # predictions of the validation runs draw theirs
+    n = len(next(iter(draws.values())))
+    z = jax.random.normal(jax.random.key(0), (n,))
+    log_rate = draws["sigma_rate"] * z if "sigma_rate" in draws else jnp.zeros(n)
 
     @jax.jit
-    def speeds(theta):
+    def speeds(theta, b):
         p = params_from(theta, Params.paper())
         m = physics.with_values(theta)
 
         def cell(a, ff):
-            tr = trajectory(a, ff, h0, p, m, smooth, save_times=jnp.array([0.0, 2.0]))
+            tr = trajectory(a, ff, h0, p, m, smooth, save_times=jnp.array([0.0, 2.0 * jnp.exp(b)]))
             return (tr.h[0] - tr.h[1]) / 2.0
 
         return jax.vmap(cell)(jnp.asarray(AA.ravel()), jnp.asarray(FF.ravel()))
 
-    v = np.asarray(jax.lax.map(speeds, draws)).mean(0).reshape(AA.shape)
+    v = np.asarray(jax.lax.map(lambda x: speeds(*x), (draws, log_rate))).mean(0).reshape(AA.shape)
     obs = [(r.A, r.f, rise_speed(r.t, r.h), "o") for r in train.runs] + [
         (r.A, r.f, rise_speed(r.t, r.h), "s") for r in val.runs
     ]
