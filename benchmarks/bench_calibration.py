@@ -42,11 +42,13 @@ from sinkrise.calibration import VAR_NAMES, FitSettings, calibrate, params_from 
 from sinkrise.synthetic import make_synthetic  # noqa: E402
 
 SMOOTH, RTOL, ATOL = 0.02, 1e-6, 1e-8
+SWITCH = FitSettings().switch
 
 
 def solve_run(p, A, f, h0, t_obs):
-    """Depths at t_obs; held at the surface, bottom or sign change once reached."""
-    eom = NumpyEoM(p, A, f, "derived", width=SMOOTH)
+    """Depths at t_obs; held at the surface, bottom or sign change once reached. The A/B switch is
+    the fit's (`FitSettings().switch`, the soft one since 2026-12-18)."""
+    eom = NumpyEoM(p, A, f, "derived", width=SMOOTH, switch=SWITCH)
     R, H = float(p.R), float(p.H)
     d0 = np.sign(eom(0, [h0])[0])
 

@@ -32,11 +32,16 @@ RTOL, ATOL, T1 = 1e-8, 1e-10, 30.0
 class NumpyEoM:
     """The derived/paper EoM in plain numpy for one (A, f) (the reference implementation)."""
 
-    def __init__(self, p: sr.Params, A: float, f: float, variant: str, width: float | None = None):
-        # width: the library's logistic A/B blend (`smooth=w`), derived variant only; None = sharp
+    def __init__(self, p: sr.Params, A: float, f: float, variant: str, width: float | None = None,
+                 switch: str = "clipped"):  # fmt: skip
+        # width: the library's logistic A/B blend (`smooth=w`), derived variant only; None = sharp.
+        # switch: where the smooth model's B branch is evaluated (`sinkrise.Model.switch`): "clipped"
+        # (r clipped below 1) or "soft" (r_b = 1 - w softplus((1 - r) / w), `_stroke.stroke`)
         if width is not None and variant != "derived":
             raise ValueError("the smooth blend is implemented for the derived variant only")
-        self.width = width
+        if switch not in ("clipped", "soft"):
+            raise ValueError(f"switch must be 'clipped' or 'soft', got {switch!r}")
+        self.width, self.soft = width, (switch == "soft" and width is not None)
         self.R, self.rho_m, self.rho_b = float(p.R), float(p.rho_m), float(p.rho_b)
         self.C, self.Cs, self.beta, self.eta = float(p.C), float(p.C_sink), float(p.beta), float(p.eta)
         self.s2a = float(np.sin(2 * p.alpha))
@@ -53,7 +58,11 @@ class NumpyEoM:
         r_raw = vc / (A * w)
         if self.width is None and r_raw >= 1:
             return [2 * self.f * (-K * (np.pi**2 - 4))]
-        r = min(r_raw, 1 - 1e-10)
+        if self.soft:
+            r = 1 - self.width * np.logaddexp(0.0, (1 - r_raw) / self.width)  # softplus
+            r = min(max(r, 0.0), 1 - 1e-10)
+        else:
+            r = min(r_raw, 1 - 1e-10)
         s, c = np.sqrt(1 - r * r), r
         a = np.arctan2(s, c)
         G = self.beta * self.m * A * w**2 / (C * h)
