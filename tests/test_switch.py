@@ -147,3 +147,25 @@ def test_cli_rejects_an_unknown_switch(tmp_path, capsys):
     code = main(["calibrate", "data/dem/lab-trajectories.nc", "--switch", "smooth", "--out", str(out)])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "`--switch` must be one of soft, clipped" in err[0] and not out.exists()
+
+
+@pytest.mark.parametrize("switch", ["soft", "clipped"])
+def test_benchmark_reference_eom_takes_the_switch(switch):
+    """The benchmarks' plain-numpy EoM (`benchmarks/bench_grid.NumpyEoM`, the reference that
+    `bench_calibration.py` runs inside emcee) is the library's smooth `derived` dh/dt with either
+    switch, across A, B and the switch itself: so both samplers target the same posterior."""
+    import sys
+
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_grid import NumpyEoM
+
+    p = sr.Params.paper()
+    model = dataclasses.replace(sr.MODELS["derived"], switch=switch)
+    worst = 0.0
+    for amp in (0.05, 0.1, 0.15):
+        for f in (2.0, 6.0, 12.0, 16.0):
+            ref = NumpyEoM(p, amp, f, "derived", width=0.02, switch=switch)
+            for h in np.linspace(0.05, 0.5, 25):
+                lib = float(sr.depth_rate(h, amp, f, p, model, smooth=0.02))
+                worst = max(worst, abs(lib - ref(0.0, [h])[0]) / max(abs(lib), 1e-6))
+    assert worst < 1e-9
