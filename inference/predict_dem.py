@@ -83,11 +83,12 @@ def rise_speed(t, h, t_end=2.0):
 
 def release_compiled():
     """Drop JAX's compiled programs between models. Each XLA executable holds memory maps, and a
-    report over 27 fits (and their leave-one-run-out fits) passed the kernel's `vm.max_map_count`
+    report over 25 fits (and their leave-one-run-out fits) passed the kernel's `vm.max_map_count`
     (65530 by default) after 16-19 min: LLVM "Cannot allocate memory" and a segfault with 18 GiB
     free (session 26); 300 small programs take 1400 maps here, and this call gives back all but 80.
     Called when the report moves to the next model (the likelihoods of one model share their
-    trajectory programs) and before each pair's leave-one-run-out predictions."""
+    trajectory programs) and before each pair's leave-one-run-out predictions; with it the full
+    report's process peaked at 11621 maps (session 27)."""
     jax.clear_caches()
     gc.collect()
 
