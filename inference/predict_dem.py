@@ -209,6 +209,8 @@ def main(argv=None):
                 args.loro_missing = [f"{m}/{x}" for m, x in pairs if (m, x) not in done]
                 pairs, jobs = done, {k: j for k, j in jobs.items() if k[:2] in done}
             held = fit_all(jobs)
+            if args.fits_only:  # the scores below are the report's
+                return
             for m, x in pairs:
                 release_compiled()
                 lpd, scores = [], []
