@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import itertools
 import json
 import time
 from pathlib import Path
@@ -86,7 +87,7 @@ def release_compiled():
     report over 25 fits (and their leave-one-run-out fits) passed the kernel's `vm.max_map_count`
     (65530 by default) after 16-19 min: LLVM "Cannot allocate memory" and a segfault with 18 GiB
     free (session 26); 300 small programs take 1400 maps here, and this call gives back all but 80.
-    Called when the report moves to the next model (the likelihoods of one model share their
+    Called as the report starts each model's predictions (the likelihoods of one model share their
     trajectory programs) and before each pair's leave-one-run-out predictions; with it the full
     report's process peaked at 11621 maps (session 27)."""
     jax.clear_caches()
@@ -239,13 +240,13 @@ def write_report(args, fits, loro, train, base, fit):
     finite = load(FINITE_SIZE) if FINITE_SIZE.exists() else None
     sets = {"validation": val, **({"finite-size": finite} if finite is not None else {}), "training": train}
     preds = {}
-    for i, (key, idata) in enumerate(fits.items()):
-        if i and key[0] != list(fits)[i - 1][0]:
-            release_compiled()
-        for name, ts in sets.items():
-            # the training runs with their own fitted rates under `"rate"` (a new run draws one)
-            preds[key, name] = predict_trajectories(idata, ts, n_draws=args.n_pred,
-                                                    rates="fitted" if name == "training" else "new")  # fmt: skip
+    for _, of_model in itertools.groupby(fits.items(), key=lambda item: item[0][0]):
+        release_compiled()
+        for key, idata in of_model:
+            for name, ts in sets.items():
+                # the training runs with their own fitted rates under `"rate"` (a new run draws one)
+                preds[key, name] = predict_trajectories(idata, ts, n_draws=args.n_pred,
+                                                        rates="fitted" if name == "training" else "new")  # fmt: skip
     scores = {k: run_scores(p) for k, p in preds.items()}
     C_dem, C_se, vc_rows, n_strokes = force_estimates(DEM / "lab-ao.nc", bins=VC_BINS)
     label = {k: f"{k[0]} / {k[1]}" for k in fits}

@@ -150,13 +150,11 @@ def test_cli_rejects_an_unknown_switch(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("switch", ["soft", "clipped"])
-def test_benchmark_reference_eom_takes_the_switch(switch):
+def test_benchmark_reference_eom_takes_the_switch(switch, monkeypatch):
     """The benchmarks' plain-numpy EoM (`benchmarks/bench_grid.NumpyEoM`, the reference that
     `bench_calibration.py` runs inside emcee) is the library's smooth `derived` dh/dt with either
     switch, across A, B and the switch itself: so both samplers target the same posterior."""
-    import sys
-
-    sys.path.insert(0, str(ROOT / "benchmarks"))
+    monkeypatch.syspath_prepend(str(ROOT / "benchmarks"))
     from bench_grid import NumpyEoM
 
     p = sr.Params.paper()
