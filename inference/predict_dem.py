@@ -14,7 +14,8 @@ its prediction of every validation and finite-size run (RMSE of the predictive m
 inside the 50 % and 90 % bands, the 90 % band's mean width, CRPS, `calibration.run_scores`), the
 posterior physical parameters beside the DEM-measured C and v_c, and with `--loro` exact
 leave-one-run-out on the 12 training runs (one fit per run left out) with stacking weights from
-the leave-one-run-out predictive densities. `--seeds 0,1` refits the best model with a second
+the leave-one-run-out predictive densities, and PSIS-LOO from the fits to all 12 beside them (a
+pair without its exact refits joins the stacking only where every run's Pareto k allows). `--seeds 0,1` refits the best model with a second
 seed and reports R-hat over the chains of both. Fits are saved under --out and reused with
 --reuse (the script resumes: a fit already on disk is read, not redone).
 
@@ -55,7 +56,9 @@ from sinkrise.calibration import (  # noqa: E402
     fitted_model,
     log_predictive_density,
     predict_trajectories,
+    psis_loo_by_run,
     run_fit_job,
+    run_log_likelihood,
     run_scores,
     stacking_weights,
     vc_at,
@@ -408,10 +411,32 @@ def write_report(args, fits, loro, train, base, fit):
                      + (f"{lab.h0:.3f} | {100 * rise_speed(lab.t, lab.h):.1f}" if lab else "– | –")
                      + f" | [{100 * lo:.1f}, {100 * hi:.1f}] |")  # fmt: skip
         L.append("")
+    # PSIS-LOO of the fits to all 12, beside the exact leave-one-run-out
+    psis = {}
+    for key, idata in fits.items():
+        ll = run_log_likelihood(preds[key, "training"])
+        chains = idata.posterior.sizes["chain"]
+        psis[key] = psis_loo_by_run(ll, chains=chains if ll.shape[0] % chains == 0 else 1)
+    good_k = min(p["good_k"] for p in psis.values())
+    L += ["## PSIS-LOO of the fits to all runs against exact leave-one-run-out", "",
+          "PSIS-LOO (arviz's `loo`, one training run per observation) from each fit to all 12 training runs, on the "
+          f"{args.n_pred} posterior draws of the predictions; arviz trusts an estimate whose Pareto k is ≤ "
+          f"{good_k:.2f} at this many draws. Beside it the exact leave-one-run-out elpd where all 12 refits exist.",
+          "", "| model / likelihood | elpd (PSIS) | runs with k ≤ good | max k | elpd (exact) | PSIS − exact |",
+          "|---|---|---|---|---|---|"]  # fmt: skip
+    for key, p in psis.items():
+        n_good = int(np.sum(p["k"] <= p["good_k"]))
+        exact = f"{np.sum(loro[key]['lpd']):.1f}" if key in loro else "–"
+        diff = f"{p['elpd'] - np.sum(loro[key]['lpd']):+.1f}" if key in loro else "–"
+        L.append(f"| {label[key]} | {p['elpd']:.1f} | {n_good} of {len(p['k'])} | {np.max(p['k']):.2f} | {exact} | "
+                 f"{diff} |")  # fmt: skip
+    psis_only = [k for k, p in psis.items() if k not in loro and np.all(p["k"] <= p["good_k"])]
+    L += ["", "A pair without its 12 exact refits joins the stacking with its PSIS estimates only where every run's "
+          "k is ≤ good: " + (", ".join(label[k] for k in psis_only) if psis_only else "none") + ".", ""]  # fmt: skip
     # LORO and stacking
-    if loro:
-        keys = list(loro)
-        lpd = np.array([loro[k]["lpd"] for k in keys])
+    if loro or psis_only:
+        keys = list(loro) + psis_only
+        lpd = np.array([loro[k]["lpd"] if k in loro else psis[k]["lpd"] for k in keys])
         w = stacking_weights(lpd)
         L += ["## Leave one run out (training runs) and stacking", "",
               "Each training run left out in turn, the model fitted to the other 11 and the left-out run predicted; "
@@ -420,18 +445,21 @@ def write_report(args, fits, loro, train, base, fit):
               "| model / likelihood | elpd (LORO) | median RMSE (m) | pooled in 90 % | pooled in 50 % | stacking weight |",
               "|---|---|---|---|---|---|"]  # fmt: skip
         for i, k in enumerate(keys):
+            if k not in loro:  # PSIS estimates: no refits, so no scores of left-out runs
+                L.append(f"| {label[k]} (PSIS) | {lpd[i].sum():.1f} | – | – | – | {w[i]:.2f} |")
+                continue
             sc = loro[k]["scores"]
             pooled = _pooled(sc)
             L.append(f"| {label[k]} | {lpd[i].sum():.1f} | {np.median([s['rmse'] for s in sc]):.4f} | "
                      f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} |")  # fmt: skip
         L.append("")
-        if args.loro_missing or len(keys) < len(fits):
+        if args.loro_missing or len(loro) < len(fits):
             part = args.loro_partial
             absent = [label[k] + (f" ({part[k]} of {len(train.runs)} fits archived so far)" if part.get(k) else "")
                       for k in fits if k not in loro]  # fmt: skip
-            L += [f"Leave-one-run-out fits exist for {len(keys)} of the {len(fits)} pairs; not run for: "
+            L += [f"Leave-one-run-out fits exist for {len(loro)} of the {len(fits)} pairs; not run for: "
                   f"{', '.join(absent)} (`--loro --loro-pairs MODEL/LIKELIHOOD`, 12 fits each). The stacking weights "
-                  "are over the pairs above only.", ""]  # fmt: skip
+                  "are over the pairs in the table only.", ""]  # fmt: skip
     else:
         L += ["## Leave one run out", "", "Not run in this report (rerun with `--loro`: 12 fits per model and "
               "likelihood).", ""]  # fmt: skip

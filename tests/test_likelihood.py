@@ -187,6 +187,37 @@ def test_a_compact_fit_predicts_as_the_full_one(tmp_path):
     np.testing.assert_array_equal(a["noisy"], b["noisy"])
 
 
+def test_psis_loo_by_run_against_the_exact_leave_one_out():
+    """PSIS-LOO (arviz) of a conjugate normal mean, y_i ~ N(mu, 1) with a flat prior: the posterior
+    is N(ybar, 1/n) and y_i's exact leave-one-out predictive N(ybar_-i, 1 + 1/(n - 1)). With
+    4000 exact posterior draws the estimates agree to 0.02 and every k is small; one far outlier
+    gets a k above arviz's threshold (its estimate is then not to be used)."""
+    from scipy import stats
+
+    from sinkrise.calibration import psis_loo_by_run
+
+    rng = np.random.default_rng(0)
+    y = rng.normal(0.3, 1.0, 12)
+    n = y.size
+
+    def exact_and_psis(y):
+        mu = rng.normal(y.mean(), 1 / np.sqrt(n), 4000)
+        ll = stats.norm.logpdf(y[None, :], mu[:, None], 1.0)
+        rest = (y.sum() - y) / (n - 1)
+        return stats.norm.logpdf(y, rest, np.sqrt(1 + 1 / (n - 1))), psis_loo_by_run(ll, chains=4)
+
+    exact, res = exact_and_psis(y)
+    np.testing.assert_allclose(res["lpd"], exact, atol=0.02)
+    assert res["elpd"] == pytest.approx(exact.sum(), abs=0.05)
+    assert np.all(res["k"] < res["good_k"]) and 0.5 < res["good_k"] <= 0.7
+    y_out = y.copy()
+    y_out[0] = 40.0
+    _, res = exact_and_psis(y_out)
+    assert res["k"][0] > res["good_k"] and np.all(res["k"][1:] < res["good_k"])
+    with pytest.raises(ValueError, match="chains=3"):
+        psis_loo_by_run(np.zeros((10, 2)), chains=3)
+
+
 def test_stacking_weights():
     from sinkrise.calibration import stacking_weights
 

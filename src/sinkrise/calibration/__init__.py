@@ -20,7 +20,8 @@ notebooks use is exported here; the underscored modules are implementation.
 - Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
   `base_from`, `is_posterior`.
 - Predicting runs (`_predict`): `predict_trajectories`, `run_scores` (RMSE, band coverage and
-  width, CRPS), `log_predictive_density`, `stacking_weights`.
+  width, CRPS), `log_predictive_density`, `run_log_likelihood` (per draw), `psis_loo_by_run` (PSIS-LOO
+  with a run per observation, and its Pareto k), `stacking_weights`.
 - Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
@@ -88,6 +89,8 @@ from ._ppc import posterior_draws as posterior_draws
 from ._ppc import ppc_plane as ppc_plane
 from ._predict import log_predictive_density as log_predictive_density
 from ._predict import predict_trajectories as predict_trajectories
+from ._predict import psis_loo_by_run as psis_loo_by_run
+from ._predict import run_log_likelihood as run_log_likelihood
 from ._predict import run_scores as run_scores
 from ._predict import stacking_weights as stacking_weights
 from ._report import fate_table as fate_table

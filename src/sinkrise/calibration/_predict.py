@@ -3,7 +3,8 @@ fit's own likelihood, so the `"ou"` fits draw correlated errors and the `"rate"`
 each predicted run's own), per-run scores of a prediction
 (RMSE of the predictive median, shares inside the 50 % and 90 % bands, the 90 % band's mean width,
 CRPS from `scoringrules`), and the log predictive density of each run (for exact leave-one-run-out
-and stacking).
+and stacking), with PSIS-LOO of the fitted runs beside it (`psis_loo_by_run`: usable only where its
+Pareto k allows).
 
 The runs predicted need not be the fitted ones: `predict_trajectories(idata, ts)` solves the
 fitted model at the runs of `ts` (each with its own A, f, h0, R, rho_m, H)."""
@@ -26,7 +27,14 @@ from ._meta import base_from, fitted_model
 from ._model import NOISE_NAMES, make_batch, predict_runs
 from ._ppc import posterior_draws
 
-__all__ = ["predict_trajectories", "run_scores", "log_predictive_density", "stacking_weights"]
+__all__ = [
+    "predict_trajectories",
+    "run_scores",
+    "log_predictive_density",
+    "run_log_likelihood",
+    "psis_loo_by_run",
+    "stacking_weights",
+]
 
 
 def predict_trajectories(idata: az.InferenceData, ts: TrajectorySet, n_draws: int = 200, seed: int = 0,
@@ -128,6 +136,14 @@ def log_predictive_density(pred: dict, n_rate: int = 241, n_peak: int = 161) -> 
     curvature by central differences of it) place it, and `n_peak` more points within 10 of its
     widths of it join the grid; the trapezoid rule on the union (within 1e-4 of a direct sum on
     4001 points, tested)."""
+    ll = run_log_likelihood(pred, n_rate=n_rate, n_peak=n_peak)
+    return logsumexp(ll, axis=0) - np.log(ll.shape[0])
+
+
+def run_log_likelihood(pred: dict, n_rate: int = 241, n_peak: int = 161) -> np.ndarray:
+    """log p(run | draw) of every run of a `predict_trajectories` result under each posterior draw,
+    shape (draw, run): the whole trajectory's likelihood under the fit's error model (`"rate"`:
+    with the run's rate integrated out, as in `log_predictive_density`)."""
     batch = pred["batch"]
     noise = pred["noise"]
     tau = noise.get("tau_noise", jnp.ones_like(noise["sigma_model"]))
@@ -139,8 +155,34 @@ def log_predictive_density(pred: dict, n_rate: int = 241, n_peak: int = 161) -> 
         ll = _rate_lpd(pred["draws"], noise["sigma_model"], noise["sigma_rate"], batch, *pred["form"], n_rate, n_peak)
     else:
         ll = jax.vmap(one)(jnp.asarray(pred["model"]), noise["sigma_model"], tau)
-    ll = np.asarray(ll)  # (draws, run)
-    return logsumexp(ll, axis=0) - np.log(ll.shape[0])
+    return np.asarray(ll)
+
+
+def psis_loo_by_run(log_lik: np.ndarray, chains: int = 1) -> dict:
+    """PSIS-LOO with one run per observation (arviz's `loo`, Vehtari et al. 2017) from the fit to
+    all runs: `log_lik` (draw, run) as `run_log_likelihood` gives it for the fitted runs, its draws
+    in `chains` equal consecutive blocks (for arviz's relative efficiency). Returns `lpd` (run,),
+    the PSIS estimates of the leave-one-run-out log predictive densities; `k` (run,), their Pareto
+    shape estimates; `good_k`, arviz's threshold for a reliable estimate at this many draws
+    (min(1 - 1 / log10 S, 0.7)); and `elpd`, their sum. Where k > good_k the estimate is not to
+    be used (an exact refit without the run is)."""
+    import xarray as xr
+
+    ll = np.asarray(log_lik, float)
+    if ll.ndim != 2 or ll.shape[0] % chains:
+        raise ValueError(f"`log_lik` must be (draw, run) with draws divisible by chains={chains}; got {ll.shape}")
+    ll = ll.reshape(chains, ll.shape[0] // chains, ll.shape[1])
+    data = az.InferenceData(posterior=xr.Dataset({"_": (("chain", "draw"), np.zeros(ll.shape[:2]))}),
+                            log_likelihood=xr.Dataset({"h": (("chain", "draw", "run"), ll)}))  # fmt: skip
+    import warnings
+
+    with warnings.catch_warnings():  # the k > good_k warning: the caller reads `k` and decides
+        warnings.simplefilter("ignore", UserWarning)
+        res = az.loo(data, pointwise=True)
+    S = ll.shape[0] * ll.shape[1]
+    good = float(getattr(res, "good_k", min(1 - 1 / np.log10(S), 0.7)))
+    return {"lpd": np.asarray(res.loo_i.values, float), "k": np.asarray(res.pareto_k.values, float),
+            "good_k": good, "elpd": float(res.elpd_loo)}  # fmt: skip
 
 
 @eqx.filter_jit
