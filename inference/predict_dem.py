@@ -16,8 +16,9 @@ posterior physical parameters beside the DEM-measured C and v_c, and with `--lor
 leave-one-run-out on the 12 training runs (one fit per run left out) with stacking weights from
 the leave-one-run-out predictive densities, and PSIS-LOO from the fits to all 12 beside them (a
 pair without its exact refits joins the stacking only where every run's Pareto k allows).
-`--seeds 0,1` refits the best model with a second seed and reports R-hat over the chains of both. Fits are saved under --out and reused with
---reuse (the script resumes: a fit already on disk is read, not redone).
+`--seeds 0,1` refits the best model with a second seed and reports R-hat over the chains of both.
+Fits are saved under --out and reused with --reuse (the script resumes: a fit already on disk is
+read, not redone).
 
 Every fit is also kept, compact, in the repository: `inference/fits/prediction/NAME.nc` (the
 leave-one-run-out fits under `loro/`; `--loro-pairs` chooses which pairs get them) holds its

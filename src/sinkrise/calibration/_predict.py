@@ -12,12 +12,14 @@ fitted model at the runs of `ts` (each with its own A, f, h0, R, rho_m, H)."""
 from __future__ import annotations
 
 import math
+import warnings
 
 import arviz as az
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+import xarray as xr
 from scipy.special import logsumexp
 
 from .._params import Params
@@ -165,17 +167,14 @@ def psis_loo_by_run(log_lik: np.ndarray, chains: int = 1) -> dict:
     the PSIS estimates of the leave-one-run-out log predictive densities; `k` (run,), their Pareto
     shape estimates; `good_k`, arviz's threshold for a reliable estimate at this many draws
     (min(1 - 1 / log10 S, 0.7)); and `elpd`, their sum. Where k > good_k the estimate is not to
-    be used (an exact refit without the run is)."""
-    import xarray as xr
-
+    be used (an exact refit without the run is). `good_k` falls back to that formula on an
+    arviz older than its `good_k` (the pin allows 0.18)."""
     ll = np.asarray(log_lik, float)
     if ll.ndim != 2 or ll.shape[0] % chains:
         raise ValueError(f"`log_lik` must be (draw, run) with draws divisible by chains={chains}; got {ll.shape}")
     ll = ll.reshape(chains, ll.shape[0] // chains, ll.shape[1])
     data = az.InferenceData(posterior=xr.Dataset({"_": (("chain", "draw"), np.zeros(ll.shape[:2]))}),
                             log_likelihood=xr.Dataset({"h": (("chain", "draw", "run"), ll)}))  # fmt: skip
-    import warnings
-
     with warnings.catch_warnings():  # the k > good_k warning: the caller reads `k` and decides
         warnings.simplefilter("ignore", UserWarning)
         res = az.loo(data, pointwise=True)
