@@ -218,13 +218,14 @@ def main(argv=None):
                 return
             for m, x in pairs:
                 release_compiled()
-                lpd, scores = [], []
+                lpd, scores, rhats = [], [], []
                 for r in train.runs:
                     pred = predict_trajectories(held[m, x, r.run_id], TrajectorySet([r], train.attrs).validate(),
                                                 n_draws=args.n_pred)  # fmt: skip
                     lpd.append(float(log_predictive_density(pred)[0]))
                     scores.append(run_scores(pred)[0])
-                loro[(m, x)] = {"lpd": lpd, "scores": scores}
+                    rhats.append(float(az.rhat(held[m, x, r.run_id]).to_array().max()))
+                loro[(m, x)] = {"lpd": lpd, "scores": scores, "rhat": rhats}
         if args.fits_only:
             return
         write_report(args, fits, loro, train, base, fit)
@@ -442,17 +443,21 @@ def write_report(args, fits, loro, train, base, fit):
         L += ["## Leave one run out (training runs) and stacking", "",
               "Each training run left out in turn, the model fitted to the other 11 and the left-out run predicted; "
               "elpd = sum of the exact leave-one-run-out log predictive densities (whole trajectories under each "
-              "fit's own error model); stacking weights maximise the pooled leave-one-run-out predictive density.", "",
-              "| model / likelihood | elpd (LORO) | median RMSE (m) | pooled in 90 % | pooled in 50 % | stacking weight |",
-              "|---|---|---|---|---|---|"]  # fmt: skip
+              "fit's own error model); stacking weights maximise the pooled leave-one-run-out predictive density. "
+              "The last column is the largest R-hat of each of the 12 fits, their range and how many exceed 1.1: an "
+              "elpd whose fits have not mixed rests on their chains' disagreement, so read it with care.", "",
+              "| model / likelihood | elpd (LORO) | median RMSE (m) | pooled in 90 % | pooled in 50 % | stacking weight "
+              "| max R-hat of the 12 fits |",
+              "|---|---|---|---|---|---|---|"]  # fmt: skip
         for i, k in enumerate(keys):
             if k not in loro:  # PSIS estimates: no refits, so no scores of left-out runs
-                L.append(f"| {label[k]} (PSIS) | {lpd[i].sum():.1f} | – | – | – | {w[i]:.2f} |")
+                L.append(f"| {label[k]} (PSIS) | {lpd[i].sum():.1f} | – | – | – | {w[i]:.2f} | – |")
                 continue
-            sc = loro[k]["scores"]
+            sc, rh = loro[k]["scores"], np.asarray(loro[k]["rhat"])
             pooled = _pooled(sc)
             L.append(f"| {label[k]} | {lpd[i].sum():.1f} | {np.median([s['rmse'] for s in sc]):.4f} | "
-                     f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} |")  # fmt: skip
+                     f"{pooled['in90']:.2f} | {pooled['in50']:.2f} | {w[i]:.2f} | "
+                     f"{rh.min():.3f}–{rh.max():.3f} ({int(np.sum(rh > 1.1))} > 1.1) |")  # fmt: skip
         L.append("")
         if args.loro_missing or len(loro) < len(fits):
             part = args.loro_partial
