@@ -224,7 +224,7 @@ def main(argv=None):
                                                 n_draws=args.n_pred)  # fmt: skip
                     lpd.append(float(log_predictive_density(pred)[0]))
                     scores.append(run_scores(pred)[0])
-                    rhats.append(float(az.rhat(held[m, x, r.run_id]).to_array().max()))
+                    rhats.append(max_rhat(held[m, x, r.run_id]))
                 loro[(m, x)] = {"lpd": lpd, "scores": scores, "rhat": rhats}
         if args.fits_only:
             return
@@ -236,6 +236,12 @@ def main(argv=None):
 def _pooled(scores):
     n = np.array([s["n"] for s in scores], float)
     return {k: float(np.sum(n * [s[k] for s in scores]) / n.sum()) for k in ("in50", "in90", "width90", "crps")}
+
+
+def max_rhat(idata) -> float:
+    """The largest R-hat over a fit's variables: the figure of the main table and of each
+    leave-one-run-out refit."""
+    return float(az.rhat(idata).to_array().max())
 
 
 def write_report(args, fits, loro, train, base, fit):
@@ -289,7 +295,7 @@ def write_report(args, fits, loro, train, base, fit):
             tau = post["tau_noise"].values.ravel()
             innov = float(np.median(post["sigma_model"].values.ravel() * np.sqrt(-np.expm1(-2 * 0.05 / tau))))
         C = float(post["C"].median())
-        rhat = float(az.rhat(idata).to_array().max())
+        rhat = max_rhat(idata)
         row = {"rmse": float(np.median([s["rmse"] for s in sc])), "in90_min": min(s["in90"] for s in sc), **pooled,
                "sigma": sig, "innov": innov, "C": C, "C_ratio": C / C_dem, "rhat": rhat}  # fmt: skip
         summary[key] = row
