@@ -1,7 +1,7 @@
 """Condition the model on the paper's own claims (data/paper_claims.json), both variants, and
 write the generated report docs/claims-calibration.md (+ docs/figures/claims-fates.png).
 
-    python inference/fit_claims.py [--chains 4 --warmup 300 --draws 300] [--out results] [--reuse]
+    python inference/fit_claims.py [--chains 4 --warmup 300 --draws 300] [--solver quadrature] [--out results] [--reuse]
 
 Posteriors are saved to OUT/claims-{variant}.nc (never overwritten: `--reuse` reads an existing
 one instead of fitting again, `--force` refits).
@@ -25,6 +25,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 
 from sinkrise import source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402
+    DEFAULT_SOLVER,
+    SOLVER_SETTINGS,
     FitSettings,
     calibrate_claims,
     fate_check,
@@ -48,6 +50,8 @@ def main(argv=None):
     ap.add_argument("--draws", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--ppc-draws", type=int, default=100)
+    ap.add_argument("--solver", default=DEFAULT_SOLVER, choices=list(SOLVER_SETTINGS),
+                    help="the trajectory solver of the fates' end depths in the likelihood")  # fmt: skip
     ap.add_argument("--out", default=str(ROOT / "results"))
     ap.add_argument("--doc", default=str(ROOT / "docs" / "claims-calibration.md"))
     ap.add_argument("--variants", default="derived,paper", help="comma-separated variants to fit")
@@ -65,7 +69,7 @@ def main(argv=None):
             idata = az.from_netcdf(str(path))
         else:
             settings = FitSettings(variant=variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
-                                   seed=args.seed, progress=False)  # fmt: skip
+                                   seed=args.seed, solver=args.solver, progress=False)  # fmt: skip
             idata = calibrate_claims(claims, settings, claims_file=args.claims)
             save_idata(idata, path, force=args.force)
         fits[variant] = idata
@@ -129,7 +133,8 @@ def main(argv=None):
         ]
     lines += ["![posterior predictive fate probabilities](figures/claims-fates.png)", ""]
     lines += ["Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
-                                         "seed": args.seed, "ppc_draws": args.ppc_draws}), ""]  # fmt: skip
+                                         "seed": args.seed, "ppc_draws": args.ppc_draws, "solver": args.solver}),
+              ""]  # fmt: skip
     write_text(args.doc, "\n".join(lines))
     print("wrote", args.doc, fig_path)
 

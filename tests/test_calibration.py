@@ -105,11 +105,12 @@ def test_priors_bound_the_parameters():
         assert np.all(np.asarray(pri[k].sample(key, (1000,))) > 0)
 
 
-def test_points_outside_the_support_are_rejected_not_raised():
+@pytest.mark.parametrize("solver", ["quadrature", pytest.param("diffrax", marks=pytest.mark.extended)])
+def test_points_outside_the_support_are_rejected_not_raised(solver):
     """A leapfrog step deep into a tail can overflow a parameter (C = inf, beta = 0); the model
     must then give a non-finite log density (NUTS rejects it as a divergence) instead of the
-    solver's event root-finder raising (as it did in the claims fit), and stay finite at an
-    ordinary point. Value and gradient, as NUTS evaluates them."""
+    solver's event root-finder raising (as diffrax's did in the claims fit), and stay finite at an
+    ordinary point. Value and gradient, as NUTS evaluates them; each solver of the claims' fates."""
     from numpyro.infer.util import log_density
 
     from sinkrise.calibration._claims import claims_model
@@ -118,7 +119,8 @@ def test_points_outside_the_support_are_rejected_not_raised():
     claims = {"fates": {"A": 0.1, "h0": 0.5, "t1": 20.0, "frequencies": [3.0, 12.0], "claims": ["surface", "equilibrium"]},
               "C": {"value": 1770.0, "sd": 10.0}}  # fmt: skip
     good = sr.calibration.sampling_values(dict(TRUTH), direct_C=True)
-    logp = jax.jit(jax.value_and_grad(lambda v: log_density(claims_model, (claims, base, "derived", 0.02), {}, v)[0]))
+    args = (claims, base, "derived", 0.02, solver)
+    logp = jax.jit(jax.value_and_grad(lambda v: log_density(claims_model, args, {}, v)[0]))
     value, grad = logp(good)
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
     # beta close to 1 is inside the support (u_kin = logit beta + log C_sink has no wall there)
@@ -311,6 +313,12 @@ def test_paper_claims_likelihood(tmp_path):
     # jitted: evaluated eagerly, every diffrax loop is compiled piecemeal on each call (minutes)
     value, grad = jax.jit(jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base)))(theta)
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
+    # the fates' end depths by diffrax (the claims fits' solver before 2026-12-21) give the same
+    # likelihood and gradient as the default quadrature (measured: equal to 1e-13)
+    ref = jax.jit(jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base, solver="diffrax")))(theta)
+    np.testing.assert_allclose(float(ref[0]), float(value), rtol=1e-6)
+    for k, g in grad.items():
+        np.testing.assert_allclose(float(ref[1][k]), float(g), rtol=1e-4, atol=1e-6, err_msg=k)
 
     own = {"fates": dict(claims["fates"], frequencies=[3.0, 9.0, 16.0])}
     fates = [sr.simulate(0.1, f, 0.5, sr.calibration.params_from(theta, base), smooth=0.02, t1=60.0).fate_name

@@ -12,7 +12,10 @@ Likelihoods:
   p(bottom) = sigmoid((h - (H - R - d))/s), p(equilibrium) = sigmoid((h - R - d)/s) *
   sigmoid((H - R - d - h)/s) ("still inside the bed at t1"); a claim is read with a 5 %
   misclassification floor, log((1 - eps) p + eps/3), so one contradicted claim cannot dominate.
-  It is differentiable in the parameters, so NUTS can be used with the smooth switches.
+  It is differentiable in the parameters, so NUTS can be used with the smooth switches. The end
+  depths come from the likelihood's `solver` (`claims_solver_options`): the quadrature by default,
+  as for trajectory data; until 2026-12-21 the claims fits used diffrax whatever the settings said
+  (equal likelihood and gradient at the synthetic truth to 1e-13, tested).
 """
 
 from __future__ import annotations
@@ -29,9 +32,16 @@ from .._params import Params
 from .._trajectory import FATES, trajectory
 from ..data import DataError
 from ._meta import constant_data
-from ._model import params_from, sample_theta
+from ._model import DEFAULT_SOLVER, SOLVER_SETTINGS, params_from, sample_theta
 
-__all__ = ["load_claims", "claims_log_likelihood", "claims_model", "calibrate_claims", "fate_check"]
+__all__ = [
+    "load_claims",
+    "claims_log_likelihood",
+    "claims_model",
+    "calibrate_claims",
+    "fate_check",
+    "claims_solver_options",
+]
 
 # the fates a claim can name: `FATES` without "moving" (a claim is about where a run ends), same order
 FATE_NAMES = tuple(f for f in FATES if f != "moving")
@@ -77,22 +87,32 @@ def _fate_logp(h_end, claim_index, p: Params):
     return jnp.log((1 - EPS) * probs[claim_index] + EPS / 3)
 
 
+def claims_solver_options(solver: str = DEFAULT_SOLVER) -> dict:
+    """`trajectory`'s keywords for the fate claims' end depths with the likelihood's `solver`:
+    "quadrature" as the trajectory likelihood's (`SOLVER_SETTINGS`), "diffrax" the tolerances the
+    claims fits had before the choice existed (rtol 1e-6, atol 1e-8 m, 1024 steps); both with a
+    64-point equilibrium scan, as before."""
+    if solver == "diffrax":
+        return {"solver": "diffrax", "n_grid": 64, "rtol": 1e-6, "atol": 1e-8, "max_steps": 1024}
+    return dict(SOLVER_SETTINGS[solver], n_grid=64)
+
+
 @eqx.filter_jit
-def _end_depths(f, A, h0, t1, p, variant, smooth):
-    """Depth at t1 of the runs at frequencies `f`, one vmapped solve; jitted on its own so that
-    its trace is made once per process and shapes and reused by the fit's programs (as
-    `_model._run_depths`)."""
+def _end_depths(f, A, h0, t1, p, variant, smooth, opts):
+    """Depth at t1 of the runs at frequencies `f`, one vmapped solve with `trajectory`'s keywords
+    `opts` (`claims_solver_options`); jitted on its own so that its trace is made once per process
+    and shapes and reused by the fit's programs (as `_model._run_depths`)."""
 
     def one(ff):
-        tr = trajectory(A, ff, h0, p, variant, smooth, t1=t1, n_save=2, n_grid=64, rtol=1e-6, atol=1e-8,
-                        max_steps=1024)  # fmt: skip
-        return tr.h[-1]
+        return trajectory(A, ff, h0, p, variant, smooth, t1=t1, n_save=2, **opts).h[-1]
 
     return jax.vmap(one)(f)
 
 
-def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str = "derived", smooth=0.02):
-    """Total log-likelihood of all claims at parameters `theta` (dict keyed by FIT_PARAMS)."""
+def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str = "derived", smooth=0.02,
+                          solver: str = DEFAULT_SOLVER):  # fmt: skip
+    """Total log-likelihood of all claims at parameters `theta` (dict keyed by FIT_PARAMS); the
+    fates' end depths come from `solver` ("quadrature" or "diffrax", `claims_solver_options`)."""
     p = params_from(theta, base)
     total = 0.0
     fates = claims.get("fates")
@@ -100,7 +120,8 @@ def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str 
         f = jnp.asarray(fates["frequencies"], float)
         idx = jnp.asarray([FATE_NAMES.index(c) for c in fates["claims"]])
 
-        h_end = _end_depths(f, float(fates["A"]), float(fates["h0"]), float(fates["t1"]), p, variant, smooth)
+        h_end = _end_depths(f, float(fates["A"]), float(fates["h0"]), float(fates["t1"]), p, variant, smooth,
+                            claims_solver_options(solver))  # fmt: skip
         total = total + jnp.sum(jax.vmap(lambda h, k: _fate_logp(h, k, p))(h_end, idx))
     for v in claims.get("vc", []):
         total = total + jax.scipy.stats.norm.logpdf(v["value"], p.vc(v["h"]), v["sd"])
@@ -109,12 +130,12 @@ def claims_log_likelihood(theta: dict, claims: dict, base: Params, variant: str 
     return total
 
 
-def claims_model(claims: dict, base: Params, variant: str = "derived", smooth=0.02):
+def claims_model(claims: dict, base: Params, variant: str = "derived", smooth=0.02, solver: str = DEFAULT_SOLVER):
     """numpyro model: the calibration priors conditioned on a paper's claims. A claim on C itself
     makes C a sampling coordinate (`sample_theta(direct_C=True)`): with C pinned, the trajectory
     coordinate log C sin 2 alpha would tie alpha to a curved ridge."""
     theta = sample_theta(direct_C="C" in claims)
-    numpyro.factor("claims", claims_log_likelihood(theta, claims, base, variant, smooth))
+    numpyro.factor("claims", claims_log_likelihood(theta, claims, base, variant, smooth, solver))
 
 
 def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_file=None):
@@ -126,11 +147,12 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
 
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
-    mcmc, fit, timing = run_sampler(claims_model, (claims, base, settings.model, settings.smooth), settings, key)
+    args = (claims, base, settings.model, settings.smooth, settings.solver)
+    mcmc, fit, timing = run_sampler(claims_model, args, settings, key)
     _check_chains_moved(mcmc)
     idata = mcmc.to_inference_data(log_likelihood=False)
     prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
-    prov |= {"claims": json.dumps(claims)}
+    prov |= {"claims": json.dumps(claims), "solver_settings": json.dumps(claims_solver_options(settings.solver))}
     idata.add_groups(constant_data=constant_data(base))
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)
