@@ -25,7 +25,7 @@ notebooks use is exported here; the underscored modules are implementation.
 - Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
-  `fate_check`, `FATE_NAMES`.
+  `fate_check`, `claims_solver_options`, `FATE_NAMES`.
 - Simulation-based calibration: `sbc`, `design_batch`, `simulate_design`, `rank_uniformity`.
 """
 
@@ -36,6 +36,7 @@ from ._claims import FATE_NAMES as FATE_NAMES
 from ._claims import calibrate_claims as calibrate_claims
 from ._claims import claims_log_likelihood as claims_log_likelihood
 from ._claims import claims_model as claims_model
+from ._claims import claims_solver_options as claims_solver_options
 from ._claims import fate_check as fate_check
 from ._claims import load_claims as load_claims
 from ._diagnostics import diagnostics as diagnostics
