@@ -644,6 +644,22 @@ def test_optima_outside_the_draws_are_reported():
     assert optima_outside_draws(one_mode, chains) == []
 
 
+def test_fit_provenance_records_the_solver_options():
+    """A trajectory fit records its solver's `SOLVER_SETTINGS`; a claims fit, whose fates are
+    solved with their own options, records those instead (one attribute, written once)."""
+    from sinkrise.calibration import SOLVER_SETTINGS, MapResult, claims_solver_options, fit_provenance
+
+    fit = MapResult({"C": np.asarray(1770.0)}, {}, np.zeros(1), np.zeros(1))
+    timing = {"mass_init": "laplace", "map": 1.0, "sample": 2.0, "nuts": 2.0}
+    for solver in ("quadrature", "diffrax"):
+        settings = FitSettings(solver=solver)
+        prov = fit_provenance(settings, fit, timing, sr.Params.paper())
+        assert json.loads(prov["solver_settings"]) == SOLVER_SETTINGS[solver]
+        claims = fit_provenance(settings, fit, timing, sr.Params.paper(), solver_options=claims_solver_options(solver))
+        assert json.loads(claims["solver_settings"]) == claims_solver_options(solver)
+    assert claims_solver_options("quadrature") != SOLVER_SETTINGS["quadrature"]  # n_grid differs
+
+
 def test_diagnostics_fail_loudly_on_a_missed_mode():
     import json
 

@@ -151,8 +151,9 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
     mcmc, fit, timing = run_sampler(claims_model, args, settings, key)
     _check_chains_moved(mcmc)
     idata = mcmc.to_inference_data(log_likelihood=False)
-    prov = fit_provenance(settings, fit, timing, base, [] if claims_file is None else [claims_file])
-    prov |= {"claims": json.dumps(claims), "solver_settings": json.dumps(claims_solver_options(settings.solver))}
+    files = [] if claims_file is None else [claims_file]
+    prov = fit_provenance(settings, fit, timing, base, files, solver_options=claims_solver_options(settings.solver))
+    prov |= {"claims": json.dumps(claims)}
     idata.add_groups(constant_data=constant_data(base))
     for group in idata.groups():
         getattr(idata, group).attrs.update(prov)

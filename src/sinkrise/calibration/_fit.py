@@ -113,9 +113,13 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
-def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=()) -> dict:
+def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=(),
+                   solver_options: dict | None = None) -> dict:  # fmt: skip
     """Provenance attributes common to every fit: package version, data hashes, variant, smooth,
-    seed, sampler settings, MAP values, mass-matrix start, wall times and the fixed parameters."""
+    seed, sampler settings, the solver's options (`solver_options`, default
+    `SOLVER_SETTINGS[settings.solver]`, those of a trajectory fit), MAP values, mass-matrix start,
+    wall times and the fixed parameters."""
+    solver_options = SOLVER_SETTINGS[settings.solver] if solver_options is None else solver_options
     return {
         "sinkrise_version": __version__,
         "source_commit": source_commit(),
@@ -126,7 +130,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "smooth_switch": settings.switch,
         "seed": settings.seed,
         "sampler": json.dumps(dataclasses.asdict(settings)),
-        "solver_settings": json.dumps(SOLVER_SETTINGS[settings.solver]),
+        "solver_settings": json.dumps(solver_options),
         "map_values": json.dumps({k: np.asarray(fit.values[k]).tolist() for k in REPORTED if k in fit.values}),
         "mass_matrix_init": timing["mass_init"],
         "wall_time_map_s": timing["map"],
