@@ -74,7 +74,7 @@ def one_fit(n, model, likelihood, out):
     jax.config.update("jax_enable_x64", True)
     import arviz as az
 
-    from sinkrise.calibration import SOLVER_SETTINGS, FitJob, FitSettings, run_fit_job
+    from sinkrise.calibration import SOLVER_SETTINGS, FitJob, FitSettings, max_rhat, run_fit_job
 
     SOLVER_SETTINGS["quadrature"]["n_nodes"] = n
     s = FitSettings(variant=model, likelihood=likelihood, chains=2, warmup=300, draws=300, seed=0, map_starts=8,
@@ -87,7 +87,7 @@ def one_fit(n, model, likelihood, out):
         "panels": n, "wall_s": time.perf_counter() - t0, "map_s": float(at["wall_time_map_s"]),
         "nuts_s": float(at["wall_time_nuts_s"]), "step": [float(x) for x in ss.step_size.mean("draw").values],
         "leapfrog": float(ss.n_steps.mean()), "divergences": int(ss.diverging.sum()),
-        "rhat": float(az.rhat(d).to_array().max()), "C": float(d.posterior.C.median()),
+        "rhat": max_rhat(d), "C": float(d.posterior.C.median()),
         "sigma_model": float(d.posterior.sigma_model.median()),
     }))  # fmt: skip
 

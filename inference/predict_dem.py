@@ -56,6 +56,7 @@ from sinkrise.calibration import (  # noqa: E402
     compact_fit,
     fitted_model,
     log_predictive_density,
+    max_rhat,
     predict_trajectories,
     psis_loo_by_run,
     run_fit_job,
@@ -236,12 +237,6 @@ def main(argv=None):
 def _pooled(scores):
     n = np.array([s["n"] for s in scores], float)
     return {k: float(np.sum(n * [s[k] for s in scores]) / n.sum()) for k in ("in50", "in90", "width90", "crps")}
-
-
-def max_rhat(idata) -> float:
-    """The largest R-hat over a fit's variables: the figure of the main table and of each
-    leave-one-run-out refit."""
-    return float(az.rhat(idata).to_array().max())
 
 
 def write_report(args, fits, loro, train, base, fit):

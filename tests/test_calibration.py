@@ -660,6 +660,19 @@ def test_fit_provenance_records_the_solver_options():
     assert claims_solver_options("quadrature") != SOLVER_SETTINGS["quadrature"]  # n_grid differs
 
 
+def test_max_rhat_is_the_worst_variable():
+    """`max_rhat`: one figure per fit, the largest R-hat over every variable and element; chains
+    that disagree in one element of one variable set it."""
+    from sinkrise.calibration import max_rhat
+
+    rng = np.random.default_rng(0)
+    mixed = {"C": rng.normal(1770, 10, (2, 400)), "w": rng.normal(0, 1, (2, 400, 3))}
+    assert max_rhat(az.from_dict(posterior=mixed)) < 1.01
+    split = dict(mixed, w=mixed["w"] + np.array([0.0, 3.0])[:, None, None] * np.array([0, 0, 1]))
+    assert max_rhat(az.from_dict(posterior=split)) == pytest.approx(float(az.rhat(split["w"][..., 2])), rel=1e-12)
+    assert max_rhat(az.from_dict(posterior=split)) > 1.5
+
+
 def test_diagnostics_fail_loudly_on_a_missed_mode():
     import json
 

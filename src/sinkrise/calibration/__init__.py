@@ -7,7 +7,7 @@ notebooks use is exported here; the underscored modules are implementation.
 - Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`, `FitError`,
   `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
-  `diagnostics`, `optima_outside_draws`, `save_idata`, `compact_fit`, `file_sha256`, `fit_provenance`,
+  `diagnostics`, `max_rhat`, `optima_outside_draws`, `save_idata`, `compact_fit`, `file_sha256`, `fit_provenance`,
   `SAMPLERS`, `VAR_NAMES`. Solver breakdowns inside a fit are rejected points: equinox runs in its
   NaN mode (`sinkrise.SOLVER_ERROR_MODE`).
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
@@ -40,6 +40,7 @@ from ._claims import claims_solver_options as claims_solver_options
 from ._claims import fate_check as fate_check
 from ._claims import load_claims as load_claims
 from ._diagnostics import diagnostics as diagnostics
+from ._diagnostics import max_rhat as max_rhat
 from ._diagnostics import optima_outside_draws as optima_outside_draws
 from ._fit import FitError as FitError
 from ._fit import FitJob as FitJob

@@ -15,7 +15,7 @@ from . import _programs as programs
 from ._map import MapResult
 from ._model import REPORTED
 
-__all__ = ["optima_outside_draws", "dead_chains", "diagnostics"]
+__all__ = ["optima_outside_draws", "dead_chains", "diagnostics", "max_rhat"]
 
 
 def dead_chains(fit) -> np.ndarray:
@@ -53,6 +53,12 @@ def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
     return [{"start": int(i), "potential": float(pot[i]), "distance": float(d_ends[i]),
              "draws_max_distance": float(d_draws), "draws_median_potential": u_med}
             for i in range(len(pot)) if np.isfinite(pot[i]) and pot[i] < u_med and d_ends[i] > d_draws]  # fmt: skip
+
+
+def max_rhat(idata: az.InferenceData) -> float:
+    """The largest R-hat (arviz's rank-normalised split R-hat) over every variable and element of
+    a fit's posterior: one figure per fit, as the prediction report's tables give it."""
+    return float(az.rhat(idata).to_array().max())
 
 
 def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float = 100.0) -> tuple[bool, str, object]:
