@@ -266,7 +266,6 @@ def trajectory_quadrature(
         amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes
     )
     dtype = jnp.result_type(float)
-    v0 = rate(h0)
     # `adjoint`: every value below is computed without a gradient, and the gradient comes from the
     # exact sensitivities of t(h) (module docstring, "Gradients"); otherwise reverse mode runs
     # through the discretisation itself
@@ -278,7 +277,12 @@ def trajectory_quadrature(
     half = 0.5 * (hi - lo)
     ug = (0.5 * (hi + lo))[:, None] + half[:, None] * x[None, :]
     hg = sg(h_of_u(ug))
-    rg_live = jax.vmap(jax.vmap(rate))(hg)  # depends on the parameters, amplitude and frequency only
+    h_nodes_live = h_of_u(u_nodes)
+    h_nodes = sg(h_nodes_live)
+    # dh/dt at h0, the Gauss points and the nodes through one call site (a smaller program to
+    # compile than three); the rates depend on the parameters, amplitude and frequency only
+    r_all = jax.vmap(rate)(jnp.concatenate([jnp.reshape(h0, (1,)), hg.reshape(-1), h_nodes]))
+    v0, rg_live, r_nodes_live = r_all[0], r_all[1 : 1 + hg.size].reshape(hg.shape), r_all[1 + hg.size :]
     rg = sg(rg_live)
     ok_g = d * rg > 0
     rg_safe = jnp.where(ok_g, rg, 1.0)  # double-where: a wrong-signed rate is flagged below
@@ -286,9 +290,6 @@ def trajectory_quadrature(
     dt_du = dhdu_g / rg_safe
     dt = half * jnp.sum(w[None, :] * dt_du, axis=1)
     t_nodes = jnp.concatenate([jnp.zeros(1, dtype), jnp.cumsum(dt)])
-    h_nodes_live = h_of_u(u_nodes)
-    h_nodes = sg(h_nodes_live)
-    r_nodes_live = jax.vmap(rate)(h_nodes)
     r_nodes = sg(r_nodes_live)
     ok_n = d * r_nodes > 0
     dhdu_n = sg(dh_du(u_nodes))
@@ -317,8 +318,9 @@ def trajectory_quadrature(
     for _ in range(n_newton):
         half_n = 0.5 * (u_t - u_left)
         un = (0.5 * (u_t + u_left))[:, None] + half_n[:, None] * x[None, :]
-        t_u = t_left + half_n * jnp.sum(w[None, :] * jax.vmap(jax.vmap(g))(un), axis=1)
-        g_t = jax.vmap(g)(u_t)
+        g_all = jax.vmap(g)(jnp.concatenate([un.reshape(-1), u_t]))  # one call site, as above
+        t_u = t_left + half_n * jnp.sum(w[None, :] * g_all[: un.size].reshape(un.shape), axis=1)
+        g_t = g_all[un.size :]
         du_dt_t = 1.0 / g_t  # du/dt at the save times, one Newton step behind (no new evaluation)
         step = (t_u - ts) / g_t
         u_t = jnp.clip(u_t - step, u_left, u_nodes[j + 1])
