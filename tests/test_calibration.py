@@ -223,7 +223,13 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
 # R-hat's authors recommend for its 1.01 threshold: at 2 chains the estimate is noisy at this ESS
 # (~450): the 32-panel likelihood gave R-hat 1.016 on v_inf with every truth inside its HDI, and
 # 4 x (300 + 250), the same 1000 draws, 1.006 in 6 min 16 s on a core shared with a fit (2026-12-20).
-RECOVERY_CHAINS, RECOVERY_DRAWS = 4, 250
+# 250 draws a chain was still too few for the threshold: the largest of 7 rank-normalised R-hats of
+# 4 independent AR(1) chains with this fit's ESS (about 0.6 per draw) is >= 1.01 a quarter of the time
+# at 250 draws, 2 % at 400 and never in 200 trials at 1000, and after the one-call-site quadrature
+# (8235052, values changed by 1e-15) this fit gave 1.011 (on CI and here at seed 0; 1.006 at seed 2;
+# at 400 draws 1.004-1.013 over seeds 0-2). At 1000 draws seeds 0-3 gave 1.0029-1.0039 with bulk
+# ESS >= 1862, 301-343 s on one core (188 s at 250 draws), 2026-12-21.
+RECOVERY_CHAINS, RECOVERY_DRAWS = 4, 1000
 RECOVERY_SETTINGS = ["--model", "derived", "--chains", str(RECOVERY_CHAINS), "--warmup", "300", "--draws",
                      str(RECOVERY_DRAWS), "--seed", "0", "--solver", "quadrature"]  # fmt: skip
 
@@ -231,7 +237,7 @@ RECOVERY_SETTINGS = ["--model", "derived", "--chains", str(RECOVERY_CHAINS), "--
 @pytest.fixture(scope="module")
 def recovery_fit(tmp_path_factory):
     """One CLI fit shared by the recovery and end-to-end tests: the 5 synthetic runs of
-    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 4 chains x (300 + 250)."""
+    `make_synthetic(seed=0)` (rising, sinking and equilibrating), 4 chains x (300 + 1000)."""
     tmp = tmp_path_factory.mktemp("recovery")
     ts = make_synthetic(seed=0)
     src = data.save(ts, tmp / "syn.nc")
