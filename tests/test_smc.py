@@ -2,6 +2,7 @@
 marginal likelihood against quadrature on a bimodal toy posterior, and the settings' error paths."""
 
 import json
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
@@ -148,3 +149,33 @@ def test_cli_reports_an_smc_failure_in_one_line():
     with pytest.raises(UserError, match="degenerated"):
         with _sampler_failure_as_user_error():
             raise _smc.SmcError("SMC population degenerated")
+
+
+def test_cli_smc_steps_reach_the_fit_and_bad_values_are_refused(tmp_path, monkeypatch, capsys):
+    """`calibrate --sampler smc --smc-steps N` hands N to the fit's settings (its help's default is the
+    library's); 0 steps, or the option without SMC, are refused in one line naming the option."""
+    import sinkrise.calibration
+    from sinkrise.cli import build_parser, main
+
+    seen = []
+
+    def stop(data, settings, **kwargs):  # stands in for the fit: records its settings, then stops
+        seen.append(settings)
+        raise ValueError("stopped before fitting")
+
+    monkeypatch.setattr(sinkrise.calibration, "calibrate", stop)
+    lab = str(Path(__file__).parents[1] / "data" / "dem" / "lab-trajectories.nc")
+    base = ["calibrate", lab, "--out", str(tmp_path / "p.nc"), "--quiet"]
+    assert main([*base, "--sampler", "smc", "--smc-steps", "7"]) == 2
+    assert seen[-1].sampler == "smc" and seen[-1].smc_steps == 7
+    assert main([*base, "--sampler", "smc"]) == 2 and seen[-1].smc_steps == FitSettings().smc_steps
+    assert "stopped before fitting" in capsys.readouterr().err
+    assert main([*base, "--sampler", "smc", "--smc-steps", "0"]) == 2
+    assert "`--smc-steps` (Metropolis steps per particle and stage) must be an integer >= 1, got 0" in (
+        capsys.readouterr().err
+    )
+    assert main([*base, "--smc-steps", "7"]) == 2
+    assert "`--smc-steps` applies to `--sampler smc` only" in capsys.readouterr().err
+    assert len(seen) == 2 and not (tmp_path / "p.nc").exists()
+    calibrate_help = build_parser()._subparsers._group_actions[0].choices["calibrate"].format_help()
+    assert f"(default: {FitSettings().smc_steps})" in " ".join(calibrate_help.split())

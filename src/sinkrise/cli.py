@@ -243,6 +243,12 @@ def cmd_calibrate(args):
         raise UserError("`--likelihood` applies to trajectory data; a claims fit has its own likelihood")
     if args.sampler == "smc" and args.draws < 2:
         raise UserError(f"`--draws` (SMC particles per population) must be an integer >= 2, got {args.draws}")
+    if args.smc_steps is not None and args.sampler != "smc":
+        raise UserError("`--smc-steps` applies to `--sampler smc` only")
+    if args.smc_steps is not None and args.smc_steps < 1:
+        raise UserError(f"`--smc-steps` (Metropolis steps per particle and stage) must be an integer >= 1, "
+                        f"got {args.smc_steps}")  # fmt: skip
+    smc = {} if args.smc_steps is None else {"smc_steps": args.smc_steps}
 
     def say(text):  # with --json, stdout holds the JSON object only
         print(text, file=sys.stderr if args.json else sys.stdout)
@@ -251,7 +257,7 @@ def cmd_calibrate(args):
                            warmup=args.warmup, draws=args.draws, seed=args.seed, progress=not args.quiet,
                            solver=args.solver, likelihood=args.likelihood, switch=args.switch,
                            map_starts=args.map_starts,
-                           map_steps=args.map_steps)  # fmt: skip
+                           map_steps=args.map_steps, **smc)  # fmt: skip
     if args.claims:
         from .calibration import calibrate_claims, fate_check, load_claims
 
@@ -520,6 +526,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
                         "draws = particles per population, no warmup")  # fmt: skip
+    c.add_argument("--smc-steps", type=int, default=None,
+                   help="SMC: random-walk Metropolis steps per particle and tempering stage (default: "
+                        "25); more move the particles further per stage, at proportional cost")  # fmt: skip
     c.add_argument("--solver", default="quadrature",  # calibration.DEFAULT_SOLVER (tested)
                    help="the likelihood's trajectory solver: quadrature (t(h) integrated and inverted, "
                         "default: with the soft switch a DEM fit is ~3x faster than with diffrax, same "
