@@ -155,6 +155,7 @@ def test_cli_smc_steps_reach_the_fit_and_bad_values_are_refused(tmp_path, monkey
     """`calibrate --sampler smc --smc-steps N` hands N to the fit's settings (its help's default is the
     library's); 0 steps, or the option without SMC, are refused in one line naming the option."""
     import sinkrise.calibration
+    from sinkrise._cli_reference import _subparsers
     from sinkrise.cli import build_parser, main
 
     seen = []
@@ -177,5 +178,5 @@ def test_cli_smc_steps_reach_the_fit_and_bad_values_are_refused(tmp_path, monkey
     assert main([*base, "--smc-steps", "7"]) == 2
     assert "`--smc-steps` applies to `--sampler smc` only" in capsys.readouterr().err
     assert len(seen) == 2 and not (tmp_path / "p.nc").exists()
-    calibrate_help = build_parser()._subparsers._group_actions[0].choices["calibrate"].format_help()
+    calibrate_help = dict(_subparsers(build_parser()))["calibrate"].format_help()
     assert f"(default: {FitSettings().smc_steps})" in " ".join(calibrate_help.split())
