@@ -13,13 +13,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-import arviz as az
 import jax
 
 jax.config.update("jax_enable_x64", True)
 
 from sinkrise import source_commit  # noqa: E402
-from sinkrise.calibration import FitSettings, calibrate, fit_header, loo_table, posterior_table, save_idata  # noqa: E402
+from sinkrise.calibration import (  # noqa: E402
+    FitSettings,
+    calibrate,
+    fit_header,
+    loo_table,
+    posterior_table,
+    reusable_fit,
+    save_idata,
+)
 from sinkrise.data import TrajectorySet, load, write_text  # noqa: E402
 from sinkrise.synthetic import make_synthetic  # noqa: E402
 
@@ -53,11 +60,13 @@ def main(argv=None):
     fits = {}
     for variant in ("derived", "paper"):
         path = Path(args.out) / f"compare-{variant}.nc"
-        if path.exists() and args.reuse:
-            fits[variant] = az.from_netcdf(str(path))
-            continue
         settings = FitSettings(variant=variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
                                seed=args.seed, progress=False)  # fmt: skip
+        ids = [r.run_id for r in ts.runs]
+        saved = reusable_fit(path, settings, ids, args.data, args.force) if args.reuse else None
+        if saved is not None:
+            fits[variant] = saved
+            continue
         fits[variant] = calibrate(ts, settings, data_files=args.data)
         save_idata(fits[variant], path, force=args.force)
     table, cmp = loo_table(fits)

@@ -13,7 +13,6 @@ import argparse
 import json
 from pathlib import Path
 
-import arviz as az
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -34,6 +33,7 @@ from sinkrise.calibration import (  # noqa: E402
     fit_header,
     load_claims,
     posterior_table,
+    reusable_fit,
     save_idata,
     vc_at,
 )
@@ -65,11 +65,10 @@ def main(argv=None):
     variants = [v for v in args.variants.split(",") if v]
     for variant in variants:
         path = out / f"claims-{variant}.nc"
-        if path.exists() and args.reuse:
-            idata = az.from_netcdf(str(path))
-        else:
-            settings = FitSettings(variant=variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
-                                   seed=args.seed, solver=args.solver, progress=False)  # fmt: skip
+        settings = FitSettings(variant=variant, chains=args.chains, warmup=args.warmup, draws=args.draws,
+                               seed=args.seed, solver=args.solver, progress=False)  # fmt: skip
+        idata = reusable_fit(path, settings, data_files=[args.claims], force=args.force) if args.reuse else None
+        if idata is None:
             idata = calibrate_claims(claims, settings, claims_file=args.claims)
             save_idata(idata, path, force=args.force)
         fits[variant] = idata

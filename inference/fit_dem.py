@@ -18,7 +18,6 @@ import argparse
 import json
 from pathlib import Path
 
-import arviz as az
 import jax
 import numpy as np
 
@@ -40,6 +39,7 @@ from sinkrise.calibration import (  # noqa: E402
     plot_run_bands,
     posterior_table,
     predict_trajectories,
+    reusable_fit,
     run_scores,
     save_idata,
     vc_at,
@@ -87,14 +87,15 @@ def main(argv=None):
 
     def fit(runs, variant, name, loro=False):
         path = out / f"{name}.nc"
-        if path.exists() and args.reuse:
-            return az.from_netcdf(str(path))
         chains, warmup, draws = (
             (args.loro_chains, args.loro_warmup, args.loro_draws) if loro else (args.chains, args.warmup, args.draws)
         )
         settings = FitSettings(variant=variant, chains=chains, warmup=warmup, draws=draws, seed=args.seed,
                                map_starts=8 if loro else FitSettings.map_starts, progress=False,
                                solver=args.solver, switch=args.switch)  # fmt: skip
+        saved = reusable_fit(path, settings, [r.run_id for r in runs], [args.data], args.force) if args.reuse else None
+        if saved is not None:
+            return saved
         # every fit padded to the longest run: leave-one-run-out fits share compiled programs
         idata = calibrate(TrajectorySet(runs, ts.attrs).validate(), settings, base, data_files=[args.data],
                           pad_to=max(len(r.t) for r in ts.runs))  # fmt: skip

@@ -18,7 +18,8 @@ the leave-one-run-out predictive densities, and PSIS-LOO from the fits to all 12
 pair without its exact refits joins the stacking only where every run's Pareto k allows).
 `--seeds 0,1` refits the best model with a second seed and reports R-hat over the chains of both.
 Fits are saved under --out and reused with --reuse (the script resumes: a fit already on disk is
-read, not redone).
+read, not redone, when it stands for the one asked: the same settings and runs, at least as many
+chains and draws, `calibration.reuse_mismatch`; any other is refitted, and the script says why).
 
 Every fit is also kept, compact, in the repository: `inference/fits/prediction/NAME.nc` (the
 leave-one-run-out fits under `loro/`; `--loro-pairs` chooses which pairs get them) holds its
@@ -59,6 +60,7 @@ from sinkrise.calibration import (  # noqa: E402
     max_rhat,
     predict_trajectories,
     psis_loo_by_run,
+    reuse_mismatch,
     run_fit_job,
     run_log_likelihood,
     run_scores,
@@ -157,8 +159,28 @@ def main(argv=None):
         ids = tuple(r.run_id for r in train.runs if r.run_id != leave_out)
         return FitJob(data=str(TRAIN), out=str(out / f"{name}.nc"), settings=settings, run_ids=ids, pad_to=pad)
 
+    saved_at, told = {}, set()
+
+    def saved(j):
+        """The saved fit that stands for job `j` (under --out, else in the archive), or None: a fit
+        made with other settings, fewer chains or draws, or other runs or data is not reused
+        (`reuse_mismatch`), and the first time one is passed over the script says why."""
+        if j.out not in saved_at:
+            saved_at[j.out] = None
+            for path in (Path(j.out), archived(Path(j.out))):
+                if not path.exists():
+                    continue
+                why = reuse_mismatch(az.from_netcdf(path), j.settings, j.run_ids, [j.data])
+                if why is None:
+                    saved_at[j.out] = path
+                    break
+                if path not in told:
+                    told.add(path)
+                    print(f"{path.name}: the saved fit is not reused ({why})", flush=True)
+        return saved_at[j.out]
+
     def on_disk(j):
-        return Path(j.out).exists() or archived(Path(j.out)).exists()
+        return saved(j) is not None
 
     def fit_all(jobs: dict):
         """Every job not on disk (all of them without --reuse), fanned out on the engine; each fit is
@@ -166,13 +188,19 @@ def main(argv=None):
         todo = [j for j in jobs.values() if not (args.reuse and on_disk(j))]
         for j in todo:
             Path(j.out).unlink(missing_ok=True)
+            saved_at.pop(j.out, None)
 
         def keep(j, fresh):  # the compact copy of a fit just made (fresh), or of one the archive lacks
-            out = Path(j.out)
-            if out.exists() and (fresh or not archived(out).exists()):
-                archived(out).parent.mkdir(parents=True, exist_ok=True)
-                with atomic_path(archived(out)) as tmp:
-                    compact_fit(az.from_netcdf(out)).to_netcdf(tmp)
+            out, arch = Path(j.out), archived(Path(j.out))
+            if not out.exists():
+                return
+            if not fresh:  # a fit under --out that stands for the job, the archive's copy does not
+                if saved(j) != out or (arch.exists() and reuse_mismatch(az.from_netcdf(arch), j.settings,
+                                                                         j.run_ids, [j.data]) is None):  # fmt: skip
+                    return
+            arch.parent.mkdir(parents=True, exist_ok=True)
+            with atomic_path(arch) as tmp:
+                compact_fit(az.from_netcdf(out)).to_netcdf(tmp)
 
         t0 = time.perf_counter()
         # each fit archived as it ends (in this process or on the cluster), so that a run stopped
@@ -183,8 +211,7 @@ def main(argv=None):
         fits = {}
         for k, j in jobs.items():
             keep(j, fresh=False)
-            out = Path(j.out)
-            fits[k] = az.from_netcdf(out if out.exists() else archived(out))
+            fits[k] = az.from_netcdf(saved(j))
         return fits
 
     def fit(runs, model, lik, name, seed=args.seed):  # one more fit (the second seed of the best model)
@@ -197,7 +224,9 @@ def main(argv=None):
             missing = [f"{m}/{x}" for (m, x), j in grid.items() if not on_disk(j)]
             grid = {k: j for k, j in grid.items() if on_disk(j)}
             if missing:
-                print(f"--available: reporting without {', '.join(missing)} (not fitted yet)", flush=True)
+                print(
+                    f"--available: reporting without {', '.join(missing)} (not fitted with these settings)", flush=True
+                )
             args.missing = missing
         fits = fit_all(grid)
         loro = {}
@@ -266,7 +295,8 @@ def write_report(args, fits, loro, train, base, fit):
                                             "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
          + ".", ""]  # fmt: skip
     if args.missing:
-        L += [f"**Partial report**: not fitted (neither under --out nor in `inference/fits/prediction`), so absent "
+        L += [f"**Partial report**: not fitted with these settings (neither under --out nor in "
+              "`inference/fits/prediction`; a fit made with other settings or fewer draws is not reused), so absent "
               f"from every table: {', '.join(args.missing)}. Fits made before the archive existed were not kept; "
               "`git log -p docs/dem-prediction.md` shows the earlier reports that scored them.", ""]  # fmt: skip
     # summary per model
@@ -462,7 +492,7 @@ def write_report(args, fits, loro, train, base, fit):
         L.append("")
         if args.loro_missing or len(loro) < len(fits):
             part = args.loro_partial
-            absent = [label[k] + (f" ({part[k]} of {len(train.runs)} fits archived so far)" if part.get(k) else "")
+            absent = [label[k] + (f" ({part[k]} of {len(train.runs)} fits archived with these settings)" if part.get(k) else "")
                       for k in fits if k not in loro]  # fmt: skip
             L += [f"Leave-one-run-out fits exist for {len(loro)} of the {len(fits)} pairs; not run for: "
                   f"{', '.join(absent)} (`--loro --loro-pairs MODEL/LIKELIHOOD`, 12 fits each). The stacking weights "

@@ -8,6 +8,7 @@ notebooks use is exported here; the underscored modules are implementation.
   `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
   `diagnostics`, `max_rhat`, `optima_outside_draws`, `save_idata`, `compact_fit`, `file_sha256`, `fit_provenance`,
+  `reuse_mismatch` and `reusable_fit` (whether a saved fit stands for a new one: what the scripts' `--reuse` checks),
   `SAMPLERS`, `VAR_NAMES`. Solver breakdowns inside a fit are rejected points: equinox runs in its
   NaN mode (`sinkrise.SOLVER_ERROR_MODE`).
 - The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
@@ -51,6 +52,8 @@ from ._fit import run_fit_job as run_fit_job
 from ._io import COMPACT_GROUPS as COMPACT_GROUPS
 from ._io import compact_fit as compact_fit
 from ._io import file_sha256 as file_sha256
+from ._io import reusable_fit as reusable_fit
+from ._io import reuse_mismatch as reuse_mismatch
 from ._io import save_idata as save_idata
 from ._likelihood import LIKELIHOODS as LIKELIHOODS
 from ._likelihood import OUResiduals as OUResiduals

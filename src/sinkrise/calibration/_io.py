@@ -1,16 +1,20 @@
-"""Writing a fit: the posterior file (netCDF, atomic, never overwritten unasked) and the data
-files' hashes recorded in its provenance."""
+"""Writing a fit: the posterior file (netCDF, atomic, never overwritten unasked), the data
+files' hashes recorded in its provenance, and whether a saved fit can stand for a new one
+(`reuse_mismatch`, what the scripts' `--reuse` asks)."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
+import json
 from pathlib import Path
 
 import arviz as az
 
 from .._atomic import atomic_path, refuse_overwrite
+from ._meta import UNRECORDED_SWITCH, runs_of
 
-__all__ = ["save_idata", "file_sha256", "compact_fit", "COMPACT_GROUPS"]
+__all__ = ["save_idata", "file_sha256", "compact_fit", "COMPACT_GROUPS", "reuse_mismatch", "reusable_fit"]
 
 # what a fit needs to be predicted from again and diagnosed: its draws with the provenance in
 # their attrs, the sampler's statistics, and the run metadata
@@ -42,3 +46,69 @@ def compact_fit(idata: az.InferenceData) -> az.InferenceData:
     `predict_trajectories`, R-hat and the posterior tables work on it as on the full fit; LOO and
     LOO-PIT need the full one."""
     return az.InferenceData(**{g: getattr(idata, g) for g in COMPACT_GROUPS if g in idata.groups()})
+
+
+# settings a saved fit may exceed and still stand for the asked one (longer chains, more MAP
+# starts); those that do not change the posterior are not compared; every other one must be equal
+_AT_LEAST = ("chains", "warmup", "draws", "map_steps", "map_starts")
+_NOT_COMPARED = ("progress", "ppc_draws")
+# what a fit made before a setting was recorded used: the A/B switch (`_meta.UNRECORDED_SWITCH`)
+# and the solver (diffrax, the only one before the quadrature)
+_UNRECORDED = {"switch": UNRECORDED_SWITCH, "solver": "diffrax"}
+
+
+def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=()) -> str | None:
+    """Why the saved fit `idata` cannot stand for a fit of `run_ids` (None: not compared) of
+    `data_files` with `settings` (a `FitSettings`), or None when it can: every recorded setting
+    that shapes the posterior equal to the asked one, the chains, warmup, draws and MAP starts at
+    least as many, the same runs, and data files with the same content (SHA-256) as those the fit
+    read. A setting the fit does not record counts as the value the code used before it was
+    recorded (`_UNRECORDED`), or as a difference where there was none."""
+    attrs = idata.posterior.attrs
+    try:
+        saved = json.loads(attrs["sampler"])
+    except (KeyError, TypeError, ValueError):
+        return "it records no sampler settings"
+    saved.setdefault("switch", attrs.get("smooth_switch", _UNRECORDED["switch"]))
+    saved.setdefault("solver", _UNRECORDED["solver"])
+    why = []
+    for name, want in dataclasses.asdict(settings).items():
+        if name in _NOT_COMPARED:
+            continue
+        if name not in saved:
+            why.append(f"{name} not recorded (asked {want})")
+        elif name in _AT_LEAST:
+            if saved[name] < want:
+                why.append(f"{name} {saved[name]} < {want} asked")
+        elif saved[name] != want:
+            why.append(f"{name} {saved[name]!r}, asked {want!r}")
+    if run_ids is not None:
+        fitted = sorted(r["run_id"] for r in runs_of(idata))
+        if fitted != sorted(run_ids):
+            why.append(f"runs {', '.join(fitted) or 'none'}, asked {', '.join(sorted(run_ids))}")
+    if data_files:
+        try:
+            read = sorted(json.loads(attrs["data_sha256"]).values())
+        except (KeyError, TypeError, ValueError):
+            read = None
+        if read != sorted(file_sha256(f) for f in data_files):
+            why.append("its data files differ from " + ", ".join(str(f) for f in data_files))
+    return "; ".join(why) or None
+
+
+def reusable_fit(path, settings, run_ids=None, data_files=(), force: bool = False) -> az.InferenceData | None:
+    """The fit saved at `path` when it stands for the asked one (`reuse_mismatch`), None when
+    there is none or, with `force`, when it was made otherwise (the caller refits and replaces it).
+    Without `force` such a fit raises FileExistsError naming the difference: what `--reuse` reads
+    is never a fit of other settings, and no result file is overwritten unasked."""
+    path = Path(path)
+    if not path.exists():
+        return None
+    idata = az.from_netcdf(path)
+    why = reuse_mismatch(idata, settings, run_ids, data_files)
+    if why is None:
+        return idata
+    if force:
+        return None
+    raise FileExistsError(f"{path} was made otherwise than asked ({why}): not reused; --force refits and "
+                          "replaces it, or choose another --out")  # fmt: skip
