@@ -36,6 +36,12 @@ def toy_run():
     )
 
 
+@pytest.fixture(scope="module")
+def toy_run_hmc():
+    return _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), chains=4, particles=1000,
+                           num_mcmc_steps=5, kernel="hmc", progress=False)  # fmt: skip
+
+
 def test_density_split_adds_up_to_minus_the_potential():
     """log q (the base densities the first population is drawn from) + log p/q (the tempered
     part: the factor and the likelihood) = minus numpyro's potential."""
@@ -77,6 +83,27 @@ def test_smc_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run):
     assert abs(b.mean() - mean_b) < 0.15 * sd_b and abs(b.std() / sd_b - 1) < 0.1, (b.mean(), mean_b, b.std(), sd_b)
 
 
+@pytest.mark.extended
+def test_smc_with_hmc_moves_weights_modes_by_their_mass_and_estimates_the_evidence(toy_run_hmc):
+    """The HMC kernel (gradients, step sizes tuned per particle by blackjax's pretuning) on the
+    same toy: the modes' masses and log Z against quadrature as the random walk's, its step sizes
+    chosen well below the first guess d^(-1/4) (the population's covariance spans both modes, each
+    mode is narrow) with a useful acceptance rate."""
+    r = toy_run_hmc
+    Z = integrate.dblquad(_density, -8, 8, -15, 15, epsabs=1e-13)[0]
+    p_pos = integrate.dblquad(_density, 0, 8, -15, 15, epsabs=1e-13)[0] / Z
+    a = np.asarray(r.chains.z["a"])
+    assert abs((a > 0).mean() - p_pos) < 0.05, ((a > 0).mean(axis=1), p_pos)
+    assert np.all(((a > 0).mean(axis=1) > 0.55) & ((a > 0).mean(axis=1) < 0.85))
+    assert abs(np.mean(r.log_evidence) - np.log(Z)) < 0.15, (r.log_evidence, np.log(Z))
+    for betas in r.betas:
+        assert betas[0] == 0.0 and betas[-1] == 1.0 and np.all(np.diff(betas) > 0)
+    step = r.chains.step_size[:, 0]
+    assert np.all((step > 0) & (step < 0.5 * 2**-0.25)), step
+    assert 0.2 < r.acceptance[-1] < 0.95, r.acceptance
+    assert np.all(r.chains.num_steps == 5 * _smc.HMC_LEAPFROG)
+
+
 def test_smc_covers_the_optima_a_local_search_finds(toy_run):
     fit = map_fit(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(2), steps=300, n_starts=8, n_screen=64)
     ends = np.asarray(fit.ends["a"])[np.isfinite(fit.start_losses)]
@@ -95,6 +122,10 @@ def test_smc_settings_errors():
         _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), ess_target=0.0, progress=False)
     with pytest.raises(ValueError, match="`smc_steps` must be >= 1"):
         FitSettings(smc_steps=0)
+    with pytest.raises(ValueError, match="`smc_kernel` must be one of rw, hmc"):
+        FitSettings(smc_kernel="mala")
+    with pytest.raises(ValueError, match="`kernel` must be one of rw, hmc, got 'mala'"):
+        _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), kernel="mala", progress=False)
     with pytest.raises(ValueError, match="`particles` >= 2"):
         _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), particles=1, progress=False)
 
@@ -178,5 +209,16 @@ def test_cli_smc_steps_reach_the_fit_and_bad_values_are_refused(tmp_path, monkey
     assert main([*base, "--smc-steps", "7"]) == 2
     assert "`--smc-steps` applies to `--sampler smc` only" in capsys.readouterr().err
     assert len(seen) == 2 and not (tmp_path / "p.nc").exists()
-    calibrate_help = dict(_subparsers(build_parser()))["calibrate"].format_help()
-    assert f"(default: {FitSettings().smc_steps})" in " ".join(calibrate_help.split())
+    calibrate_help = " ".join(dict(_subparsers(build_parser()))["calibrate"].format_help().split())
+    assert f"(default: {FitSettings().smc_steps})" in calibrate_help
+    # --smc-kernel the same way: it reaches the settings, and is refused without SMC or unknown
+    assert main([*base, "--sampler", "smc", "--smc-kernel", "hmc", "--smc-steps", "3"]) == 2
+    assert seen[-1].smc_kernel == "hmc" and seen[-1].smc_steps == 3
+    assert main([*base, "--sampler", "smc"]) == 2 and seen[-1].smc_kernel == FitSettings().smc_kernel == "rw"
+    capsys.readouterr()
+    assert main([*base, "--smc-kernel", "hmc"]) == 2
+    assert "`--smc-kernel` applies to `--sampler smc` only" in capsys.readouterr().err
+    assert main([*base, "--sampler", "smc", "--smc-kernel", "mala"]) == 2
+    assert "`--smc-kernel` must be one of rw, hmc" in capsys.readouterr().err
+    assert len(seen) == 4 and not (tmp_path / "p.nc").exists()
+    assert f"{_smc.HMC_LEAPFROG} leapfrog steps a move" in calibrate_help

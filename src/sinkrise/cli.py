@@ -226,7 +226,16 @@ def cmd_calibrate(args):
     from ._atomic import write_text
     from ._models import Model
     from ._validate import VARIANTS, check_choice
-    from .calibration import LIKELIHOODS, SAMPLERS, SOLVER_SETTINGS, FitSettings, calibrate, diagnostics, save_idata
+    from .calibration import (
+        LIKELIHOODS,
+        SAMPLERS,
+        SMC_KERNELS,
+        SOLVER_SETTINGS,
+        FitSettings,
+        calibrate,
+        diagnostics,
+        save_idata,
+    )
 
     out = _check_new(Path(args.out), args.force)
     report = _check_new(out.with_suffix(".txt"), args.force)
@@ -248,7 +257,12 @@ def cmd_calibrate(args):
     if args.smc_steps is not None and args.smc_steps < 1:
         raise UserError(f"`--smc-steps` (Metropolis steps per particle and stage) must be an integer >= 1, "
                         f"got {args.smc_steps}")  # fmt: skip
+    if args.smc_kernel is not None and args.sampler != "smc":
+        raise UserError("`--smc-kernel` applies to `--sampler smc` only")
+    if args.smc_kernel is not None:
+        check_choice("--smc-kernel", args.smc_kernel, SMC_KERNELS, UserError)
     smc = {} if args.smc_steps is None else {"smc_steps": args.smc_steps}
+    smc |= {} if args.smc_kernel is None else {"smc_kernel": args.smc_kernel}
 
     def say(text):  # with --json, stdout holds the JSON object only
         print(text, file=sys.stderr if args.json else sys.stdout)
@@ -527,8 +541,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
                         "draws = particles per population, no warmup")  # fmt: skip
     c.add_argument("--smc-steps", type=int, default=None,
-                   help="SMC: random-walk Metropolis steps per particle and tempering stage (default: "
-                        "25); more move the particles further per stage, at proportional cost")  # fmt: skip
+                   help="SMC: Metropolis moves (random-walk steps, or HMC moves with --smc-kernel hmc) per "
+                        "particle and tempering stage (default: 25); more move the particles further per "
+                        "stage, at proportional cost")  # fmt: skip
+    c.add_argument("--smc-kernel", default=None,
+                   help="SMC: the moves, rw (random-walk Metropolis, default) or hmc (HMC with gradients, "
+                        "10 leapfrog steps a move, step sizes tuned per particle; a few moves a stage, "
+                        "e.g. --smc-steps 5)")  # fmt: skip
     c.add_argument("--solver", default="quadrature",  # calibration.DEFAULT_SOLVER (tested)
                    help="the likelihood's trajectory solver: quadrature (t(h) integrated and inverted, "
                         "default: with the soft switch a DEM fit is ~3x faster than with diffrax, same "

@@ -17,7 +17,7 @@ notebooks use is exported here; the underscored modules are implementation.
 - Likelihoods of a trajectory (`_likelihood`): `LIKELIHOODS`, `trajectory_likelihood`,
   `OUResiduals` (errors correlated in time), `tau_prior`, `rate_prior`, `rate_scaled` (a run's own rate).
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
-  `smc_chains`, `SmcError`, `SmcResult`.
+  `smc_chains`, `SmcError`, `SmcResult`, `SMC_KERNELS` (its moves: random walk or HMC).
 - Run metadata (the `constant_data` group): `constant_data`, `runs_of`, `observation_times`,
   `base_from`, `is_posterior`.
 - Predicting runs (`_predict`): `predict_trajectories`, `run_scores` (RMSE, band coverage and
@@ -110,6 +110,7 @@ from ._sbc import design_batch as design_batch
 from ._sbc import rank_uniformity as rank_uniformity
 from ._sbc import sbc as sbc
 from ._sbc import simulate_design as simulate_design
+from ._smc import KERNELS as SMC_KERNELS  # noqa: F401 (public: the SMC moves)
 from ._smc import SmcError as SmcError
 from ._smc import SmcResult as SmcResult
 from ._smc import smc_chains as smc_chains

@@ -34,6 +34,7 @@ from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
 from ._model import DEFAULT_SOLVER, LIKELIHOODS, REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
 from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler
+from ._smc import KERNELS as SMC_KERNELS
 
 __all__ = [
     "FitSettings",
@@ -82,7 +83,8 @@ class FitSettings:
     likelihood: str = "iid"  # the error model: "iid", "ou" (errors correlated in time) or "rate" (a rate per run)
     switch: str = DEFAULT_SWITCH  # the smooth model's A/B switch: "soft" or "clipped" (`sinkrise.Model`)
     smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
-    smc_steps: int = 25  # SMC: random-walk Metropolis steps per particle and stage
+    smc_steps: int = 25  # SMC: Metropolis (random walk) or HMC moves per particle and stage
+    smc_kernel: str = "rw"  # SMC: the moves, "rw" (random-walk Metropolis) or "hmc" (`_smc.KERNELS`)
 
     def __post_init__(self):
         check_choice("sampler", self.sampler, SAMPLERS, ValueError)
@@ -92,6 +94,7 @@ class FitSettings:
         check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)
         check_choice("likelihood", self.likelihood, LIKELIHOODS, ValueError)
         check_choice("switch", self.switch, Model.SWITCHES, ValueError)
+        check_choice("smc_kernel", self.smc_kernel, SMC_KERNELS, ValueError)
         if not (int(self.smc_steps) >= 1):
             raise ValueError(f"`smc_steps` must be >= 1, got {self.smc_steps}")
         if not (int(self.map_starts) >= 1):

@@ -52,9 +52,9 @@ def compact_fit(idata: az.InferenceData) -> az.InferenceData:
 # starts); those that do not change the posterior are not compared; every other one must be equal
 _AT_LEAST = ("chains", "warmup", "draws", "map_steps", "map_starts")
 _NOT_COMPARED = ("progress", "ppc_draws")
-# what a fit made before a setting was recorded used: the A/B switch (`_meta.UNRECORDED_SWITCH`)
-# and the solver (diffrax, the only one before the quadrature)
-_UNRECORDED = {"switch": UNRECORDED_SWITCH, "solver": "diffrax"}
+# what a fit made before a setting was recorded used: the A/B switch (`_meta.UNRECORDED_SWITCH`),
+# the solver (diffrax, the only one before the quadrature) and SMC's random walk
+_UNRECORDED = {"switch": UNRECORDED_SWITCH, "solver": "diffrax", "smc_kernel": "rw"}
 
 
 def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=()) -> str | None:
@@ -70,7 +70,8 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     except (KeyError, TypeError, ValueError):
         return "it records no sampler settings"
     saved.setdefault("switch", attrs.get("smooth_switch", _UNRECORDED["switch"]))
-    saved.setdefault("solver", _UNRECORDED["solver"])
+    for name in ("solver", "smc_kernel"):
+        saved.setdefault(name, _UNRECORDED[name])
     why = []
     for name, want in dataclasses.asdict(settings).items():
         if name in _NOT_COMPARED:

@@ -81,7 +81,7 @@ def run_sampler(model_fn, model_args, settings: FitSettings, key):
     matrix and `settings.chains` vectorised chains started from independent draws of that Laplace
     approximation (`chain_starts`). SMC: blackjax's tempered SMC from the sample sites' base
     densities (`_smc.smc_chains`, `settings.chains` populations of `settings.draws` particles,
-    `settings.smc_steps` Metropolis steps per stage); the MAP then serves
+    `settings.smc_steps` moves of `settings.smc_kernel` per stage); the MAP then serves
     the multimodality check and the provenance only. Returns (SamplerFit, MapResult, timings).
     The compiled programs are shared by every fit of the same model, static arguments and shapes.
     Solver breakdowns at extreme parameters are rejections, not errors (NaN: `sinkrise._errors_mode`)."""
@@ -112,7 +112,7 @@ def _run_sampler(model_fn, model_args, settings: FitSettings, key):
 
         res = smc_chains(model_fn, model_args, k_mcmc, chains=settings.chains, particles=settings.draws,
                          ess_target=settings.smc_ess, num_mcmc_steps=settings.smc_steps,
-                         progress=settings.progress)  # fmt: skip
+                         kernel=settings.smc_kernel, progress=settings.progress)  # fmt: skip
         chains = res.chains
         extra = {"smc_betas": [b.tolist() for b in res.betas], "smc_log_evidence": res.log_evidence.tolist(),
                  "smc_stages": res.stages.tolist(), "smc_acceptance": res.acceptance.tolist()}  # fmt: skip

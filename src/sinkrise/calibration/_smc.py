@@ -21,7 +21,21 @@ times a factor s per population that follows the stage's acceptance rate towards
 than either mode, and without s its acceptance fell to 2 % on the bimodal test posterior. A
 basin keeps the share of particles its posterior mass gives it, which the reweighting sets while
 the tempered density is still wide enough for particles to reach every basin; no chain has to
-cross a barrier at b = 1. The sum of the stages' log mean incremental weights estimates the log
+cross a barrier at b = 1.
+
+The moves may instead be HMC (`kernel="hmc"`, `FitSettings.smc_kernel`): `num_mcmc_steps` HMC
+moves of `HMC_LEAPFROG` leapfrog steps each, with the covariance of the particles a stage starts
+from as the inverse mass matrix and a step size per particle chosen by blackjax's `pretuning`
+(Buchholz, Chopin & Jacob 2021): before a stage's moves every particle takes one trial step with
+its own step size, the step sizes are resampled in proportion to the trials' expected squared
+jump and perturbed (noise of sd `HMC_LOG_STEP_NOISE` on the log step); the first stage's step
+sizes spread over `HMC_LOG_STEP_RANGE` in log below d^(-1/4). Gradients move a particle much
+further per density evaluation than a random walk in many dimensions (the 24 of the
+persistent-lift rate fit, where 25 and 100 random-walk steps per stage did not mix). On the
+bimodal test posterior both kernels give the modes' masses and the evidence
+(tests/test_smc.py).
+
+The sum of the stages' log mean incremental weights estimates the log
 marginal likelihood (`log_evidence`; the factors that turn the base densities into the
 documented priors are part of p / q, so the estimate is of the model's evidence).
 
@@ -52,6 +66,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from blackjax.smc.inner_kernel_tuning import StateWithParameterOverride
+from blackjax.smc.pretuning import build_pretune
 from blackjax.smc.resampling import systematic
 from numpyro.distributions import biject_to
 
@@ -139,49 +155,90 @@ def log_density_split(model_fn, model_args, zs: dict):
     return _split_batch(model_fn, dynamic, static, layout, _ravel(zs, layout, 1))
 
 
-def _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps):
-    """blackjax's adaptive tempered SMC with random-walk moves tuned from the particles."""
+KERNELS = ("rw", "hmc")  # the inner kernels: random-walk Metropolis, HMC
+HMC_LEAPFROG = 10  # leapfrog steps of one HMC move
+HMC_LOG_STEP_NOISE = 0.2  # sd of the noise on the log step sizes between stages (pretuning)
+HMC_LOG_STEP_RANGE = 5.0  # the first stage's log step sizes span this below d^(-1/4)
+
+
+def _first_scale(kernel: str, d: int) -> float:
+    """The random walk's 2.38 / sqrt(d) (times the particles' covariance root); HMC's step
+    d^(-1/4) in the metric of the particles' covariance (Beskos et al. 2013)."""
+    return 2.38 / math.sqrt(d) if kernel == "rw" else d**-0.25
+
+
+def _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel="rw", n_particles=None):
+    """blackjax's adaptive tempered SMC with random-walk moves tuned from the particles
+    (`inner_kernel_tuning`), or HMC moves with the particles' covariance as inverse mass matrix
+    and a step size per particle tuned before each stage (`pretuning`, below)."""
     sites = programs._latent_sites(model_fn, dynamic, static)
     log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
     d = _dim(layout)
-    rw = blackjax.additive_step_random_walk.build_kernel()
+    if kernel == "rw":
+        rw = blackjax.additive_step_random_walk.build_kernel()
 
-    def step(key, state, logdensity, sigma):
-        return rw(key, state, logdensity, blackjax.mcmc.random_walk.normal(sigma))
+        def step(key, state, logdensity, sigma):
+            return rw(key, state, logdensity, blackjax.mcmc.random_walk.normal(sigma))
 
-    return blackjax.inner_kernel_tuning(
-        smc_algorithm=blackjax.adaptive_tempered_smc,
-        logprior_fn=log_q,
-        loglikelihood_fn=log_ratio,
-        mcmc_step_fn=step,
-        mcmc_init_fn=blackjax.additive_step_random_walk.init,
-        resampling_fn=systematic,
-        mcmc_parameter_update_fn=lambda key, state, info: {"sigma": _proposal_root(state.particles, d)[None]},
-        initial_parameter_value={"sigma": jnp.eye(d)[None] * (2.38 / math.sqrt(d))},
-        num_mcmc_steps=num_mcmc_steps,
-        target_ess=ess_target,
-    )
+        return blackjax.inner_kernel_tuning(
+            smc_algorithm=blackjax.adaptive_tempered_smc,
+            logprior_fn=log_q,
+            loglikelihood_fn=log_ratio,
+            mcmc_step_fn=step,
+            mcmc_init_fn=blackjax.additive_step_random_walk.init,
+            resampling_fn=systematic,
+            mcmc_parameter_update_fn=lambda key, state, info: {"sigma": _proposal_root(state.particles, d)[None]},
+            initial_parameter_value={"sigma": jnp.eye(d)[None] * _first_scale(kernel, d)},
+            num_mcmc_steps=num_mcmc_steps,
+            target_ess=ess_target,
+        )
+    hmc = blackjax.hmc.build_kernel()
+
+    def step(key, state, logdensity, log_step, inverse_mass_matrix):
+        return hmc(key, state, logdensity, jnp.exp(log_step), inverse_mass_matrix, HMC_LEAPFROG)
+
+    # Buchholz, Chopin & Jacob (2021): before each stage's moves, one trial HMC step of every
+    # particle with its own step size; the step sizes are resampled by the expected squared jump
+    # of their trials and perturbed (noise on the log step: a relative change)
+    tune = build_pretune(blackjax.hmc.init, step, alpha=1e-8, sigma_parameters={"log_step": jnp.asarray(HMC_LOG_STEP_NOISE)},
+                         n_particles=n_particles)  # fmt: skip
+
+    def pretune(key, state, logposterior):  # the metric from the particles the stage starts from
+        cov = _covariance(state.sampler_state.particles, d)[None]
+        return tune(key, StateWithParameterOverride(state.sampler_state, {**state.parameter_override,
+                                                                          "inverse_mass_matrix": cov}), logposterior)  # fmt: skip
+
+    # the first step sizes spread evenly in log over HMC_LOG_STEP_RANGE below d^(-1/4), for the trials to choose from
+    spread = jnp.linspace(0.0, -HMC_LOG_STEP_RANGE, n_particles)
+    first = {"log_step": math.log(_first_scale(kernel, d)) + spread, "inverse_mass_matrix": jnp.eye(d)[None]}
+    return blackjax.pretuning(blackjax.adaptive_tempered_smc, log_q, log_ratio, step, blackjax.hmc.init, systematic,
+                              num_mcmc_steps, first, pretune, target_ess=ess_target)  # fmt: skip
+
+
+def _covariance(particles, d):
+    """The particles' covariance (d, d), regularised."""
+    cov = blackjax.smc.tuning.from_particles.particles_covariance_matrix(particles)
+    return jnp.reshape(cov, (d, d)) + 1e-10 * jnp.eye(d)
 
 
 def _proposal_root(particles, d):
     """A square root of (2.38^2 / d) Sigma, Sigma the particles' covariance (regularised)."""
-    cov = blackjax.smc.tuning.from_particles.particles_covariance_matrix(particles)
-    cov = jnp.reshape(cov, (d, d)) + 1e-10 * jnp.eye(d)
-    lam, vec = jnp.linalg.eigh(cov)
+    lam, vec = jnp.linalg.eigh(_covariance(particles, d))
     return vec * jnp.sqrt(jnp.maximum(lam, 0.0)) * (2.38 / math.sqrt(d))
 
 
 _PROGRAMS: dict = {}
 
 
-def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps):
+def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel="rw"):
     """(init, stage) for this model, static arguments and settings, jitted once: both take the
     data (`dynamic`) as an argument and advance every population (leading axis) at once."""
-    key = (model_fn, programs._static_key(static), layout, float(ess_target), int(num_mcmc_steps))
+    key = (model_fn, programs._static_key(static), layout, float(ess_target), int(num_mcmc_steps), kernel)
+    layout_dim = _dim(layout)
     if key not in _PROGRAMS:
 
         def init(X, dynamic):  # -> (SMC states, log p/q floored, log q + log p/q: log p where finite)
-            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps)
+            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel, X.shape[1])
             sites = programs._latent_sites(model_fn, dynamic, static)
             log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
             states = jax.vmap(alg.init)(X)
@@ -189,14 +246,19 @@ def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps):
             return states, ratio, jax.vmap(jax.vmap(log_q))(X) + ratio
 
         def stage(states, scale, keys, dynamic):
-            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps)
+            n = states.sampler_state.particles.shape[1]
+            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel, n)
             states, info = jax.vmap(alg.step)(keys, states)
             rate = info.update_info.acceptance_rate
             acc = jnp.mean(rate, axis=tuple(range(1, rate.ndim)))
-            # the proposal's scale follows the acceptance rate towards 0.234 from stage to stage
-            scale = scale * jnp.clip(acc / 0.234, 0.25, 4.0)
-            sigma = states.parameter_override["sigma"] * scale[:, None, None, None]
-            states = states._replace(parameter_override={"sigma": sigma})
+            if kernel == "hmc":  # step sizes tuned by pretuning: the scale reports their mean
+                scale = jnp.mean(jnp.exp(states.parameter_override["log_step"]), axis=1) / _first_scale(
+                    kernel, layout_dim
+                )
+            else:  # the proposal's scale follows the acceptance rate towards 0.234 from stage to stage
+                scale = scale * jnp.clip(acc / 0.234, 0.25, 4.0)
+                sigma = states.parameter_override["sigma"] * scale[:, None, None, None]
+                states = states._replace(parameter_override={"sigma": sigma})
             return states, scale, info.log_likelihood_increment, acc
 
         _PROGRAMS[key] = (jax.jit(init), jax.jit(stage))
@@ -206,8 +268,8 @@ def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps):
 class SmcResult(NamedTuple):
     """Tempered SMC output: `chains` (a `programs.Chains`, leading axes (population, particle):
     `z` the final particles, `potential_energy` theirs, `diverging` all False, `num_steps` the
-    Metropolis steps per stage, `accept_prob` the last stage's acceptance rate, `step_size` the
-    proposal's scale s 2.38 / sqrt(d)), `betas` the tempering schedule of every population (a list of
+    Metropolis steps per stage (HMC: its leapfrog steps), `accept_prob` the last stage's
+    acceptance rate, `step_size` the proposal's scale s 2.38 / sqrt(d), HMC's step s d^(-1/4)), `betas` the tempering schedule of every population (a list of
     arrays, each from 0 to 1), `log_evidence` per population, `stages` per population, and
     `acceptance` the mean Metropolis acceptance rate of every stage (mean over populations)."""
 
@@ -219,12 +281,16 @@ class SmcResult(NamedTuple):
 
 
 def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 500, ess_target: float = 0.5,
-               num_mcmc_steps: int = 25, max_stages: int = 500,
+               num_mcmc_steps: int = 25, max_stages: int = 500, kernel: str = "rw",
                progress: bool = True, desc: str = "SMC") -> SmcResult:  # fmt: skip
     """Tempered SMC of `model_fn(*model_args)` with `chains` independent populations of
-    `particles` each, by blackjax (module docstring). Raises `SmcError` when a population
+    `particles` each, by blackjax (module docstring), moving the particles by `num_mcmc_steps`
+    steps of `kernel` per stage: `"rw"` random-walk Metropolis, `"hmc"` HMC (`HMC_LEAPFROG`
+    leapfrog steps each, gradients of the log density). Raises `SmcError` when a population
     degenerates (no particle with a finite density) or its schedule needs more than `max_stages`
     stages."""
+    if kernel not in KERNELS:
+        raise ValueError(f"`kernel` must be one of {', '.join(KERNELS)}, got {kernel!r}")
     if not (0.0 < ess_target < 1.0):
         raise ValueError(f"`ess_target` must lie in (0, 1), got {ess_target}")
     if chains < 1 or particles < 2:
@@ -233,7 +299,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
         raise ValueError(f"`num_mcmc_steps` must be >= 1, got {num_mcmc_steps}")
     dynamic, static, _, layout = _setup(model_fn, model_args)
     d = _dim(layout)
-    init, stage = _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps)
+    init, stage = _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel)
     k_init, k_run = jax.random.split(key)
     z0 = programs.prior_draws_z(model_fn, model_args, k_init, chains * particles)
     X = jnp.reshape(_ravel(z0, layout, 1), (chains, particles, d))
@@ -279,9 +345,9 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     # minus the log density of the final particles: the init program again (same shapes, no compile)
     pe = -np.asarray(init(jnp.asarray(X), dynamic)[2])
     ch = programs.Chains(z=z, diverging=np.zeros((chains, particles), bool),
-                         num_steps=np.full((chains, particles), num_mcmc_steps),
+                         num_steps=np.full((chains, particles), num_mcmc_steps * (HMC_LEAPFROG if kernel == "hmc" else 1)),
                          accept_prob=np.repeat(np.asarray(acc)[:, None], particles, axis=1),
-                         step_size=np.repeat(np.asarray(scale)[:, None] * 2.38 / math.sqrt(d), particles, axis=1),
+                         step_size=np.repeat(np.asarray(scale)[:, None] * _first_scale(kernel, d), particles, axis=1),
                          potential_energy=pe)  # fmt: skip
     stages = np.array([len(b) - 1 for b in betas])
     return SmcResult(ch, [np.asarray(b) for b in betas], log_z, stages, np.asarray(acc_log))
