@@ -72,3 +72,33 @@ def test_source_commit_names_this_checkout():
         return
     assert got.split(" ")[0] == head.strip()
     assert got == head.strip() or got.endswith("+ uncommitted changes")
+
+
+def test_source_commit_counts_code_not_the_scripts_outputs(tmp_path):
+    """A change to the fit archive or a generated report (what the scripts write into the
+    checkout) leaves the commit clean; a change to a tracked source or data file marks it."""
+    import subprocess
+
+    from sinkrise._provenance import OUTPUTS, source_commit
+
+    def git(*args):
+        return subprocess.run(["git", *args], cwd=tmp_path, capture_output=True, text=True, check=True).stdout
+
+    files = {"src/pkg/a.py": "x = 1\n", "data/runs.csv": "t,h\n", **{f"{p}/out.txt": "1\n" for p in OUTPUTS}}
+    for name, text in files.items():
+        (tmp_path / name).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / name).write_text(text)
+    git("init", "-q")
+    git("add", "-A")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "x")
+    head = git("rev-parse", "--short", "HEAD").strip()
+    inner = tmp_path / "src" / "pkg"  # from inside the package, as the installed code asks
+    for p in OUTPUTS:
+        (tmp_path / p / "out.txt").write_text("2\n")
+    (tmp_path / "untracked.py").write_text("")
+    assert source_commit(inner) == head
+    for name in ("src/pkg/a.py", "data/runs.csv"):
+        (tmp_path / name).write_text("changed\n")
+        assert source_commit(inner) == f"{head} + uncommitted changes", name
+        git("checkout", "-q", "--", name)
+    assert source_commit(tmp_path / "nowhere") == "unknown (not a git checkout)"
