@@ -29,11 +29,11 @@ from as the inverse mass matrix and a step size per particle chosen by blackjax'
 (Buchholz, Chopin & Jacob 2021): before a stage's moves every particle takes one trial step with
 its own step size, the step sizes are resampled in proportion to the trials' expected squared
 jump and perturbed (noise of sd `HMC_LOG_STEP_NOISE` on the log step); the first stage's step
-sizes spread over `HMC_LOG_STEP_RANGE` in log below d^(-1/4). Gradients move a particle much
-further per density evaluation than a random walk in many dimensions (the 24 of the
-persistent-lift rate fit, where 25 and 100 random-walk steps per stage did not mix). On the
-bimodal test posterior both kernels give the modes' masses and the evidence
-(tests/test_smc.py).
+sizes spread over `HMC_LOG_STEP_RANGE` in log below d^(-1/4). It is meant for posteriors in many
+dimensions, where a random walk's steps shrink as d^(-1/2) and a gradient's as d^(-1/4) (the 24
+of the persistent-lift rate fit, where 25 and 100 random-walk steps per stage did not mix). On
+the bimodal test posterior both kernels give the modes' masses and the evidence
+(tests/test_smc.py; benchmarks/README.md has the figures).
 
 The sum of the stages' log mean incremental weights estimates the log
 marginal likelihood (`log_evidence`; the factors that turn the base densities into the
