@@ -12,7 +12,7 @@ from pathlib import Path
 import arviz as az
 
 from .._atomic import atomic_path, refuse_overwrite
-from ._meta import UNRECORDED_SWITCH, runs_of
+from ._meta import UNRECORDED_SOLVER, UNRECORDED_SWITCH, runs_of
 
 __all__ = ["save_idata", "file_sha256", "compact_fit", "COMPACT_GROUPS", "reuse_mismatch", "reusable_fit"]
 
@@ -52,9 +52,9 @@ def compact_fit(idata: az.InferenceData) -> az.InferenceData:
 # starts); those that do not change the posterior are not compared; every other one must be equal
 _AT_LEAST = ("chains", "warmup", "draws", "map_steps", "map_starts")
 _NOT_COMPARED = ("progress", "ppc_draws")
-# what a fit made before a setting was recorded used: the A/B switch (`_meta.UNRECORDED_SWITCH`),
-# the solver (diffrax, the only one before the quadrature) and SMC's random walk
-_UNRECORDED = {"switch": UNRECORDED_SWITCH, "solver": "diffrax", "smc_kernel": "rw"}
+# what a fit made before a setting was recorded used: the A/B switch and the solver (`_meta`)
+# and SMC's random walk
+_UNRECORDED = {"switch": UNRECORDED_SWITCH, "solver": UNRECORDED_SOLVER, "smc_kernel": "rw"}
 
 
 def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=()) -> str | None:

@@ -26,6 +26,8 @@ from ..data import RUN_FIELDS
 
 # the A/B switch of a fit that records none (`smooth_switch`): every fit before 2026-12-18
 UNRECORDED_SWITCH = "clipped"
+# the likelihood's solver of a fit that records none: diffrax, the only one before the quadrature
+UNRECORDED_SOLVER = "diffrax"
 
 __all__ = ["RUN_UNITS", "BASE_UNITS", "constant_data", "runs_of", "observation_times", "base_from", "is_posterior",
            "fitted_model"]  # fmt: skip

@@ -9,7 +9,7 @@ import numpy as np
 
 from .._models import MODELS
 from ._diagnostics import diagnostics
-from ._meta import UNRECORDED_SWITCH
+from ._meta import UNRECORDED_SOLVER, UNRECORDED_SWITCH
 from ._model import REPORTED
 
 __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
@@ -51,8 +51,8 @@ def _form(st: dict) -> str:
     """The smooth model's A/B switch and the likelihood's solver of a fit's sampler settings (fits
     made before they were recorded: clipped, diffrax)."""
     if st.get("smooth") in (None, "none"):
-        return f", solver {st.get('solver', 'diffrax')}"
-    return f" ({st.get('switch', UNRECORDED_SWITCH)} A/B switch), solver {st.get('solver', 'diffrax')}"
+        return f", solver {st.get('solver', UNRECORDED_SOLVER)}"
+    return f" ({st.get('switch', UNRECORDED_SWITCH)} A/B switch), solver {st.get('solver', UNRECORDED_SOLVER)}"
 
 
 def _cpu(at) -> str:
