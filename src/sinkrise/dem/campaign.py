@@ -60,7 +60,11 @@ def load_spec(path: str | os.PathLike) -> dict:
 
 
 def run_id(cfg: presets.DEMConfig, amplitude: float, frequency: float) -> str:
-    return f"{cfg.name}-A{amplitude:.3f}-f{frequency:g}"
+    """`<preset>-A<A>-f<f>`, with `-s<seed>` after the preset's name when the bed is poured from
+    another seed than the preset's (a replicate of the same (A, f) in another grain packing)."""
+    base = presets.PRESETS.get(cfg.name)
+    seed = f"-s{cfg.seed}" if base is not None and cfg.seed != base.seed else ""
+    return f"{cfg.name}{seed}-A{amplitude:.3f}-f{frequency:g}"
 
 
 def _save_record(records: Path, rid: str, result: runner.DEMRun, made_by: dict | None = None) -> None:
