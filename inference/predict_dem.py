@@ -7,7 +7,9 @@
 This is the validation step, the one place that reads the validation runs
 (data/dem/lab-validation-trajectories.nc, never fitted; tests/test_validation_data.py checks that
 nothing else reads them) and the finite-size control runs (data/dem/paper-finite-size-trajectories.nc,
-the paper's box). Every fit sees the 12 training runs (data/dem/lab-trajectories.nc) only.
+the paper's box), and the replicate runs (data/dem/lab-replicates-trajectories.nc: training points
+in a bed poured from another seed, the DEM's own run-to-run spread). Every fit sees the 12 training
+runs (data/dem/lab-trajectories.nc) only.
 
 Per model x likelihood: a fit to all 12 training runs (NUTS; `sinkrise.calibration.calibrate`),
 its prediction of every validation and finite-size run (RMSE of the predictive median, shares
@@ -69,6 +71,7 @@ from sinkrise.calibration import (  # noqa: E402
 )
 from sinkrise.data import TrajectorySet, atomic_path, load, write_text  # noqa: E402
 from sinkrise.dem.analysis import force_estimates  # noqa: E402
+from sinkrise.dem.reproducibility import replicate_pairs, rise_speed  # noqa: E402
 from sinkrise.engine import SCHEDULER_HELP, connect, fan_out  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -76,17 +79,11 @@ DEM = ROOT / "data" / "dem"
 TRAIN = DEM / "lab-trajectories.nc"
 VALIDATION = DEM / "lab-validation-trajectories.nc"  # read here and nowhere else
 FINITE_SIZE = DEM / "paper-finite-size-trajectories.nc"
+REPLICATES = DEM / "lab-replicates-trajectories.nc"  # training (A, f) points in a bed poured from another seed
 ARCHIVE = ROOT / "inference" / "fits" / "prediction"  # compact copies of the main fits (committed)
 VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)
 TARGETS = {"in90_min": 0.8, "in50_pooled": (0.4, 0.6), "rmse_median": 0.015, "width90_mean": 0.05, "noise": 0.01,
            "C_factor": 1.5, "rhat": 1.01}  # fmt: skip
-
-
-def rise_speed(t, h, t_end=2.0):
-    """Mean rise speed over the first `t_end` s (m/s, positive = rising), from a depth series."""
-    t, h = np.asarray(t), np.asarray(h)
-    k = min(int(np.searchsorted(t, t_end)), len(t) - 1)
-    return float((h[0] - h[k]) / max(t[k] - t[0], 1e-9))
 
 
 def release_compiled():
@@ -273,7 +270,9 @@ def write_report(args, fits, loro, train, base, fit):
 
     val = load(VALIDATION)
     finite = load(FINITE_SIZE) if FINITE_SIZE.exists() else None
-    sets = {"validation": val, **({"finite-size": finite} if finite is not None else {}), "training": train}
+    reps = load(REPLICATES) if REPLICATES.exists() else None
+    sets = {"validation": val, **({"finite-size": finite} if finite is not None else {}),
+            **({"replicates": reps} if reps is not None else {}), "training": train}  # fmt: skip
     preds = {}
     for _, of_model in itertools.groupby(fits.items(), key=lambda item: item[0][0]):
         release_compiled()
@@ -444,6 +443,8 @@ def write_report(args, fits, loro, train, base, fit):
                      + (f"{lab.h0:.3f} | {100 * rise_speed(lab.t, lab.h):.1f}" if lab else "– | –")
                      + f" | [{100 * lo:.1f}, {100 * hi:.1f}] |")  # fmt: skip
         L.append("")
+    if reps is not None:
+        L += replicates_section(train, reps, scores, summary, fits, label, best)
     # PSIS-LOO of the fits to all 12, beside the exact leave-one-run-out
     psis = {}
     for key, idata in fits.items():
@@ -533,6 +534,46 @@ def write_report(args, fits, loro, train, base, fit):
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     write_text(args.doc, "\n".join(L))
     print("wrote", args.doc)
+
+
+def replicates_section(train, reps, scores, summary, fits, label, best) -> list:
+    """The DEM against itself: training (A, f) points repeated in a bed poured from another seed
+    (`sinkrise.dem.reproducibility`), and every model's prediction of those new realisations."""
+    pairs = replicate_pairs(train, reps)
+    if not pairs:
+        return []
+    rep_ids = [r.run_id for r in reps.runs]
+    L = ["## The DEM against itself: the same (A, f) in another packing", "",
+         f"Every training and validation run starts from one bed (seed 1). `{REPLICATES.name}` repeats training "
+         "points in a bed poured and settled from seed 2 (docs/dem.md). The RMSE between a run and its replicate "
+         "(depth changes h − h0, over the span both cover) is the DEM's own run-to-run spread; if the two are "
+         "independent draws of one process, a model that predicts their mean exactly misses either by RMSE / √2 "
+         "(the floor). Beside it the best model's RMSE on the original (a training run it was fitted to) and on "
+         "the replicate (a run no fit has seen).", "",
+         "| (A, f) | h0, seed 1 / 2 (m) | rise speed, first 2 s, seed 1 / 2 (cm/s) | span (s) | RMSE between runs "
+         "(cm) | floor (cm) | lag-1 of the difference | best model's RMSE, original / replicate (cm) |",
+         "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    train_ids = [r.run_id for r in train.runs]
+    for p in pairs:
+        s_orig = scores[best, "training"][train_ids.index(p["run_ids"][0])]["rmse"]
+        s_rep = scores[best, "replicates"][rep_ids.index(p["run_ids"][1])]["rmse"]
+        L.append(f"| ({p['A']:g}, {p['f']:g}) | {p['h0'][0]:.4f} / {p['h0'][1]:.4f} | "
+                 f"{100 * p['rise_speed'][0]:.1f} / {100 * p['rise_speed'][1]:.1f} | {p['span']:.2f} | "
+                 f"{100 * p['rmse']:.2f} | {100 * p['floor']:.2f} | {p['lag1']:.2f} | "
+                 f"{100 * s_orig:.2f} / {100 * s_rep:.2f} |")  # fmt: skip
+    floor = float(np.median([p["floor"] for p in pairs]))
+    L += ["", f"Median floor over the {len(pairs)} pairs: **{100 * floor:.2f} cm**, against the target median RMSE "
+          f"of {100 * TARGETS['rmse_median']:.1f} cm and the best model's {100 * summary[best]['rmse']:.2f} cm on the "
+          "validation runs.", "",
+          "Every model's prediction of the replicate runs (each predicted as a new run):", "",
+          "| model / likelihood | median RMSE (m) | min in 90 % | pooled in 50 % | pooled in 90 % | CRPS (m) |",
+          "|---|---|---|---|---|---|"]  # fmt: skip
+    for key in fits:
+        sc = scores[key, "replicates"]
+        pooled = _pooled(sc)
+        L.append(f"| {label[key]} | {np.median([s['rmse'] for s in sc]):.4f} | {min(s['in90'] for s in sc):.2f} | "
+                 f"{pooled['in50']:.2f} | {pooled['in90']:.2f} | {pooled['crps']:.4f} |")  # fmt: skip
+    return L + [""]
 
 
 def fits_section(fits, label) -> list:

@@ -10,6 +10,8 @@ from sinkrise import data
 ROOT = Path(__file__).resolve().parents[1]
 VALIDATION = ROOT / "data" / "dem" / "lab-validation-trajectories.nc"
 NAMES = ("lab-validation", "validation-records")
+# the replicate runs (training points in a bed from another seed) are predicted, never fitted, too
+NAMES += ("lab-replicates", "replicate-records")
 # the one place allowed to read them: the prediction report's validation step
 ALLOWED: set[str] = {"inference/predict_dem.py"}
 
