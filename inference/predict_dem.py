@@ -289,7 +289,8 @@ def write_report(args, fits, loro, train, base, fit):
          f"Every fit sees the {len(train.runs)} training runs of `{TRAIN.name}` only; the {len(val.runs)} validation "
          f"runs of `{VALIDATION.name}` (lab box, new (A, f) points) and the finite-size control runs of "
          f"`{FINITE_SIZE.name}` (the paper's box, {len(finite.runs) if finite else 0} runs) are predicted, never "
-         "fitted. Settings: " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
+         "fitted. Settings asked for (with `--reuse` an archived fit with at least as many chains and draws stands "
+         "in; each fit's own size is in 'The fits'): " + json.dumps({"chains": args.chains, "warmup": args.warmup, "draws": args.draws,
                                             "seed": args.seed, "predictive draws": args.n_pred,
                                             "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
          + ".", ""]  # fmt: skip
@@ -444,7 +445,7 @@ def write_report(args, fits, loro, train, base, fit):
                      + f" | [{100 * lo:.1f}, {100 * hi:.1f}] |")  # fmt: skip
         L.append("")
     if reps is not None:
-        L += replicates_section(train, reps, scores, summary, fits, label, best)
+        L += replicates_section(train, reps, scores, summary, fits, label, best, preds, Path(args.figures), plt)
     # PSIS-LOO of the fits to all 12, beside the exact leave-one-run-out
     psis = {}
     for key, idata in fits.items():
@@ -536,12 +537,35 @@ def write_report(args, fits, loro, train, base, fit):
     print("wrote", args.doc)
 
 
-def replicates_section(train, reps, scores, summary, fits, label, best) -> list:
+def replicates_section(train, reps, scores, summary, fits, label, best, preds, fig_dir, plt) -> list:
     """The DEM against itself: training (A, f) points repeated in a bed poured from another seed
-    (`sinkrise.dem.reproducibility`), and every model's prediction of those new realisations."""
+    (`sinkrise.dem.reproducibility`), and every model's prediction of those new realisations,
+    with a figure of each pair and the best model's band for the replicate."""
     pairs = replicate_pairs(train, reps)
     if not pairs:
         return []
+    pr = preds[best, "replicates"]
+    fig, axes = plt.subplots(1, len(pairs), figsize=(4 * len(pairs), 3.6), squeeze=False)
+    for ax, p in zip(axes[0], pairs):
+        orig, rep = train[p["run_ids"][0]], reps[p["run_ids"][1]]
+        j = [r.run_id for r in reps.runs].index(rep.run_id)
+        m = np.asarray(pr["batch"].mask[j])
+        tt = np.asarray(pr["batch"].t[j])[m]
+        lo, med, hi = np.quantile(np.asarray(pr["noisy"])[:, j][:, m], [0.05, 0.5, 0.95], axis=0)
+        ax.fill_between(tt, lo, hi, color="C1", alpha=0.3, label=f"{label[best]}: 90 % band")
+        ax.plot(tt, med, color="C1", lw=1)
+        ax.plot(orig.t, orig.h, "k.", ms=2, label="seed 1 (training run)")
+        ax.plot(rep.t, rep.h, "C0.", ms=2, label="seed 2 (replicate)")
+        ax.set_xlim(0, p["span"] + 0.1)
+        ax.invert_yaxis()
+        ax.set_xlabel("t (s)")
+        ax.set_ylabel("depth h (m)")
+        ax.set_title(f"A = {p['A']:g} m, f = {p['f']:g} Hz")
+    axes[0][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    fig.savefig(fig_dir / "dem-prediction-replicates.png", dpi=100)
+    plt.close(fig)
     rep_ids = [r.run_id for r in reps.runs]
     L = ["## The DEM against itself: the same (A, f) in another packing", "",
          f"Every training and validation run starts from one bed (seed 1). `{REPLICATES.name}` repeats training "
@@ -568,12 +592,15 @@ def replicates_section(train, reps, scores, summary, fits, label, best) -> list:
           "Every model's prediction of the replicate runs (each predicted as a new run):", "",
           "| model / likelihood | median RMSE (m) | min in 90 % | pooled in 50 % | pooled in 90 % | CRPS (m) |",
           "|---|---|---|---|---|---|"]  # fmt: skip
+    fig_line = ["", "Each pair: the training run (seed 1, black), its replicate (seed 2, blue) and the best model's "
+                "median and 90 % band for the replicate (orange).", "",
+                "![replicate runs](figures/dem-prediction-replicates.png)"]  # fmt: skip
     for key in fits:
         sc = scores[key, "replicates"]
         pooled = _pooled(sc)
         L.append(f"| {label[key]} | {np.median([s['rmse'] for s in sc]):.4f} | {min(s['in90'] for s in sc):.2f} | "
                  f"{pooled['in50']:.2f} | {pooled['in90']:.2f} | {pooled['crps']:.4f} |")  # fmt: skip
-    return L + [""]
+    return L + fig_line + [""]
 
 
 def fits_section(fits, label) -> list:

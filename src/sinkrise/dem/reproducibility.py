@@ -58,6 +58,6 @@ def replicate_pairs(original, replicates, t_end: float = 2.0) -> list[dict]:
             "A": float(rep.A), "f": float(rep.f), "run_ids": (orig.run_id, rep.run_id),
             "h0": (float(orig.h0), float(rep.h0)), "span": float(span - ta[0]), "n": int(m.sum()),
             "rise_speed": (rise_speed(ta, ha, t_end), rise_speed(tb, hb, t_end)),
-            "rmse": rmse, "max_abs": float(np.max(np.abs(d))), "floor": rmse / np.sqrt(2.0), "lag1": lag1,
+            "rmse": rmse, "max_abs": float(np.max(np.abs(d))), "floor": rmse / float(np.sqrt(2.0)), "lag1": lag1,
         })  # fmt: skip
     return rows
