@@ -53,3 +53,25 @@ def test_run_ids_name_a_seed_other_than_the_presets():
     assert campaign.run_id(dem.preset("lab"), 0.1, 4) == "lab-A0.100-f4"
     assert campaign.run_id(dem.preset("lab", seed=2), 0.1, 4) == "lab-s2-A0.100-f4"
     assert campaign.run_id(dem.preset("paper", seed=7), 0.1, 12) == "paper-s7-A0.100-f12"
+
+
+def test_shipped_replicates_repeat_training_points_in_another_bed():
+    import json
+    from pathlib import Path
+
+    from sinkrise import data
+
+    dem_dir = Path(__file__).resolve().parents[1] / "data" / "dem"
+    train = data.load(dem_dir / "lab-trajectories.nc")
+    reps = data.load(dem_dir / "lab-replicates-trajectories.nc")
+    spec = json.loads((dem_dir / "campaign-lab-replicates.json").read_text())
+    assert len(reps.runs) == len(spec["runs"])
+    rows = replicate_pairs(train, reps)
+    assert len(rows) == len(reps.runs)  # every replicate has its training run
+    for r in reps.runs:
+        prov = json.loads(r.provenance)
+        assert prov["seed"] == spec["overrides"]["seed"] != json.loads(train.runs[0].provenance)["seed"]
+        assert prov["liggghts_version"] == "LIGGGHTS-PUBLIC 3.8.0" and r.run_id.startswith("lab-s2-")
+        assert abs(r.h0 - train.runs[0].h0) > 1e-5  # another packing settles to another surface
+    for row in rows:
+        assert 0.0 < row["rmse"] < 0.2 and row["n"] >= 10
