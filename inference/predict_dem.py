@@ -545,10 +545,11 @@ def replicates_section(train, reps, scores, summary, fits, label, best, preds, f
     if not pairs:
         return []
     pr = preds[best, "replicates"]
+    rep_ids = [r.run_id for r in reps.runs]
     fig, axes = plt.subplots(1, len(pairs), figsize=(4 * len(pairs), 3.6), squeeze=False)
     for ax, p in zip(axes[0], pairs):
         orig, rep = train[p["run_ids"][0]], reps[p["run_ids"][1]]
-        j = [r.run_id for r in reps.runs].index(rep.run_id)
+        j = rep_ids.index(rep.run_id)
         m = np.asarray(pr["batch"].mask[j])
         tt = np.asarray(pr["batch"].t[j])[m]
         lo, med, hi = np.quantile(np.asarray(pr["noisy"])[:, j][:, m], [0.05, 0.5, 0.95], axis=0)
@@ -566,7 +567,6 @@ def replicates_section(train, reps, scores, summary, fits, label, best, preds, f
     fig_dir.mkdir(parents=True, exist_ok=True)
     fig.savefig(fig_dir / "dem-prediction-replicates.png", dpi=100)
     plt.close(fig)
-    rep_ids = [r.run_id for r in reps.runs]
     L = ["## The DEM against itself: the same (A, f) in another packing", "",
          f"Every training and validation run starts from one bed (seed 1). `{REPLICATES.name}` repeats training "
          "points in a bed poured and settled from seed 2 (docs/dem.md). The RMSE between a run and its replicate "
