@@ -38,12 +38,21 @@ import argparse
 import gc
 import itertools
 import json
+import os
+import sys
 import time
 from pathlib import Path
 
-import arviz as az
-import jax
-import numpy as np
+from sinkrise._compile_cache import FAST_COMPILE_FLAGS, use_fast_compile
+
+# --fast-compile acts before JAX starts its backend, which importing sinkrise.calibration does
+# (blackjax computes at import); XLA reads its flags then
+if __name__ == "__main__" and "--fast-compile" in sys.argv[1:]:
+    use_fast_compile()
+
+import arviz as az  # noqa: E402
+import jax  # noqa: E402
+import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
 
@@ -128,9 +137,23 @@ def main(argv=None):
         action="store_true",
         help="report only the model x likelihood fits already saved under --out (implies --reuse)",
     )
+    ap.add_argument(
+        "--fast-compile",
+        action="store_true",
+        help="XLA's fast-compile flags (sinkrise._compile_cache.FAST_COMPILE_FLAGS), for a report whose fits are "
+        "all on disk: compiling the predictions' programs is ~90 %% of such a run, and these flags made it 2.4x "
+        "faster with the same report; a fit still to be made would run about 1.5x slower",
+    )
     ap.add_argument("--scheduler", default="local", help="where the fits run: " + SCHEDULER_HELP)
     ap.add_argument("--workers", type=int, default=None, help="LocalCluster workers (default: the CPU count)")
     args = ap.parse_args(argv)
+    if args.fast_compile and os.environ.get("XLA_FLAGS") != FAST_COMPILE_FLAGS:
+        why = (
+            "the caller's XLA_FLAGS are kept"
+            if "XLA_FLAGS" in os.environ
+            else "it acts only in a script run as a program"
+        )
+        print(f"--fast-compile: not applied ({why})", flush=True)
     args.commit = source_commit()  # the code that runs, before anything is written into the checkout
     args.reuse = args.reuse or args.available
     args.missing, args.loro_missing, args.loro_partial = [], [], {}

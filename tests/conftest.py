@@ -21,8 +21,8 @@ from pathlib import Path
 # fit tests `test_sbc_replicates_tiny` and the SMC calibrate test together took 237 s against 314 s
 # (side by side, serial). Set only where the caller has not chosen XLA flags; inherited by the CLI
 # subprocesses and the notebook kernels.
-FAST_COMPILE = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
-                "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1")  # fmt: skip
+from sinkrise._compile_cache import FAST_COMPILE_FLAGS as FAST_COMPILE  # noqa: E402 (no computation yet)
+
 if "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = FAST_COMPILE
 

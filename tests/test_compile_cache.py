@@ -87,3 +87,24 @@ def test_fit_jobs_switch_the_cache_on_in_their_worker(monkeypatch, tmp_path, no_
     job = FitJob(data=src, out=str(tmp_path / "fit.nc"), settings=FitSettings(progress=False), run_ids=())
     assert run_fit_job(job) == job.out
     assert seen == [str(tmp_path / "worker-cache")]
+
+
+def test_fast_compile_flags_are_set_unless_the_caller_chose_flags_and_xla_accepts_them():
+    """`use_fast_compile` sets XLA_FLAGS before JAX's backend starts (a fresh process: this one
+    already has the test session's), keeps a caller's flags, and XLA runs with them (it aborts
+    the process on a flag it does not know, so a jaxlib that dropped one fails here)."""
+    script = (
+        "import os\n"
+        "from sinkrise._compile_cache import FAST_COMPILE_FLAGS, use_fast_compile\n"
+        "first = use_fast_compile()\n"
+        "import sinkrise.calibration, jax.numpy as jnp\n"
+        "print(first, os.environ['XLA_FLAGS'] == FAST_COMPILE_FLAGS, use_fast_compile(), float(jnp.ones(3).sum()))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["True", "True", "False", "3.0"]
+    env["XLA_FLAGS"] = "--xla_cpu_parallel_codegen_split_count=1"  # the caller's choice stands
+    out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.split() == ["False", "False", "False", "3.0"]

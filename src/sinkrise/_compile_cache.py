@@ -15,9 +15,24 @@ from pathlib import Path
 
 import jax
 
-__all__ = ["CACHE_LIMIT_BYTES", "default_cache_dir", "enable_compilation_cache"]
+__all__ = [
+    "CACHE_LIMIT_BYTES",
+    "FAST_COMPILE_FLAGS",
+    "default_cache_dir",
+    "enable_compilation_cache",
+    "use_fast_compile",
+]
 
 CACHE_LIMIT_BYTES = 2 * 1024**3  # JAX evicts the least recently used programs beyond this
+
+# XLA flags for a process whose time is compiling programs that each run a few times (the test
+# session, a report made from saved fits): LLVM's backend optimisation off, XLA's CPU fusion
+# emitters off, codegen in one piece. Compiling a 5-run likelihood's gradient took 3.3 s against
+# 25.6 s with XLA's defaults, at 1.5x its run time (benchmarks/README.md, "XLA flags"); no
+# fast-math either way, so results agree to rounding. Not for fits: NUTS runs its programs
+# thousands of times (the shared recovery fit: 541 s with these flags, ~300 s without).
+FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
+                      "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1")  # fmt: skip
 
 
 _OFF = ("off", "0", "none")
@@ -33,6 +48,16 @@ def default_cache_dir() -> Path | None:
         return Path(chosen).expanduser()
     base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
     return Path(base).expanduser() / "sinkrise" / "jax"
+
+
+def use_fast_compile() -> bool:
+    """Set `XLA_FLAGS` to `FAST_COMPILE_FLAGS` unless the caller has set XLA flags; True if set.
+    XLA reads them when JAX starts its backend (the first computation, not `import jax`), so this
+    must run before anything is computed in the process."""
+    if "XLA_FLAGS" in os.environ:
+        return False
+    os.environ["XLA_FLAGS"] = FAST_COMPILE_FLAGS
+    return True
 
 
 def enable_compilation_cache(path: str | os.PathLike | None = None) -> Path | None:
