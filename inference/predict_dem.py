@@ -450,7 +450,7 @@ def write_report(args, fits, loro, train, base, fit):
                      f"{100 * (r.h[k03] - r.h[0]):.1f} | " + " | ".join(cells) + " |")  # fmt: skip
         L.append("")
     if finite is not None:
-        lab_by_af = {(round(r.A, 4), round(r.f, 4)): r for r in train.runs}
+        lab_by_af = {r.design_point: r for r in train.runs}
         L += ["## Finite size: the paper's box against the lab box", "",
               "Mean rise speed over the first 2 s at the same (A, f); the paper-box runs start deeper "
               "(their settled bed stands higher, docs/dem.md), so box and depth are confounded.", "",
@@ -458,7 +458,7 @@ def write_report(args, fits, loro, train, base, fit):
               "the paper-box rise speed (cm/s) |", "|---|---|---|---|---|---|"]  # fmt: skip
         pb = preds[best, "finite-size"]
         for j, r in enumerate(finite.runs):
-            lab = lab_by_af.get((round(r.A, 4), round(r.f, 4)))
+            lab = lab_by_af.get(r.design_point)
             m = np.asarray(pb["batch"].mask[j])
             tt = np.asarray(pb["batch"].t[j])[m]
             sp = [rise_speed(tt, d[j][m]) for d in pb["noisy"]]

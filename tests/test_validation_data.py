@@ -31,10 +31,10 @@ def test_no_fitting_code_reads_the_validation_runs():
 def test_validation_runs_are_new_points_with_provenance():
     val = data.load(VALIDATION)
     train = data.load(ROOT / "data" / "dem" / "lab-trajectories.nc")
-    seen = {(round(r.A, 4), round(r.f, 4)) for r in train.runs}
+    seen = {r.design_point for r in train.runs}
     assert len(val.runs) >= 1
     for r in val.runs:
-        assert (round(r.A, 4), round(r.f, 4)) not in seen
+        assert r.design_point not in seen
         assert r.source == "dem" and "LIGGGHTS-PUBLIC 3.8.0" in r.provenance
         # the same settled bed as the training runs (re-settled from the same seed and deck)
         np.testing.assert_allclose(r.h0, train.runs[0].h0, rtol=0, atol=1e-12)

@@ -81,6 +81,12 @@ class Run:
     source: str = ""
     provenance: str = ""
 
+    @property
+    def design_point(self) -> tuple[float, float]:
+        """(A in m, f in Hz) rounded to 0.1 mm and 0.1 mHz: the key that matches runs of the same
+        point across data sets (a replicate and its training run, a paper-box run and its lab run)."""
+        return round(float(self.A), 4), round(float(self.f), 4)
+
 
 @dataclasses.dataclass
 class TrajectorySet:

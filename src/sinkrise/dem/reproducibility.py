@@ -26,10 +26,6 @@ def rise_speed(t, h, t_end: float = 2.0) -> float:
     return float((h[0] - h[k]) / max(t[k] - t[0], 1e-9))
 
 
-def _key(run):
-    return round(float(run.A), 4), round(float(run.f), 4)
-
-
 def replicate_pairs(original, replicates, t_end: float = 2.0) -> list[dict]:
     """Each replicate run against the run of `original` at the same (A, f) (both `TrajectorySet`s).
 
@@ -39,10 +35,10 @@ def replicate_pairs(original, replicates, t_end: float = 2.0) -> list[dict]:
     `floor` = rmse / sqrt(2) (m), `lag1` (lag-1 autocorrelation of that difference at the window
     spacing; NaN below 3 points). A replicate without an original at its (A, f) is left out.
     """
-    by_af = {_key(r): r for r in original.runs}
+    by_af = {r.design_point: r for r in original.runs}
     rows = []
     for rep in replicates.runs:
-        orig = by_af.get(_key(rep))
+        orig = by_af.get(rep.design_point)
         if orig is None:
             continue
         ta, ha = np.asarray(orig.t, float), np.asarray(orig.h, float)
