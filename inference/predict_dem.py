@@ -554,7 +554,7 @@ def write_report(args, fits, loro, train, base, fit):
           f"Posterior mean of the rise speed over the first 2 s from h0 = {train.runs[0].h0:.3f} m, best model "
           f"({label[best]}); circles: training runs, squares: validation runs, coloured on the same scale by the "
           "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
-    for key in [k for k in fits if k[0] in ("hybrid", "hybrid-ratchet")]:
+    for key in [k for k in fits if k[0] in ("hybrid", "hybrid-ratchet", "hybrid-persistent")]:
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     write_text(args.doc, "\n".join(L))
     print("wrote", args.doc)

@@ -46,7 +46,7 @@ def quad(fun, a, b):
 def test_registry_names_and_resolution():
     assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "ratchet",
                               "speed-amplitude-ratchet", "ratchet-fill", "speed-amplitude-ratchet-fill",
-                              "persistent-lift", "hybrid", "hybrid-ratchet")  # fmt: skip
+                              "persistent-lift", "hybrid", "hybrid-ratchet", "hybrid-persistent")  # fmt: skip
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -250,15 +250,22 @@ def test_extension_simulates_and_solvers_agree(paper):
     assert float(by_name) == float(sr.depth_rate(0.3, 0.1, 4.0, paper, sr.SpeedAmplitude()))
 
 
-@pytest.mark.parametrize("hybrid", [HYBRID, sr.HybridRatchet(n_speed=0.4, kappa=1.2, climb=0.1, weights=HYBRID.weights)],
+@pytest.mark.parametrize("hybrid", [HYBRID, sr.HybridRatchet(n_speed=0.4, kappa=1.2, climb=0.1, weights=HYBRID.weights),
+                                    sr.HybridPersistent(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
+                                                        weights=HYBRID.weights)],
                          ids=lambda m: m.name)  # fmt: skip
 def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid):
     """d(dh/dt)/d(weights) at, below and above the A/B switch: the correction multiplies each half
     of Eq. EoM by exp(w . phi), so d/dw = (half) x phi, known in closed form; on top of the
-    ratchet the halves are the bounded ones, and zero weights give the physics alone."""
+    ratchet (and of persistent-lift) the halves are the bounded ones, and zero weights give the
+    physics alone."""
     w = 2 * np.pi * 4.0
     h_switch = float(-paper.vc.length * np.log(1.0 - 0.07 * w / paper.vc.v_inf))
-    physics = sr.Derived() if hybrid.name == "hybrid" else sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1)
+    physics = {
+        "hybrid": sr.Derived(),
+        "hybrid-ratchet": sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1),
+        "hybrid-persistent": sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
+    }[hybrid.name]
     for smooth in (None, 0.02):
         for h in (h_switch - 0.02, h_switch, h_switch + 0.02):
             g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, hybrid.with_values({"correction": W}),
@@ -357,6 +364,18 @@ def test_hybrid_map_recovers_the_rise_exponent_and_fits_to_noise():
     against C (measured: 0.55 and C = 2060 against 0.4 and 1600), so only the first is asserted."""
     v = _map_of(sr.Hybrid(weights=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]])), "hybrid")
     assert float(np.asarray(v["correction"])[1, 0]) == pytest.approx(0.8, abs=0.1)
+    assert float(v["sigma_model"]) < 0.004
+
+
+@pytest.mark.extended
+def test_hybrid_persistent_map_recovers_the_depth_exponent_of_the_rise():
+    """Synthetic runs made with `hybrid-persistent` whose rise grows as the AO gets shallower,
+    (h/R)^-0.8 at the design centre (what its MAP on the DEM training runs asks for, -0.77): the
+    MAP (4 starts x 800 steps) finds the exponent and fits to the 2 mm noise (at 400 steps it had
+    the exponent but stopped at sigma 4.1 mm: 16 parameters)."""
+    truth = sr.HybridPersistent(weights=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.8]]))
+    v = _map_of(truth, "hybrid-persistent", steps=800)
+    assert float(np.asarray(v["correction"])[1, 2]) == pytest.approx(-0.8, abs=0.15)
     assert float(v["sigma_model"]) < 0.004
 
 

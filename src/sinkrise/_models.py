@@ -39,6 +39,7 @@ ranges and calibration priors in its `EXTRA` table.
 - `hybrid`: `derived` times a learned power-law correction of the sink and the rise per stroke in
   the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
 - `hybrid-ratchet`: `speed-amplitude-ratchet` times the same correction (`HybridRatchet`).
+- `hybrid-persistent`: `persistent-lift` times the same correction (`HybridPersistent`).
 
 kappa = 0 and n_speed = 0 give `derived` exactly, climb -> infinity and fill -> 0 their limits (tested); `paper` and `derived` are unchanged.
 """
@@ -499,6 +500,7 @@ class HybridRatchet(SpeedAmplitudeRatchet):
 
     weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     name: ClassVar[str] = "hybrid-ratchet"
+    PHYSICS: ClassVar[type] = SpeedAmplitudeRatchet  # the model the correction multiplies
     EXTRA: ClassVar[dict] = {**SpeedAmplitudeRatchet.EXTRA, **Hybrid.EXTRA}
     SITES: ClassVar[tuple] = Hybrid.SITES
     features = Hybrid.features
@@ -506,19 +508,19 @@ class HybridRatchet(SpeedAmplitudeRatchet):
 
     def per_stroke(self, st, h, amplitude, params, smooth=None):
         # the hybrid's factors applied after the bound (the inherited rise_factor is the lever's)
-        sink, rise = SpeedAmplitudeRatchet.per_stroke(self, st, h, amplitude, params, smooth)
+        sink, rise = self.PHYSICS.per_stroke(self, st, h, amplitude, params, smooth)
         return (sink * Hybrid.sink_factor(self, st, h, amplitude, params),
                 rise * Hybrid.rise_factor(self, st, h, amplitude, params))  # fmt: skip
 
     def values(self) -> dict:
-        return {**{k: getattr(self, k) for k in SpeedAmplitudeRatchet.EXTRA}, "correction": jnp.asarray(self.weights)}
+        return {**{k: getattr(self, k) for k in self.PHYSICS.EXTRA}, "correction": jnp.asarray(self.weights)}
 
     def with_values(self, values: dict) -> Model:
-        own = {k: values.get(k, getattr(self, k)) for k in SpeedAmplitudeRatchet.EXTRA}
-        return HybridRatchet(**own, weights=values.get("correction", self.weights), switch=self.switch)
+        own = {k: values.get(k, getattr(self, k)) for k in self.PHYSICS.EXTRA}
+        return type(self)(**own, weights=values.get("correction", self.weights), switch=self.switch)
 
     def priors(self) -> dict:
-        return {k: spec[3]() for k, spec in SpeedAmplitudeRatchet.EXTRA.items()}
+        return {k: spec[3]() for k, spec in self.PHYSICS.EXTRA.items()}
 
     def sample_own(self) -> dict:
         import numpyro
@@ -527,16 +529,45 @@ class HybridRatchet(SpeedAmplitudeRatchet):
         return {**own, **Hybrid.sample_own(self)}
 
     def checks(self):
-        own = [
-            (k, getattr(self, k), lo, hi, False, unit) for k, (unit, lo, hi, _) in SpeedAmplitudeRatchet.EXTRA.items()
-        ]
+        own = [(k, getattr(self, k), lo, hi, False, unit) for k, (unit, lo, hi, _) in self.PHYSICS.EXTRA.items()]
         return [*own, *Hybrid.checks(self)]
+
+
+class HybridPersistent(PersistentLift):
+    """`persistent-lift` times the hybrid's learned correction (`Hybrid`), applied after its bound
+    and fill factor as in `HybridRatchet`: the learned power law on the best-predicting physics.
+    Zero weights give `persistent-lift` exactly.
+
+    Why: on the 12 training runs `persistent-lift`'s residuals drift (lag-1 0.85): the DEM sits
+    1-2 cm deeper than the model early in most runs and then rises faster than it, so the rise
+    per stroke grows faster as the AO gets shallower than the lift's C h gives. The correction's
+    log(h/R) exponent can say so, and A/R and Gamma can reshape the sinking. MAP on the 12 training
+    runs (iid, 8 starts, seed 0; 2026-12-21): -3922 in log posterior against -3389 for
+    `persistent-lift` (sigma 2.07 -> 1.41 cm), rise row (0.24, -0.04, -0.77), sink row
+    (-0.72, -1.19, -0.65) in (log A/R, log Gamma, log h/R); C 1076 N/m. Out of sample:
+    docs/dem-prediction.md.
+
+    **Fields:** as `PersistentLift`; `weights` as in `Hybrid`."""
+
+    weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
+    name: ClassVar[str] = "hybrid-persistent"
+    PHYSICS: ClassVar[type] = PersistentLift
+    EXTRA: ClassVar[dict] = {**PersistentLift.EXTRA, **Hybrid.EXTRA}
+    SITES: ClassVar[tuple] = Hybrid.SITES
+    features = Hybrid.features
+    _log_factor = Hybrid._log_factor
+    per_stroke = HybridRatchet.per_stroke
+    values = HybridRatchet.values
+    with_values = HybridRatchet.with_values
+    priors = HybridRatchet.priors
+    sample_own = HybridRatchet.sample_own
+    checks = HybridRatchet.checks
 
 
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
                                                  SpeedAmplitude(), RatchetRise(), SpeedAmplitudeRatchet(),
                                                  RatchetFill(), SpeedAmplitudeRatchetFill(), PersistentLift(),
-                                                 Hybrid(), HybridRatchet())}  # fmt: skip
+                                                 Hybrid(), HybridRatchet(), HybridPersistent())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 # The model `sinkrise calibrate` and `sinkrise demo` fit when none is named: the best by mean CRPS
