@@ -352,37 +352,14 @@ def write_report(args, fits, loro, train, base, fit):
                  f"{rhat:.3f} |")  # fmt: skip
     best = min(summary, key=lambda k: summary[k]["crps"])
     L += ["", f"Best by mean CRPS on the validation runs: **{label[best]}**.", ""]
-    # targets
-    b = summary[best]
-    checks = [
-        ("every validation run ≥ 80 % inside the 90 % band", b["in90_min"] >= 0.8, f"min {b['in90_min']:.2f}"),
-        ("pooled 40–60 % inside the 50 % band", 0.4 <= b["in50"] <= 0.6, f"{b['in50']:.2f}"),
-        ("median RMSE ≤ 1.5 cm", b["rmse"] <= 0.015, f"{100 * b['rmse']:.1f} cm"),
-        ("mean 90 % band width ≤ 5 cm", b["width90"] <= 0.05, f"{100 * b['width90']:.1f} cm"),
-        ("noise or innovation scale ≤ 1 cm", b["innov"] <= 0.01, f"{100 * b['innov']:.2f} cm"),
-        ("C within a factor 1.5 of the DEM's", 1 / 1.5 <= b["C_ratio"] <= 1.5, f"C / C_DEM = {b['C_ratio']:.2f}"),
-    ]
-    L += ["## Targets for the best model", "", "| target | met | value |", "|---|---|---|"]
-    L += [f"| {t} | {'yes' if ok else '**no**'} | {v} |" for t, ok, v in checks]
-    seeds = [int(s) for s in args.seeds.split(",") if s]
-    if len(seeds) >= 2:
-        extra = [fits[best] if s == args.seed else fit(train.runs, best[0], best[1], f"{best[0]}-{best[1]}-seed{s}", s)
-                 for s in seeds]  # fmt: skip
-        post = [e.posterior for e in extra]
-        import xarray as xr
-
-        names = [v for v in post[0].data_vars if post[0][v].ndim == 2]
-        joined = xr.concat([p[names] for p in post], dim="chain")
-        joined = joined.assign_coords(chain=np.arange(joined.sizes["chain"]))
-        r = az.rhat(joined)
-        rmax = float(max(float(r[v].max()) for v in names))
-        L.append(f"| two fits with seeds {seeds} agree (R-hat < 1.01 over both) | {'yes' if rmax < 1.01 else '**no**'} "
-                 f"| max R-hat {rmax:.3f} |")  # fmt: skip
-    else:
-        own = summary[best]["rhat"]  # a second seed cannot agree where the fit's own chains do not
-        L.append(f"| two fits with different seeds agree (R-hat < 1.01) | not run{'' if own < 1.01 else ' (**no** within this fit)'} "
-                 f"| this fit's own max R-hat {own:.3f}; rerun with `--seeds 0,1` |")  # fmt: skip
-    L.append("")
+    L += targets_section(best, summary, args, fits, train, fit, "## Targets for the best model")
+    mixed = [k for k in summary if summary[k]["rhat"] < 1.01]
+    if summary[best]["rhat"] >= 1.01 and mixed:  # a model to use needs chains that agree
+        settled = min(mixed, key=lambda k: summary[k]["crps"])
+        L += [f"Its chains do not agree (max R-hat {summary[best]['rhat']:.3f}). Best by mean CRPS among the fits "
+              f"whose chains do (max R-hat < 1.01): **{label[settled]}**.", ""]  # fmt: skip
+        L += targets_section(settled, summary, args, fits, train, fit,
+                             "## Targets for the best model whose chains agree")  # fmt: skip
     # misses of every model
     L += ["## How far each model misses the targets (validation runs)", "",
           "| model / likelihood | min in 90 % (≥ 0.80) | pooled in 50 % (0.40–0.60) | median RMSE (≤ 0.015 m) "
@@ -560,6 +537,42 @@ def write_report(args, fits, loro, train, base, fit):
     print("wrote", args.doc)
 
 
+def targets_section(key, summary, args, fits, train, fit, title) -> list:
+    """The issue's targets for the model / likelihood `key`: each with met or not and its value,
+    and with `--seeds` R-hat over the chains of fits with those seeds (refitted where missing)."""
+    b = summary[key]
+    checks = [
+        ("every validation run ≥ 80 % inside the 90 % band", b["in90_min"] >= 0.8, f"min {b['in90_min']:.2f}"),
+        ("pooled 40–60 % inside the 50 % band", 0.4 <= b["in50"] <= 0.6, f"{b['in50']:.2f}"),
+        ("median RMSE ≤ 1.5 cm", b["rmse"] <= 0.015, f"{100 * b['rmse']:.1f} cm"),
+        ("mean 90 % band width ≤ 5 cm", b["width90"] <= 0.05, f"{100 * b['width90']:.1f} cm"),
+        ("noise or innovation scale ≤ 1 cm", b["innov"] <= 0.01, f"{100 * b['innov']:.2f} cm"),
+        ("C within a factor 1.5 of the DEM's", 1 / 1.5 <= b["C_ratio"] <= 1.5, f"C / C_DEM = {b['C_ratio']:.2f}"),
+    ]
+    L = [title, "", "| target | met | value |", "|---|---|---|"]
+    L += [f"| {t} | {'yes' if ok else '**no**'} | {v} |" for t, ok, v in checks]
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    if len(seeds) >= 2:
+        extra = [fits[key] if s == args.seed else fit(train.runs, key[0], key[1], f"{key[0]}-{key[1]}-seed{s}", s)
+                 for s in seeds]  # fmt: skip
+        post = [e.posterior for e in extra]
+        import xarray as xr
+
+        names = [v for v in post[0].data_vars if post[0][v].ndim == 2]
+        joined = xr.concat([p[names] for p in post], dim="chain")
+        joined = joined.assign_coords(chain=np.arange(joined.sizes["chain"]))
+        r = az.rhat(joined)
+        rmax = float(max(float(r[v].max()) for v in names))
+        L.append(f"| two fits with seeds {seeds} agree (R-hat < 1.01 over both) | {'yes' if rmax < 1.01 else '**no**'} "
+                 f"| max R-hat {rmax:.3f} |")  # fmt: skip
+    else:
+        own = b["rhat"]  # a second seed cannot agree where the fit's own chains do not
+        L.append(f"| two fits with different seeds agree (R-hat < 1.01) | not run{'' if own < 1.01 else ' (**no** within this fit)'} "
+                 f"| this fit's own max R-hat {own:.3f}; rerun with `--seeds 0,1` |")  # fmt: skip
+    L.append("")
+    return L
+
+
 def replicates_section(train, reps, scores, summary, fits, label, best, preds, fig_dir, plt) -> list:
     """The DEM against itself: training (A, f) points repeated in a bed poured from another seed
     (`sinkrise.dem.reproducibility`), and every model's prediction of those new realisations,
@@ -695,7 +708,7 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
     fig.savefig(path, dpi=100)
     return ["## The hybrid's learned correction" + f" ({name})", "",
             f"Posterior median [94 %] of the exponents (0 = the physics of "
-            f"`{'derived' if key[0] == 'hybrid' else 'speed-amplitude-ratchet'}`); shrinkage scale "
+            f"`{'derived' if key[0] == 'hybrid' else MODELS[key[0]].PHYSICS.name}`); shrinkage scale "
             f"correction_scale = {np.median(lam):.2f} [{np.quantile(lam, 0.03):.2f}, {np.quantile(lam, 0.97):.2f}] "
             "(prior HalfNormal(0.5)).", "", *rows, "",
             "Where in the plane the correction is large: the posterior median factor on each half of Eq. EoM at the "
