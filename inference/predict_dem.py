@@ -43,7 +43,7 @@ import sys
 import time
 from pathlib import Path
 
-from sinkrise._compile_cache import FAST_COMPILE_FLAGS, use_fast_compile
+from sinkrise import FAST_COMPILE_FLAGS, use_fast_compile
 
 # --fast-compile acts before JAX starts its backend, which importing sinkrise.calibration does
 # (blackjax computes at import); XLA reads its flags then
@@ -140,7 +140,7 @@ def main(argv=None):
     ap.add_argument(
         "--fast-compile",
         action="store_true",
-        help="XLA's fast-compile flags (sinkrise._compile_cache.FAST_COMPILE_FLAGS), for a report whose fits are "
+        help="XLA's fast-compile flags (sinkrise.FAST_COMPILE_FLAGS), for a report whose fits are "
         "all on disk: compiling the predictions' programs is ~90 %% of such a run, and these flags made it 2.4x "
         "faster with the same report; a fit still to be made would run about 1.5x slower",
     )

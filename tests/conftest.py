@@ -21,7 +21,7 @@ from pathlib import Path
 # fit tests `test_sbc_replicates_tiny` and the SMC calibrate test together took 237 s against 314 s
 # (side by side, serial). Set only where the caller has not chosen XLA flags; inherited by the CLI
 # subprocesses and the notebook kernels.
-from sinkrise._compile_cache import FAST_COMPILE_FLAGS as FAST_COMPILE  # noqa: E402 (no computation yet)
+from sinkrise import FAST_COMPILE_FLAGS as FAST_COMPILE  # noqa: E402 (importing computes nothing yet)
 
 if "XLA_FLAGS" not in os.environ:
     os.environ["XLA_FLAGS"] = FAST_COMPILE

@@ -95,7 +95,7 @@ def test_fast_compile_flags_are_set_unless_the_caller_chose_flags_and_xla_accept
     the process on a flag it does not know, so a jaxlib that dropped one fails here)."""
     script = (
         "import os\n"
-        "from sinkrise._compile_cache import FAST_COMPILE_FLAGS, use_fast_compile\n"
+        "from sinkrise import FAST_COMPILE_FLAGS, use_fast_compile\n"
         "first = use_fast_compile()\n"
         "import sinkrise.calibration, jax.numpy as jnp\n"
         "print(first, os.environ['XLA_FLAGS'] == FAST_COMPILE_FLAGS, use_fast_compile(), float(jnp.ones(3).sum()))\n"

@@ -12,7 +12,9 @@ import importlib.metadata
 # first: equinox's error mode is fixed when equinox is imported (`_errors_mode`: NaN, not raise)
 from ._errors_mode import SOLVER_ERROR_MODE as SOLVER_ERROR_MODE  # isort: skip
 
+from ._compile_cache import FAST_COMPILE_FLAGS as FAST_COMPILE_FLAGS
 from ._compile_cache import enable_compilation_cache as enable_compilation_cache
+from ._compile_cache import use_fast_compile as use_fast_compile
 from ._cone import cone_lift as cone_lift
 from ._cone import cone_resistance as cone_resistance
 from ._cone import lift_from_resistance as lift_from_resistance
