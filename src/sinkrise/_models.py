@@ -540,7 +540,7 @@ class HybridPersistent(PersistentLift):
 
     Why: on the 12 training runs `persistent-lift`'s residuals drift (lag-1 0.85): the DEM sits
     1-2 cm deeper than the model early in most runs and then rises faster than it, so the rise
-    per stroke grows faster as the AO gets shallower than the lift's C h gives. The correction's
+    per stroke grows faster as the AO gets shallower than its closed form gives. The correction's
     log(h/R) exponent can say so, and A/R and Gamma can reshape the sinking. MAP on the 12 training
     runs (iid, 8 starts, seed 0; 2026-12-21): -3922 in log posterior against -3389 for
     `persistent-lift` (sigma 2.07 -> 1.41 cm), rise row (0.24, -0.04, -0.77), sink row
