@@ -490,24 +490,19 @@ class Hybrid(Derived):
         return [("correction", jnp.asarray(self.weights), -10.0, 10.0, False, "")]
 
 
-class HybridRatchet(SpeedAmplitudeRatchet):
-    """`speed-amplitude-ratchet` times the hybrid's learned correction (`Hybrid`): the same
-    power law exp(w . phi) in A/R, Gamma and h/R on each half of Eq. EoM, with the same shrinkage
-    prior, applied after the ratchet's bound. Its physics is the best-predicting extension's, so
-    the correction has less to learn than on `derived`.
-
-    **Fields:** `n_speed`, `kappa`, `climb` as in `SpeedAmplitudeRatchet`; `weights` as in `Hybrid`."""
+class _Corrected(Model):
+    """The hybrid's learned correction (`Hybrid`) on top of a physics model `PHYSICS`: each half of
+    Eq. EoM, as `PHYSICS` gives it (after any bound), times exp(w . phi), with the same shrinkage
+    prior. Listed first among a model's bases, so that its `per_stroke` wraps the physics' one;
+    the physics' own `rise_factor` (a lever) is left as it is."""
 
     weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
-    name: ClassVar[str] = "hybrid-ratchet"
-    PHYSICS: ClassVar[type] = SpeedAmplitudeRatchet  # the model the correction multiplies
-    EXTRA: ClassVar[dict] = {**SpeedAmplitudeRatchet.EXTRA, **Hybrid.EXTRA}
+    PHYSICS: ClassVar[type] = Model  # the model the correction multiplies
     SITES: ClassVar[tuple] = Hybrid.SITES
     features = Hybrid.features
     _log_factor = Hybrid._log_factor
 
     def per_stroke(self, st, h, amplitude, params, smooth=None):
-        # the hybrid's factors applied after the bound (the inherited rise_factor is the lever's)
         sink, rise = self.PHYSICS.per_stroke(self, st, h, amplitude, params, smooth)
         return (sink * Hybrid.sink_factor(self, st, h, amplitude, params),
                 rise * Hybrid.rise_factor(self, st, h, amplitude, params))  # fmt: skip
@@ -533,7 +528,20 @@ class HybridRatchet(SpeedAmplitudeRatchet):
         return [*own, *Hybrid.checks(self)]
 
 
-class HybridPersistent(PersistentLift):
+class HybridRatchet(_Corrected, SpeedAmplitudeRatchet):
+    """`speed-amplitude-ratchet` times the hybrid's learned correction (`Hybrid`): the same
+    power law exp(w . phi) in A/R, Gamma and h/R on each half of Eq. EoM, with the same shrinkage
+    prior, applied after the ratchet's bound. Its physics is the best-predicting extension's, so
+    the correction has less to learn than on `derived`.
+
+    **Fields:** `n_speed`, `kappa`, `climb` as in `SpeedAmplitudeRatchet`; `weights` as in `Hybrid`."""
+
+    name: ClassVar[str] = "hybrid-ratchet"
+    PHYSICS: ClassVar[type] = SpeedAmplitudeRatchet
+    EXTRA: ClassVar[dict] = {**SpeedAmplitudeRatchet.EXTRA, **Hybrid.EXTRA}
+
+
+class HybridPersistent(_Corrected, PersistentLift):
     """`persistent-lift` times the hybrid's learned correction (`Hybrid`), applied after its bound
     and fill factor as in `HybridRatchet`: the learned power law on the best-predicting physics.
     Zero weights give `persistent-lift` exactly.
@@ -549,19 +557,9 @@ class HybridPersistent(PersistentLift):
 
     **Fields:** as `PersistentLift`; `weights` as in `Hybrid`."""
 
-    weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     name: ClassVar[str] = "hybrid-persistent"
     PHYSICS: ClassVar[type] = PersistentLift
     EXTRA: ClassVar[dict] = {**PersistentLift.EXTRA, **Hybrid.EXTRA}
-    SITES: ClassVar[tuple] = Hybrid.SITES
-    features = Hybrid.features
-    _log_factor = Hybrid._log_factor
-    per_stroke = HybridRatchet.per_stroke
-    values = HybridRatchet.values
-    with_values = HybridRatchet.with_values
-    priors = HybridRatchet.priors
-    sample_own = HybridRatchet.sample_own
-    checks = HybridRatchet.checks
 
 
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
