@@ -22,6 +22,10 @@ import jax
 import numpy as np
 
 jax.config.update("jax_enable_x64", True)
+if __name__ == "__main__":
+    from sinkrise import use_cpu_devices
+
+    use_cpu_devices()  # NUTS chains spread over this process's cores
 
 import matplotlib  # noqa: E402
 

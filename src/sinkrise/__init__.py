@@ -20,6 +20,7 @@ from ._cone import cone_resistance as cone_resistance
 from ._cone import lift_from_resistance as lift_from_resistance
 from ._cone import lifted_mass as lifted_mass
 from ._cone import pressure_coefficient as pressure_coefficient
+from ._devices import use_cpu_devices as use_cpu_devices
 from ._eom import depth_rate as depth_rate
 from ._eom import jump_code as jump_code
 from ._eom import per_stroke as per_stroke

@@ -688,6 +688,9 @@ def main(argv=None) -> int:
         from ._simulate import enable_x64
 
         enable_x64()  # the CLI is an entry point: float64 for every solve
+        from ._devices import use_cpu_devices
+
+        use_cpu_devices()  # NUTS chains spread over this process's cores (`_devices`)
         from ._compile_cache import enable_compilation_cache
 
         enable_compilation_cache()  # compiled programs kept on disk for the next command (`_compile_cache`)

@@ -15,13 +15,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 
 import arviz as az
 import jax
 import numpy as np
 
 from .. import __version__
+from .._devices import _cores
 from .._models import DEFAULT_SWITCH, Model, resolve_model
 from .._params import Params
 from .._provenance import source_commit
@@ -108,14 +108,6 @@ class FitSettings:
         return dataclasses.replace(resolve_model(self.variant), switch=self.switch)
 
 
-def _cores() -> int:
-    """The CPU cores this process may run on (its affinity, not the machine's count)."""
-    try:
-        return len(os.sched_getaffinity(0))
-    except AttributeError:  # no affinity on this platform
-        return os.cpu_count() or 1
-
-
 def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=(),
                    solver_options: dict | None = None) -> dict:  # fmt: skip
     """Provenance attributes common to every fit: package version, data hashes, variant, smooth,
@@ -139,6 +131,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "wall_time_map_s": timing["map"],
         "wall_time_sampling_s": timing["sample"],
         "cpu_cores": _cores(),  # the cores the wall times had (a process pinned with taskset has fewer)
+        "chain_devices": programs.chain_devices(settings.chains),  # devices the NUTS chains ran on
         **({"wall_time_nuts_s": timing["nuts"]} if "nuts" in timing else {}),
         **{k: json.dumps(v) for k, v in timing.items() if k.startswith("smc_")},
         "map_optima_outside_draws": json.dumps(timing.get("optima_outside_draws", [])),

@@ -56,6 +56,7 @@ __all__ = [
     "NutsSpec",
     "Chains",
     "nuts_chains",
+    "chain_devices",
     "constrain",
     "log_likelihood",
 ]
@@ -283,8 +284,15 @@ def _nuts_programs(model_fn, static, spec: NutsSpec):
 
             return jax.lax.scan(body, state, None, length=spec.chunk)
 
-        _NUTS_PROGRAMS[key] = (jax.jit(init), jax.jit(chunk))
+        _NUTS_PROGRAMS[key] = (jax.jit(init), jax.jit(chunk), jax.pmap(chunk, in_axes=(0, None)))
     return _NUTS_PROGRAMS[key]
+
+
+def chain_devices(n_chains: int) -> int:
+    """Devices the chains are spread over: the largest divisor of `n_chains` not above
+    `jax.local_device_count()` (1 on a CPU unless `sinkrise.use_cpu_devices` gave JAX several)."""
+    most = min(int(n_chains), jax.local_device_count())
+    return max(d for d in range(1, most + 1) if n_chains % d == 0)
 
 
 def chunk_length(warmup: int, draws: int, most: int = 50) -> int:
@@ -304,12 +312,17 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
     non-finite potential or gradient starts from `z_fallback` (one point, no chain axis) instead,
     when given. The starts' potential and gradient come from `potential_and_grad` in blocks of
     `width` (a fit passes its MAP's, so that program is not compiled again). Returns the `draws`
-    post-warm-up iterations of every chain."""
+    post-warm-up iterations of every chain.
+
+    Where JAX has several devices (`sinkrise.use_cpu_devices`), the chains are spread over them
+    (`chain_devices`), each device running its group's chains vectorised; the draws are those of
+    the vectorised run up to rounding."""
     dynamic, static = _split(model_args)
     spec = NutsSpec(int(warmup), float(target_accept), int(max_tree_depth), bool(dense_mass),
                     chunk_length(warmup, draws))  # fmt: skip
-    init, chunk = _nuts_programs(model_fn, static, spec)
+    init, chunk_one, chunk_spread = _nuts_programs(model_fn, static, spec)
     n_chains = jax.tree_util.tree_leaves(z_init)[0].shape[0]
+    n_dev = chain_devices(n_chains)
     d = sum(int(np.prod(v.shape[1:])) for v in jax.tree_util.tree_leaves(z_init))
     inverse_mass = jnp.eye(d) if inverse_mass is None else jnp.asarray(inverse_mass)
     keys = jax.random.split(key, n_chains)
@@ -321,6 +334,18 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
             z_init = {k: jnp.where(ok.reshape(-1, *([1] * (v.ndim - 1))), v, z_fallback[k]) for k, v in z_init.items()}
             pe0, grad0 = potential_and_grad(model_fn, model_args, z_init, width)
     state = init(z_init, pe0, grad0, inverse_mass, keys, dynamic)
+    if n_dev > 1:
+        # chains in groups of n_chains / n_dev, one group per device (`jax.pmap`): each device runs
+        # its own trees, so a chain never waits for a longer tree of another group's
+        state = jax.tree_util.tree_map(lambda x: x.reshape(n_dev, -1, *x.shape[1:]), state)
+
+        def chunk(state, dynamic):
+            state, out = chunk_spread(state, dynamic)
+            # (device, iteration, chain in group, ...) -> (iteration, chain, ...)
+            out = jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1).reshape(x.shape[1], -1, *x.shape[3:]), out)
+            return state, out
+    else:
+        chunk = chunk_one
     n_chunks = (warmup + draws) // spec.chunk
     bar = None
     if progress:

@@ -58,8 +58,9 @@ def _form(st: dict) -> str:
 def _cpu(at) -> str:
     """The cores a fit's wall times had, as the fit recorded them (fits before 2026-12-18 did not:
     those ran on the 2-core development machine, beside other jobs or not)."""
-    n = at.get("cpu_cores")
-    return f" ({int(n)}-core CPU)" if n is not None else " (cores not recorded)"
+    n, dev = at.get("cpu_cores"), at.get("chain_devices")
+    spread = f", chains on {int(dev)} devices" if dev is not None and int(dev) > 1 else ""
+    return f" ({int(n)}-core CPU{spread})" if n is not None else " (cores not recorded)"
 
 
 def fit_header(idata: az.InferenceData) -> str:
