@@ -483,7 +483,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="sinkrise",
         description=__doc__.splitlines()[0],
         epilog="Compiled programs are kept on disk for the next command (JAX's compilation cache, in "
-        "$SINKRISE_CACHE_DIR or ~/.cache/sinkrise/jax; SINKRISE_CACHE_DIR=off turns it off).",
+        "$SINKRISE_CACHE_DIR or ~/.cache/sinkrise/jax; SINKRISE_CACHE_DIR=off turns it off). NUTS chains "
+        "run in parallel, one group per CPU core the command may use (JAX_NUM_CPU_DEVICES=1: all on one).",
     )
     from . import __version__
 

@@ -14,7 +14,8 @@ be kept in JAX's persistent compilation cache.
   its gradient at a batch of points.
 - `adam_map` - Adam from several starts, vectorised, stepping with `potential_and_grad`.
 - `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
-  size and mass matrix) with vectorised chains, run in chunks with a progress bar.
+  size and mass matrix) with vectorised chains, one group per device where JAX has several CPU
+  devices (`sinkrise.use_cpu_devices`), run in chunks with a progress bar.
 
 Why NUTS is driven here and not by numpyro's `MCMC(..., chain_method="vectorized",
 jit_model_args=True)`: measured with `benchmarks/bench_nuts_driver.py` (3 synthetic runs,
