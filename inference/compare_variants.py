@@ -16,6 +16,10 @@ from pathlib import Path
 import jax
 
 jax.config.update("jax_enable_x64", True)
+if __name__ == "__main__":
+    from sinkrise import use_cpu_devices
+
+    use_cpu_devices()  # NUTS chains of the fits made in this process spread over its cores
 
 from sinkrise import source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402

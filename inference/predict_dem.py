@@ -55,6 +55,10 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+if __name__ == "__main__":
+    from sinkrise import use_cpu_devices
+
+    use_cpu_devices()  # NUTS chains of the fits made in this process spread over its cores
 
 import matplotlib  # noqa: E402
 
