@@ -73,3 +73,7 @@ def test_use_cpu_devices_keeps_a_started_backend_and_the_callers_choice(monkeypa
     for bad in (0, 1.5, "2"):
         with pytest.raises(ValueError, match="CPU devices"):
             use_cpu_devices(bad)
+    monkeypatch.delenv("XLA_FLAGS")
+    monkeypatch.setenv("JAX_NUM_CPU_DEVICES", "two")
+    with pytest.raises(ValueError, match="JAX_NUM_CPU_DEVICES must be an integer >= 1, got 'two'"):
+        use_cpu_devices()

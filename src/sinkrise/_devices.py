@@ -7,7 +7,7 @@ driver spreads the chains over them (`calibration._programs.nuts_chains`), one g
 per device, each with its own trees. JAX reads the setting when it starts its backend (the first
 computation), so a program sets it at its start: `sinkrise calibrate` and the scripts in
 `inference/` do, a notebook calls `use_cpu_devices()` right after its imports. Measured in
-benchmarks/README.md ("Chains on several cores").
+benchmarks/README.md ("NUTS chains on several CPU cores").
 """
 
 from __future__ import annotations
@@ -29,8 +29,11 @@ def _cores() -> int:
 
 def _chosen() -> int | None:
     """The CPU device count the environment chose, if any."""
-    if os.environ.get("JAX_NUM_CPU_DEVICES"):
-        return int(os.environ["JAX_NUM_CPU_DEVICES"])
+    value = os.environ.get("JAX_NUM_CPU_DEVICES", "")
+    if value:
+        if not (value.isdigit() and int(value) >= 1):
+            raise ValueError(f"JAX_NUM_CPU_DEVICES must be an integer >= 1, got {value!r}")
+        return int(value)
     m = re.search(r"--xla_force_host_platform_device_count=(\d+)", os.environ.get("XLA_FLAGS", ""))
     return int(m.group(1)) if m else None
 

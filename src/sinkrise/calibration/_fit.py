@@ -131,7 +131,8 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "wall_time_map_s": timing["map"],
         "wall_time_sampling_s": timing["sample"],
         "cpu_cores": _cores(),  # the cores the wall times had (a process pinned with taskset has fewer)
-        "chain_devices": programs.chain_devices(settings.chains),  # devices the NUTS chains ran on
+        # the devices the NUTS chains ran on (`programs.chain_devices`)
+        **({"chain_devices": programs.chain_devices(settings.chains)} if settings.sampler == "nuts" else {}),
         **({"wall_time_nuts_s": timing["nuts"]} if "nuts" in timing else {}),
         **{k: json.dumps(v) for k, v in timing.items() if k.startswith("smc_")},
         "map_optima_outside_draws": json.dumps(timing.get("optima_outside_draws", [])),
