@@ -22,9 +22,9 @@ from pathlib import Path
 # (side by side, serial). Set only where the caller has not chosen XLA flags; inherited by the CLI
 # subprocesses and the notebook kernels.
 from sinkrise import FAST_COMPILE_FLAGS as FAST_COMPILE  # noqa: E402 (importing computes nothing yet)
+from sinkrise import use_fast_compile  # noqa: E402
 
-if "XLA_FLAGS" not in os.environ:
-    os.environ["XLA_FLAGS"] = FAST_COMPILE
+use_fast_compile()
 
 
 def full_optimisation_env() -> dict:
