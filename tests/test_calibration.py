@@ -430,7 +430,10 @@ def test_calibrate_and_ppc_end_to_end(tmp_path, recovery_fit):
     from sinkrise.calibration._report import fit_header
 
     cores = int(idata.posterior.attrs["cpu_cores"])
-    assert 1 <= cores <= (os.cpu_count() or 1) and f"s ({cores}-core CPU)" in fit_header(idata)
+    devices = int(idata.posterior.attrs.get("chain_devices", 1))  # the CLI spreads chains over the cores
+    spread = f", chains on {devices} devices" if devices > 1 else ""
+    assert 1 <= cores <= (os.cpu_count() or 1) and 1 <= devices <= RECOVERY_CHAINS
+    assert f"s ({cores}-core CPU{spread})" in fit_header(idata)
     archive = (
         Path(__file__).resolve().parents[1]
         / "inference"
