@@ -535,7 +535,7 @@ def write_report(args, fits, loro, train, base, fit):
           f"Posterior mean of the rise speed over the first 2 s from h0 = {train.runs[0].h0:.3f} m, best model "
           f"({label[best]}); circles: training runs, squares: validation runs, coloured on the same scale by the "
           "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
-    for key in [k for k in fits if k[0] in ("hybrid", "hybrid-ratchet", "hybrid-persistent")]:
+    for key in [k for k in fits if hasattr(MODELS[k[0]], "fixed_weights")]:  # the hybrids
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     write_text(args.doc, "\n".join(L))
     print("wrote", args.doc)
@@ -682,8 +682,10 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
     w = post["correction"].values.reshape(-1, 2, 3)
     lam = post["correction_scale"].values.ravel()
     rows = ["| half | " + " | ".join(f"exponent of {f}" for f in CORRECTION_FEATURES) + " |", "|---|---|---|---|"]
+    fixed = MODELS[key[0]].fixed_weights()
     for i, half in enumerate(("sink", "rise")):
-        cells = [f"{np.median(w[:, i, j]):.2f} [{np.quantile(w[:, i, j], 0.03):.2f}, {np.quantile(w[:, i, j], 0.97):.2f}]"
+        cells = ["0 (not learned)" if f"correction[{i}, {j}]" in fixed else
+                 f"{np.median(w[:, i, j]):.2f} [{np.quantile(w[:, i, j], 0.03):.2f}, {np.quantile(w[:, i, j], 0.97):.2f}]"
                  for j in range(3)]  # fmt: skip
         rows.append(f"| {half} | " + " | ".join(cells) + " |")
     A = np.linspace(0.05, 0.2, 16)

@@ -46,7 +46,8 @@ def quad(fun, a, b):
 def test_registry_names_and_resolution():
     assert sr.MODEL_NAMES == ("paper", "derived", "speed", "amplitude", "speed-amplitude", "ratchet",
                               "speed-amplitude-ratchet", "ratchet-fill", "speed-amplitude-ratchet-fill",
-                              "persistent-lift", "hybrid", "hybrid-ratchet", "hybrid-persistent")  # fmt: skip
+                              "persistent-lift", "hybrid", "hybrid-ratchet", "hybrid-persistent",
+                              "hybrid-persistent-vc")  # fmt: skip
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
@@ -252,29 +253,35 @@ def test_extension_simulates_and_solvers_agree(paper):
 
 @pytest.mark.parametrize("hybrid", [HYBRID, sr.HybridRatchet(n_speed=0.4, kappa=1.2, climb=0.1, weights=HYBRID.weights),
                                     sr.HybridPersistent(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
-                                                        weights=HYBRID.weights)],
+                                                        weights=HYBRID.weights),
+                                    sr.HybridPersistentVc(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
+                                                          weights=np.asarray(HYBRID.weights) * [[1, 1, 0], [1, 1, 1]])],
                          ids=lambda m: m.name)  # fmt: skip
 def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid):
     """d(dh/dt)/d(weights) at, below and above the A/B switch: the correction multiplies each half
     of Eq. EoM by exp(w . phi), so d/dw = (half) x phi, known in closed form; on top of the
     ratchet (and of persistent-lift) the halves are the bounded ones, and zero weights give the
-    physics alone."""
+    physics alone; a weight the model does not learn (`hybrid-persistent-vc`'s sink x log(h/R))
+    has no gradient."""
     w = 2 * np.pi * 4.0
     h_switch = float(-paper.vc.length * np.log(1.0 - 0.07 * w / paper.vc.v_inf))
     physics = {
         "hybrid": sr.Derived(),
         "hybrid-ratchet": sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1),
         "hybrid-persistent": sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
+        "hybrid-persistent-vc": sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
     }[hybrid.name]
+    free = np.ones((2, 3)) if hybrid.MASK is None else np.asarray(hybrid.MASK)
     for smooth in (None, 0.02):
         for h in (h_switch - 0.02, h_switch, h_switch + 0.02):
             g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, hybrid.with_values({"correction": W}),
-                                                            smooth))(jnp.asarray(HYBRID.weights)))  # fmt: skip
+                                                            smooth))(jnp.asarray(hybrid.weights)))  # fmt: skip
             assert np.all(np.isfinite(g))
             st, p = _stroke_of(hybrid, h, 0.07, 4.0, paper, smooth)  # the stroke at the model's own switch
             phi = np.asarray(hybrid.features(st, h, 0.07, p))
             sink, rise = (float(x) for x in hybrid.per_stroke(st, h, 0.07, p, smooth))
-            np.testing.assert_allclose(g, 2 * 4.0 * np.stack([sink * phi, -rise * phi]), rtol=1e-10, atol=1e-16)
+            expect = 2 * 4.0 * np.stack([sink * phi, -rise * phi]) * free
+            np.testing.assert_allclose(g, expect, rtol=1e-10, atol=1e-16)
             zero = hybrid.with_values({"correction": np.zeros((2, 3))})
             assert float(sr.depth_rate(h, 0.07, 4.0, paper, zero, smooth)) == pytest.approx(
                 float(sr.depth_rate(h, 0.07, 4.0, paper, physics, smooth)), rel=1e-13, abs=1e-16
@@ -302,6 +309,44 @@ def test_hybrid_weights_change_the_trajectory_and_non_finite_ones_are_rejected(p
     assert float(b.h[-1]) > float(a.h[-1])  # a larger exponent of A/R below the centre: a smaller rise
     with pytest.raises(sr.ParameterError, match=r"`hybrid.correction` must be finite and in \(-10, 10\)"):
         sr.simulate(0.1, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [np.nan, 0.0, 0.0]])))
+
+
+def test_hybrid_persistent_vc_learns_five_weights_and_holds_the_sixth_at_zero(paper):
+    """`hybrid-persistent-vc` samples only the five weights it learns (the sink row's log(h/R) one
+    is exactly 0 in every prior draw), is `hybrid-persistent` wherever that weight is 0, rejects a
+    model that sets it, and its fits' diagnostics and tables call it fixed, not stuck."""
+    import arviz as az
+    from numpyro.infer import Predictive
+
+    from sinkrise.calibration import diagnostics, posterior_table
+
+    m = sr.HybridPersistentVc()
+    assert m.fixed_weights() == ("correction[0, 2]",) and sr.HybridPersistent().fixed_weights() == ()
+    draws = Predictive(lambda: m.sample_own(), num_samples=500)(jax.random.PRNGKey(1))
+    w = np.asarray(draws["correction"])
+    assert draws["correction_z"].shape == (500, 5) and np.all(w[:, 0, 2] == 0.0)
+    assert np.all(np.abs(w[:, [0, 0, 1, 1, 1], [0, 1, 0, 1, 2]]) > 0.0)
+    W = np.array([[0.3, -0.4, 0.0], [0.5, 0.25, -0.6]])
+    for A, f, h in [(0.05, 4.0, 0.3), (0.15, 12.0, 0.2), (0.1, 2.0, 0.45)]:
+        assert float(sr.depth_rate(h, A, f, paper, sr.HybridPersistentVc(weights=W), 0.02)) == float(
+            sr.depth_rate(h, A, f, paper, sr.HybridPersistent(weights=W), 0.02)
+        )
+    with pytest.raises(
+        sr.ParameterError, match=r"weights\[0, 2\] \(sink x log\(h/R\)\) must be 0 in `hybrid-persistent-vc`"
+    ):
+        sr.simulate(0.1, 4.0, 0.3, paper, sr.HybridPersistentVc(weights=W + [[0, 0, 0.2], [0, 0, 0]]))
+    rng = np.random.default_rng(0)
+    post = {"C": rng.normal(1770, 10, (2, 400)), "correction": np.zeros((2, 400, 2, 3))}
+    post["correction"][..., [0, 0, 1, 1, 1], [0, 1, 0, 1, 2]] = rng.normal(0, 1, (2, 400, 5))
+    idata = az.from_dict(posterior=post, sample_stats={"diverging": np.zeros((2, 400), bool)})
+    idata.posterior.attrs["variant"] = "hybrid-persistent-vc"
+    passed, text, summary = diagnostics(idata)
+    assert passed and "fixed by the model (not sampled): correction[0, 2]" in text, text
+    assert "correction[0, 2]" not in summary.index and "correction[1, 2]" in summary.index
+    assert "| correction[0, 2] | 1 | 0 (fixed) |" in posterior_table(idata)
+    idata.posterior.attrs["variant"] = "hybrid-persistent"  # there the same draws are a stuck weight
+    passed, text, _ = diagnostics(idata)
+    assert not passed and "not computable for correction[0, 2]" in text, text
 
 
 def test_speed_prior_is_what_the_dem_force_data_give():

@@ -33,6 +33,7 @@ from ._models import AmplitudeRise as AmplitudeRise
 from ._models import Derived as Derived
 from ._models import Hybrid as Hybrid
 from ._models import HybridPersistent as HybridPersistent
+from ._models import HybridPersistentVc as HybridPersistentVc
 from ._models import HybridRatchet as HybridRatchet
 from ._models import Model as Model
 from ._models import Paper as Paper

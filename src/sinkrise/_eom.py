@@ -12,7 +12,7 @@ The model is chosen by `variant`: a registered name or a `Model` (`sinkrise._mod
   from rest over its window. See docs/equations.md.
 - the physics extensions `"speed"`, `"amplitude"`, `"speed-amplitude"`, `"ratchet"`,
   `"speed-amplitude-ratchet"`, `"ratchet-fill"`, `"speed-amplitude-ratchet-fill"`,
-  `"persistent-lift"`, `"hybrid"`, `"hybrid-ratchet"` and `"hybrid-persistent"` (`sinkrise._models`).
+  `"persistent-lift"`, `"hybrid"`, `"hybrid-ratchet"`, `"hybrid-persistent"` and `"hybrid-persistent-vc"` (`sinkrise._models`).
 
 Regime switches are sharp by default. `smooth=w` (w > 0, dimensionless) replaces every jump of the
 right-hand side by a logistic blend of width w in the switching variable: 1 - v_c / (A omega) for

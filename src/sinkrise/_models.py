@@ -40,6 +40,8 @@ ranges and calibration priors in its `EXTRA` table.
   the dimensionless groups A/R, Gamma = w^2 A / g and h/R (`Hybrid`), with a shrinkage prior.
 - `hybrid-ratchet`: `speed-amplitude-ratchet` times the same correction (`HybridRatchet`).
 - `hybrid-persistent`: `persistent-lift` times the same correction (`HybridPersistent`).
+- `hybrid-persistent-vc`: `hybrid-persistent` whose sink row has no log(h/R) weight, the sinking's
+  depth dependence left to v_c(h) (`HybridPersistentVc`).
 
 kappa = 0 and n_speed = 0 give `derived` exactly, climb -> infinity and fill -> 0 their limits (tested); `paper` and `derived` are unchanged.
 """
@@ -52,15 +54,16 @@ from typing import ClassVar
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._params import Params
+from ._params import ParameterError, Params
 from ._resistance import lift_acceleration, resistance_force
 from ._rise import rise_A, rise_B_after_derived, rise_B_after_paper, rise_B_before
 from ._sink import sink_derived, sink_paper
 from ._stroke import Stroke, stroke
 
 __all__ = ["Model", "Paper", "Derived", "SpeedResistance", "AmplitudeRise", "SpeedAmplitude", "RatchetRise",
-           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "MODELS", "MODEL_NAMES", "DEFAULT_MODEL", "DEFAULT_SWITCH", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
+           "SpeedAmplitudeRatchet", "RatchetFill", "SpeedAmplitudeRatchetFill", "PersistentLift", "Hybrid", "HybridRatchet", "HybridPersistent", "HybridPersistentVc", "MODELS", "MODEL_NAMES", "DEFAULT_MODEL", "DEFAULT_SWITCH", "resolve_model", "free_fall", "fill_factor"]  # fmt: skip
 
 
 def _is_sharp(smooth) -> bool:
@@ -449,6 +452,9 @@ class Hybrid(Derived):
     name: ClassVar[str] = "hybrid"
     EXTRA: ClassVar[dict] = {"correction": ("1", -10.0, 10.0, None)}
     SITES: ClassVar[tuple] = ("correction_scale",)
+    # which weights the model learns, (2, 3) of 0/1; None: all six. A 0 entry is fixed at 0: not
+    # sampled, and a model whose weights set it otherwise is rejected (`checks`)
+    MASK: ClassVar[tuple | None] = None
 
     def values(self) -> dict:
         return {"correction": jnp.asarray(self.weights)}
@@ -466,8 +472,17 @@ class Hybrid(Derived):
         return jnp.stack(groups, axis=-1)
 
     def _log_factor(self, row, st, h, amplitude, params):
-        w = jnp.asarray(self.weights)[row]
+        w = jnp.asarray(self.weights)[row] * Hybrid._free(self)[row]  # a fixed weight is 0, whatever it holds
         return jnp.sum(self.features(st, h, amplitude, params) * w, axis=-1)
+
+    def _free(self):
+        """The learned weights' (2, 3) mask, as booleans (all True without a `MASK`)."""
+        return np.ones((2, 3), bool) if self.MASK is None else np.asarray(self.MASK, bool)
+
+    def fixed_weights(self) -> tuple[str, ...]:
+        """The posterior entries this model holds at 0 rather than learns, as arviz names them
+        (`"correction[0, 2]"`): constants in a fit, with no R-hat or ESS."""
+        return tuple(f"correction[{i}, {j}]" for i, j in zip(*np.nonzero(~Hybrid._free(self))))
 
     def sink_factor(self, st, h, amplitude, params):
         return jnp.exp(self._log_factor(0, st, h, amplitude, params))
@@ -483,11 +498,25 @@ class Hybrid(Derived):
         import numpyro.distributions as dist
 
         lam = numpyro.sample("correction_scale", _correction_scale_prior())
-        z = numpyro.sample("correction_z", dist.Normal(0.0, 1.0).expand((2, 3)).to_event(2))
+        free = Hybrid._free(self)
+        if free.all():
+            z = numpyro.sample("correction_z", dist.Normal(0.0, 1.0).expand((2, 3)).to_event(2))
+        else:  # only the learned weights are sampled; the fixed ones stay exactly 0
+            z_free = numpyro.sample("correction_z", dist.Normal(0.0, 1.0).expand((int(free.sum()),)).to_event(1))
+            z = jnp.zeros((2, 3), z_free.dtype).at[free].set(z_free)
         return {"correction": numpyro.deterministic("correction", lam * z)}
 
     def checks(self):
-        return [("correction", jnp.asarray(self.weights), -10.0, 10.0, False, "")]
+        w = jnp.asarray(self.weights)
+        fixed = ~Hybrid._free(self)
+        if fixed.any() and not isinstance(w, jax.core.Tracer):
+            bad = [(int(i), int(j)) for i, j in zip(*np.nonzero(fixed & (np.asarray(w) != 0.0)))]
+            if bad:
+                names = ", ".join(f"weights[{i}, {j}] ({('sink', 'rise')[i]} x {CORRECTION_FEATURES[j]})"
+                                  for i, j in bad)  # fmt: skip
+                raise ParameterError(f"{names} must be 0 in `{self.name}`, which does not learn it; got "
+                                 f"{[float(np.asarray(w)[i, j]) for i, j in bad]}")  # fmt: skip
+        return [("correction", w, -10.0, 10.0, False, "")]
 
 
 class _Corrected(Model):
@@ -499,8 +528,10 @@ class _Corrected(Model):
     weights: object = ((0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
     PHYSICS: ClassVar[type] = Model  # the model the correction multiplies
     SITES: ClassVar[tuple] = Hybrid.SITES
+    MASK: ClassVar[tuple | None] = None  # as in `Hybrid`
     features = Hybrid.features
     _log_factor = Hybrid._log_factor
+    fixed_weights = Hybrid.fixed_weights
 
     def per_stroke(self, st, h, amplitude, params, smooth=None):
         sink, rise = self.PHYSICS.per_stroke(self, st, h, amplitude, params, smooth)
@@ -562,10 +593,33 @@ class HybridPersistent(_Corrected, PersistentLift):
     EXTRA: ClassVar[dict] = {**PersistentLift.EXTRA, **Hybrid.EXTRA}
 
 
+class HybridPersistentVc(HybridPersistent):
+    """`hybrid-persistent` without the log(h/R) weight of the sink row: the depth dependence of the
+    sinking is left to the physics' v_c(h) (Eq. vc), and the correction reshapes the sinking only in
+    A/R and Gamma; the rise row keeps all three groups. Zero weights give `persistent-lift` exactly.
+
+    Why: `hybrid-persistent`'s fits do not converge (R-hat 1.77 with iid errors, 2.17 with OU on
+    the 12 training runs), and its two chains sit in two modes that carry the sinking's depth
+    dependence differently: one with v_c growing over the bed (v_inf 2.66 m/s, vc_length 0.66 m)
+    and a sink depth exponent 0.05, the other with v_c constant below 0.2 m (1.17 m/s, 0.09 m) and
+    an exponent -1.25 (posterior correlations 0.87-0.99 among these, the rise's depth exponent and
+    `climb`). Both say the same thing about depth, so one of them must go: v_c(h) is the paper's,
+    constrained by the DEM's force plateau, the correction's weight is not. Probe on the 12
+    training runs (2 x (200 + 200), seed 0; 2026-12-22): R-hat 1.04 with iid errors, and on the 9
+    validation runs mean CRPS 1.37 cm against 1.34 for `hybrid-persistent` (docs/dem-prediction.md
+    has the report's figures).
+
+    **Fields:** as `HybridPersistent`; `weights[0, 2]` is 0."""
+
+    name: ClassVar[str] = "hybrid-persistent-vc"
+    MASK: ClassVar[tuple | None] = ((1, 1, 0), (1, 1, 1))
+
+
 MODELS: dict[str, Model] = {m.name: m for m in (Paper(), Derived(), SpeedResistance(), AmplitudeRise(),
                                                  SpeedAmplitude(), RatchetRise(), SpeedAmplitudeRatchet(),
                                                  RatchetFill(), SpeedAmplitudeRatchetFill(), PersistentLift(),
-                                                 Hybrid(), HybridRatchet(), HybridPersistent())}  # fmt: skip
+                                                 Hybrid(), HybridRatchet(), HybridPersistent(),
+                                                 HybridPersistentVc())}  # fmt: skip
 MODEL_NAMES = tuple(MODELS)
 
 # The model `sinkrise calibrate` and `sinkrise demo` fit when none is named: the best by mean CRPS

@@ -11,6 +11,7 @@ import jax
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from .._models import MODELS
 from . import _programs as programs
 from ._map import MapResult
 from ._model import REPORTED
@@ -61,6 +62,15 @@ def max_rhat(idata: az.InferenceData) -> float:
     return float(az.rhat(idata).to_array().max())
 
 
+def fixed_entries(idata: az.InferenceData, summary) -> np.ndarray:
+    """Which rows of an `az.summary` table (one per scalar, `name[i, j]` for vector sites) are
+    constants of the fitted model rather than sampled (`Hybrid.MASK`: the weights a hybrid does
+    not learn), as its recorded model names them. Boolean, one per row."""
+    model = MODELS.get(idata.posterior.attrs.get("variant"))
+    fixed = set(model.fixed_weights()) if hasattr(model, "fixed_weights") else set()
+    return np.asarray([str(k) in fixed for k in summary.index], bool)
+
+
 def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float = 100.0) -> tuple[bool, str, object]:
     """(passed, report text, az.summary table). Fails on R-hat >= rhat_max, bulk or tail ESS below
     `ess_min`, or any divergence."""
@@ -74,7 +84,11 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
     if idata.posterior.sizes["chain"] < 2:
         problems.append("R-hat needs at least 2 chains")
     cols = ["ess_bulk", "ess_tail"] + (["r_hat"] if idata.posterior.sizes["chain"] >= 2 else [])
-    values = summary[cols].astype(float).to_numpy()  # one row per scalar (vector sites: `name[i, j]`)
+    # one row per scalar (vector sites: `name[i, j]`); the model's constants (a weight it does not
+    # learn) have no R-hat or ESS, and are not a sampler fault
+    fixed_rows = summary.index[fixed_entries(idata, summary)]
+    summary = summary.drop(index=fixed_rows)
+    values = summary[cols].astype(float).to_numpy()
     bad = ~np.isfinite(values).all(axis=1) | (summary["sd"].astype(float).to_numpy() == 0.0)
     stuck = [str(k) for k in summary.index[bad]]
     if stuck:
@@ -103,4 +117,6 @@ def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float 
     head = "DIAGNOSTICS PASSED" if passed else "WARNING: DIAGNOSTICS FAILED: " + "; ".join(problems)
     text = head + "\n" + summary[["mean", "sd", "hdi_3%", "hdi_97%", "r_hat", "ess_bulk", "ess_tail"]].to_string()
     text += f"\ndivergences: {div}"
+    if len(fixed_rows):
+        text += f"\nfixed by the model (not sampled): {', '.join(map(str, fixed_rows))}"
     return passed, text, summary

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import json
+import warnings
 
 import arviz as az
 import numpy as np
 
 from .._models import MODELS
-from ._diagnostics import diagnostics
+from ._diagnostics import diagnostics, fixed_entries
 from ._meta import UNRECORDED_SOLVER, UNRECORDED_SWITCH
 from ._model import REPORTED
 
@@ -28,16 +29,25 @@ def _fmt(x: float) -> str:
 def posterior_table(idata: az.InferenceData, truth: dict | None = None) -> str:
     """Mean, sd, 94 % HDI, R-hat and bulk/tail ESS of every calibrated parameter (and the truth)."""
     names = [k for k in REPORTED if k in idata.posterior]
-    s = az.summary(idata, var_names=names, round_to="none")
+    with warnings.catch_warnings():  # arviz divides by the zero variance of a fixed weight; shown as fixed
+        warnings.simplefilter("ignore", RuntimeWarning)
+        s = az.summary(idata, var_names=names, round_to="none")
     head = "| parameter | unit | mean | sd | 94 % HDI | R-hat | ESS bulk | ESS tail |"
     sep = "|---|---|---|---|---|---|---|---|"
     if truth:
         head += " truth | inside |"
         sep += "---|---|"
     rows = [head, sep]
+    fixed = dict(zip(s.index, fixed_entries(idata, s)))
     for k in s.index:  # a vector parameter (the hybrid's correction) has one row per entry, e.g. correction[1, 0]
         r = s.loc[k]
         base = k.split("[")[0]
+        if fixed[k]:  # a weight the model does not learn: its value, no sampler figures
+            rows.append(
+                f"| {k} | {UNITS[base]} | {_fmt(r['mean'])} (fixed) | — | — | — | — | — |"
+                + (" — | — |" if truth else "")
+            )
+            continue
         row = (f"| {k} | {UNITS[base]} | {_fmt(r['mean'])} | {_fmt(r['sd'])} | [{_fmt(r['hdi_3%'])}, {_fmt(r['hdi_97%'])}] "
                f"| {r['r_hat']:.3f} | {r['ess_bulk']:.0f} | {r['ess_tail']:.0f} |")  # fmt: skip
         if truth:
