@@ -318,7 +318,7 @@ def test_hybrid_persistent_vc_learns_five_weights_and_holds_the_sixth_at_zero(pa
     import arviz as az
     from numpyro.infer import Predictive
 
-    from sinkrise.calibration import diagnostics, posterior_table
+    from sinkrise.calibration import diagnostics, max_rhat, posterior_table
 
     m = sr.HybridPersistentVc()
     assert m.fixed_weights() == ("correction[0, 2]",) and sr.HybridPersistent().fixed_weights() == ()
@@ -344,6 +344,7 @@ def test_hybrid_persistent_vc_learns_five_weights_and_holds_the_sixth_at_zero(pa
     assert passed and "fixed by the model (not sampled): correction[0, 2]" in text, text
     assert "correction[0, 2]" not in summary.index and "correction[1, 2]" in summary.index
     assert "| correction[0, 2] | 1 | 0 (fixed) |" in posterior_table(idata)
+    assert 1.0 <= max_rhat(idata) < 1.02  # the suite turns arviz's warning about the constant into an error
     idata.posterior.attrs["variant"] = "hybrid-persistent"  # there the same draws are a stuck weight
     passed, text, _ = diagnostics(idata)
     assert not passed and "not computable for correction[0, 2]" in text, text

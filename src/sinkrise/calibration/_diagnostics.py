@@ -58,8 +58,11 @@ def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
 
 def max_rhat(idata: az.InferenceData) -> float:
     """The largest R-hat (arviz's rank-normalised split R-hat) over every variable and element of
-    a fit's posterior: one figure per fit, as the prediction report's tables give it."""
-    return float(az.rhat(idata).to_array().max())
+    a fit's posterior: one figure per fit, as the prediction report's tables give it (a model's
+    constants, `fixed_entries`, have none)."""
+    with warnings.catch_warnings():  # arviz divides by the zero variance of a constant
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(az.rhat(idata).to_array().max())
 
 
 def fixed_entries(idata: az.InferenceData, summary) -> np.ndarray:
