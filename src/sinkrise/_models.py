@@ -514,8 +514,8 @@ class Hybrid(Derived):
             if bad:
                 names = ", ".join(f"weights[{i}, {j}] ({('sink', 'rise')[i]} x {CORRECTION_FEATURES[j]})"
                                   for i, j in bad)  # fmt: skip
-                raise ParameterError(f"{names} must be 0 in `{self.name}`, which does not learn it; got "
-                                 f"{[float(np.asarray(w)[i, j]) for i, j in bad]}")  # fmt: skip
+                got = [float(np.asarray(w)[i, j]) for i, j in bad]
+                raise ParameterError(f"{names} must be 0 in `{self.name}`, which does not learn it; got {got}")
         return [("correction", w, -10.0, 10.0, False, "")]
 
 
@@ -604,10 +604,10 @@ class HybridPersistentVc(HybridPersistent):
     and a sink depth exponent 0.05, the other with v_c constant below 0.2 m (1.17 m/s, 0.09 m) and
     an exponent -1.25 (posterior correlations 0.87-0.99 among these, the rise's depth exponent and
     `climb`). Both say the same thing about depth, so one of them must go: v_c(h) is the paper's,
-    constrained by the DEM's force plateau, the correction's weight is not. Probe on the 12
-    training runs (2 x (200 + 200), seed 0; 2026-12-22): R-hat 1.04 with iid errors, and on the 9
-    validation runs mean CRPS 1.37 cm against 1.34 for `hybrid-persistent` (docs/dem-prediction.md
-    has the report's figures).
+    constrained by the DEM's force plateau, the correction's weight is not. Fitted to the 12
+    training runs with iid errors (2 x (200 + 200), seed 0; docs/dem-prediction.md): max R-hat
+    1.075 against 1.77 for `hybrid-persistent`, validation CRPS 1.27 against 1.25 cm; with OU
+    errors its chains still disagree (2.17).
 
     **Fields:** as `HybridPersistent`; `weights[0, 2]` is 0."""
 
