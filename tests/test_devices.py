@@ -1,5 +1,5 @@
-"""NUTS chains and the MAP's gradients spread over several CPU devices (`sinkrise.use_cpu_devices`,
-`calibration.nuts_chains`, `potential_and_grad`): the same draws and values as on one device."""
+"""NUTS chains spread over several CPU devices (`sinkrise.use_cpu_devices`,
+`calibration.nuts_chains`): the same draws as the vectorised chains on one device."""
 
 from __future__ import annotations
 
@@ -28,11 +28,8 @@ def model(scale):
 z0 = {"x": jnp.array([[0.1, 0.2], [-0.3, 0.1], [0.5, -0.5], [0.0, 0.3]])}
 ch = programs.nuts_chains(model, (jnp.asarray(2.0),), z0, None, jax.random.PRNGKey(3), warmup=60,
                           draws=60, progress=False)
-# the MAP's gradient program in blocks of 4 (spread over the devices) on 6 points: a padded block
-pe, g = programs.potential_and_grad(model, (jnp.asarray(2.0),), {"x": jnp.concatenate([z0["x"], z0["x"][:2] + 1])}, 4)
 print(json.dumps({"asked": n, "devices": jax.local_device_count(), "groups": programs.chain_devices(4),
-                  "x": np.asarray(ch.z["x"]).tolist(), "steps": np.asarray(ch.num_steps).tolist(),
-                  "pe": np.asarray(pe).tolist(), "grad": np.asarray(g["x"]).tolist()}))
+                  "x": np.asarray(ch.z["x"]).tolist(), "steps": np.asarray(ch.num_steps).tolist()}))
 """
 
 
@@ -57,10 +54,6 @@ def test_chains_on_two_devices_match_the_vectorised_chains():
     np.testing.assert_allclose(x2, x1, rtol=0, atol=1e-8)
     assert one["steps"] == two["steps"]
     assert np.std(x1[:, :, 0]) > 0.5  # the chains moved
-    # the MAP's, the Laplace step's and the screen's gradients, spread the same way
-    np.testing.assert_allclose(two["pe"], one["pe"], rtol=1e-14)
-    np.testing.assert_allclose(two["grad"], one["grad"], rtol=1e-14)
-    assert np.asarray(one["grad"]).shape == (6, 2) and len(set(np.round(one["pe"], 12))) == 6
 
 
 def test_use_cpu_devices_keeps_a_started_backend_and_the_callers_choice(monkeypatch):

@@ -11,7 +11,7 @@ them are NaN (a rejected point; `sinkrise._errors_mode`), and, having no host ca
 be kept in JAX's persistent compilation cache.
 
 - `potential_and_grad` - the potential energy (negative log joint in the unconstrained space) and
-  its gradient at a batch of points, spread over the devices where JAX has several.
+  its gradient at a batch of points.
 - `adam_map` - Adam from several starts, vectorised, stepping with `potential_and_grad`.
 - `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
   size and mass matrix) with vectorised chains, one group per device where JAX has several CPU
@@ -153,22 +153,6 @@ def _potential_and_grad(model_fn, dynamic, static, zs):
     return jax.vmap(jax.value_and_grad(_potential(model_fn, dynamic, static)))(zs)
 
 
-_SPREAD_GRADIENTS: dict = {}
-
-
-def _spread_potential_and_grad(model_fn, static):
-    """`_potential_and_grad` as one `jax.pmap` program over the devices (leading axis = device,
-    then the device's points, vectorised), built once per model and static arguments."""
-    key = (model_fn, _static_key(static))
-    if key not in _SPREAD_GRADIENTS:
-
-        def one_device(dynamic, zs):
-            return jax.vmap(jax.value_and_grad(_potential(model_fn, dynamic, static)))(zs)
-
-        _SPREAD_GRADIENTS[key] = jax.pmap(one_device, in_axes=(None, 0))
-    return _SPREAD_GRADIENTS[key]
-
-
 def _leading(zs: dict) -> int:
     return int(jax.tree_util.tree_leaves(zs)[0].shape[0])
 
@@ -182,34 +166,17 @@ def potential_and_grad(model_fn, model_args, zs: dict, width: int | None = None)
     compiled program serves them all; before, the MAP loop, the screen and the NUTS start were
     programs of their own, each tracing and compiling the likelihood again (on the 12 lab DEM
     runs, 1 core: 25 + 19 s (Adam), 8 + 3.5 s (screen), 20 + 14 s (NUTS start) of compiling +
-    tracing, 2026-12-17, benchmarks/README.md). The last block is padded by repeating points.
-
-    Where JAX has several devices (`sinkrise.use_cpu_devices`), each block is spread over them
-    as the chains are (`chain_devices` of the block's width, one `jax.pmap` program): each
-    device's points are solved on their own, so a point never waits for another device's longer
-    solve; the values are those of the one-device program up to rounding."""
+    tracing, 2026-12-17, benchmarks/README.md). The last block is padded by repeating points."""
     dynamic, static = _split(model_args)
     n = _leading(zs)
     width = n if width is None else int(width)
     if width < 1:
         raise ValueError(f"`width` must be >= 1, got {width}")
-    n_dev = chain_devices(width)
-    if n_dev > 1:
-        spread = _spread_potential_and_grad(model_fn, static)
-
-        def program(block):
-            block = jax.tree_util.tree_map(lambda v: v.reshape(n_dev, -1, *v.shape[1:]), block)
-            out = jax.tree_util.tree_map(lambda v: v.reshape(width, *v.shape[2:]), spread(dynamic, block))
-            # through the host, uncommitted, as every other computation's result: an array left
-            # committed to the devices' mesh (or to one device) cannot enter the chains' programs
-            return jax.tree_util.tree_map(lambda v: jnp.asarray(np.asarray(v)), out)
-    else:
-        program = functools.partial(_potential_and_grad, model_fn, dynamic, static)
     values, grads = [], []
     for start in range(0, n, width):
         take = np.arange(start, start + width) % n
         block = jax.tree_util.tree_map(lambda v, take=take: v[take], zs)
-        pe, g = program(block)
+        pe, g = _potential_and_grad(model_fn, dynamic, static, block)
         keep = min(width, n - start)
         values.append(pe[:keep])
         grads.append(jax.tree_util.tree_map(lambda v, keep=keep: v[:keep], g))
