@@ -65,6 +65,16 @@ def max_rhat(idata: az.InferenceData) -> float:
         return float(az.rhat(idata).to_array().max())
 
 
+def reported_summary(idata: az.InferenceData):
+    """`az.summary` (unrounded) of every calibrated parameter the fit has (`REPORTED`; a claims fit
+    has no sigma_model), one row per scalar. arviz divides by a zero variance for a chain that
+    never moved or a model's constant; the callers report those instead of its warning."""
+    names = [k for k in REPORTED if k in idata.posterior]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return az.summary(idata, var_names=names, round_to="none")
+
+
 def fixed_entries(idata: az.InferenceData, summary) -> np.ndarray:
     """Which rows of an `az.summary` table (one per scalar, `name[i, j]` for vector sites) are
     constants of the fitted model rather than sampled (`Hybrid.MASK`: the weights a hybrid does
@@ -77,11 +87,7 @@ def fixed_entries(idata: az.InferenceData, summary) -> np.ndarray:
 def diagnostics(idata: az.InferenceData, rhat_max: float = 1.01, ess_min: float = 100.0) -> tuple[bool, str, object]:
     """(passed, report text, az.summary table). Fails on R-hat >= rhat_max, bulk or tail ESS below
     `ess_min`, or any divergence."""
-    names = [k for k in REPORTED if k in idata.posterior]  # a claims fit has no sigma_model
-    with warnings.catch_warnings():
-        # arviz divides by a zero variance for a chain that never moved; reported below instead
-        warnings.simplefilter("ignore", RuntimeWarning)
-        summary = az.summary(idata, var_names=names, round_to="none")
+    summary = reported_summary(idata)
     div = int(np.asarray(idata.sample_stats["diverging"]).sum())
     problems = []
     if idata.posterior.sizes["chain"] < 2:

@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import json
-import warnings
 
 import arviz as az
 import numpy as np
 
 from .._models import MODELS
-from ._diagnostics import diagnostics, fixed_entries
+from ._diagnostics import diagnostics, fixed_entries, reported_summary
 from ._meta import UNRECORDED_SOLVER, UNRECORDED_SWITCH
-from ._model import REPORTED
 
 __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
 
@@ -28,10 +26,7 @@ def _fmt(x: float) -> str:
 
 def posterior_table(idata: az.InferenceData, truth: dict | None = None) -> str:
     """Mean, sd, 94 % HDI, R-hat and bulk/tail ESS of every calibrated parameter (and the truth)."""
-    names = [k for k in REPORTED if k in idata.posterior]
-    with warnings.catch_warnings():  # arviz divides by the zero variance of a fixed weight; shown as fixed
-        warnings.simplefilter("ignore", RuntimeWarning)
-        s = az.summary(idata, var_names=names, round_to="none")
+    s = reported_summary(idata)
     head = "| parameter | unit | mean | sd | 94 % HDI | R-hat | ESS bulk | ESS tail |"
     sep = "|---|---|---|---|---|---|---|---|"
     if truth:
