@@ -559,14 +559,7 @@ def targets_section(key, summary, args, fits, train, fit, title) -> list:
     if len(seeds) >= 2:
         extra = [fits[key] if s == args.seed else fit(train.runs, key[0], key[1], f"{key[0]}-{key[1]}-seed{s}", s)
                  for s in seeds]  # fmt: skip
-        post = [e.posterior for e in extra]
-        import xarray as xr
-
-        names = [v for v in post[0].data_vars if post[0][v].ndim == 2]
-        joined = xr.concat([p[names] for p in post], dim="chain")
-        joined = joined.assign_coords(chain=np.arange(joined.sizes["chain"]))
-        r = az.rhat(joined)
-        rmax = float(max(float(r[v].max()) for v in names))
+        rmax = max_rhat(*extra)  # every variable and element, a hybrid's correction weights included
         L.append(f"| two fits with seeds {seeds} agree (R-hat < 1.01 over both) | {'yes' if rmax < 1.01 else '**no**'} "
                  f"| max R-hat {rmax:.3f} |")  # fmt: skip
     else:

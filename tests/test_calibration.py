@@ -682,6 +682,24 @@ def test_max_rhat_is_the_worst_variable():
     assert max_rhat(az.from_dict(posterior=split)) > 1.5
 
 
+def test_max_rhat_over_fits_with_other_seeds():
+    """`max_rhat(fit, *more)`: R-hat over the chains of several fits together (on the draws they
+    all have), every variable and element: fits that each mix but sit apart in one element of a
+    vector site (a hybrid's correction weight) disagree, which neither fit's own R-hat shows."""
+    from sinkrise.calibration import max_rhat
+
+    rng = np.random.default_rng(1)
+    fit = lambda w0, n: az.from_dict(  # noqa: E731
+        posterior={"C": rng.normal(1770, 10, (2, n)), "w": rng.normal(0, 1, (2, n, 3)) + np.array([w0, 0, 0])}
+    )
+    a, b, c = fit(0.0, 400), fit(0.0, 300), fit(3.0, 400)
+    assert max(max_rhat(a), max_rhat(b), max_rhat(c)) < 1.02
+    assert max_rhat(a, b) < 1.01  # the same posterior, 4 chains of 300 draws
+    whole = {k: np.concatenate([a.posterior[k].values[:, :300], b.posterior[k].values]) for k in ("C", "w")}
+    assert max_rhat(a, b) == pytest.approx(max_rhat(az.from_dict(posterior=whole)), rel=1e-12)
+    assert max_rhat(a, c) > 1.5 and max_rhat(a, b, c) > 1.3
+
+
 def test_diagnostics_fail_loudly_on_a_missed_mode():
     import json
 

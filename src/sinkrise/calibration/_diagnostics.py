@@ -56,13 +56,23 @@ def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
             for i in range(len(pot)) if np.isfinite(pot[i]) and pot[i] < u_med and d_ends[i] > d_draws]  # fmt: skip
 
 
-def max_rhat(idata: az.InferenceData) -> float:
+def max_rhat(idata: az.InferenceData, *more: az.InferenceData) -> float:
     """The largest R-hat (arviz's rank-normalised split R-hat) over every variable and element of
     a fit's posterior: one figure per fit, as the prediction report's tables give it (a model's
-    constants, `fixed_entries`, have none)."""
+    constants, `fixed_entries`, have none). With `more` fits of the same model (other seeds), over
+    the chains of all of them together, on the draws they all have: whether independent fits
+    agree, which chains started from one fit's MAP can hide."""
+    post = idata.posterior
+    if more:
+        import xarray as xr
+
+        fits = (idata, *more)
+        n = min(f.posterior.sizes["draw"] for f in fits)
+        post = xr.concat([f.posterior.isel(draw=slice(0, n)) for f in fits], dim="chain", join="exact")
+        post = post.assign_coords(chain=np.arange(post.sizes["chain"]))
     with warnings.catch_warnings():  # arviz divides by the zero variance of a constant
         warnings.simplefilter("ignore", RuntimeWarning)
-        return float(az.rhat(idata).to_array().max())
+        return float(az.rhat(post).to_array().max())
 
 
 def reported_summary(idata: az.InferenceData):
