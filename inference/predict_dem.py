@@ -321,11 +321,18 @@ def write_report(args, fits, loro, train, base, fit):
                                             "seed": args.seed, "predictive draws": args.n_pred,
                                             "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
          + ".", ""]  # fmt: skip
-    if args.missing:
+    # the independent and the OU likelihood are every model's; the per-run rate likelihood is an addition
+    core = [p for p in args.missing if not p.endswith("/rate")]
+    no_rate = [p.split("/")[0] for p in args.missing if p.endswith("/rate")]
+    if core:
         L += [f"**Partial report**: not fitted with these settings (neither under --out nor in "
               "`inference/fits/prediction`; a fit made with other settings or fewer draws is not reused), so absent "
-              f"from every table: {', '.join(args.missing)}. Fits made before the archive existed were not kept; "
+              f"from every table: {', '.join(core)}. Fits made before the archive existed were not kept; "
               "`git log -p docs/dem-prediction.md` shows the earlier reports that scored them.", ""]  # fmt: skip
+    if no_rate:
+        with_rate = [m for m, x in fits if x == "rate"]
+        L += [f"The per-run rate likelihood (`rate`, beside the independent and the OU one) is fitted for "
+              f"{', '.join(with_rate) or 'no model'} only; not for {', '.join(no_rate)}.", ""]  # fmt: skip
     # summary per model
     L += ["## Summary: prediction of the validation runs", "",
           "Per model and likelihood, over the validation runs: median RMSE of the predictive median, the smallest "
