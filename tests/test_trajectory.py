@@ -78,6 +78,26 @@ def test_equilibria_are_roots_or_sign_changing_switches(paper):
             assert lo >= -1e-9 and hi <= 1e-9, (variant, a, ff, he, lo, hi)
 
 
+@pytest.mark.parametrize("smooth", [0.02, None])
+@pytest.mark.parametrize(
+    ("variant", "A", "f"), [("paper", 0.1, 5.0), ("derived", 0.1, 5.0), ("persistent-lift", 0.1, 8.0)]
+)
+def test_stop_search_locates_roots_to_its_tolerance(paper, variant, A, f, smooth):
+    """The stop search's bisection ends within 1e-12 m (its tolerance) of the root that brentq
+    finds to float64 precision inside a bracket of +-1e-9 m around it."""
+    from scipy.optimize import brentq
+
+    found, he = sr.equilibrium_depth(A, f, 0.5, paper, variant, smooth)
+    assert bool(found), (variant, A, f, smooth)
+    he = float(he)
+
+    def rate(h):
+        return float(sr.depth_rate(h, A, f, paper, variant, smooth))
+
+    ref = brentq(rate, he - 1e-9, he + 1e-9, xtol=1e-16, rtol=8.9e-16)
+    assert abs(he - ref) <= 1e-12, (variant, A, f, smooth, he - ref)
+
+
 def test_fates_on_the_paper_line(paper):
     """A = 0.1 m, h0 = 0.5 m, derived variant (recorded, not tuned): rises at 2 Hz, sinks at 16 Hz."""
     tr2 = sr.simulate(0.1, 2.0, 0.5, paper, "derived", t1=60.0)

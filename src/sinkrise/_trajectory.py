@@ -8,7 +8,8 @@ Sliding equilibria. With sharp regime switches, dh/dt changes sign *discontinuou
 switch depths (e.g. A = 0.1 m, f = 6 Hz: sinking just above h = 0.494 m, rising just below).
 A plain adaptive solver then chatters across the switch forever. sinkrise handles this
 deliberately: it first locates the equilibrium directly (a scan of sign(dh/dt) from h0 towards the
-boundary, then bisection, which converges to a root or to a sign-changing jump alike), and then
+boundary, then bisection to 1e-12 m, which converges to a root or to a sign-changing jump
+alike), and then
 integrates with a terminating `diffrax.Event` that fires when h comes within `eq_tol` of it; the
 state is held at the equilibrium depth from then on. The solver never steps across the switch.
 
@@ -76,9 +77,11 @@ class Trajectory(eqx.Module):
         return FATES[int(self.fate)]
 
 
-# bisection halvings (a scan cell of up to a few cm to below float64 spacing), golden-section
-# steps of the dip search, and refinement passes of the stop search (sharp model; see _first_stop)
+# the stop search's refinement (`_first_stop`): at most `_HALVINGS` halvings per bracket (a scan
+# cell of a few cm reaches `_ROOT_TOL` in about 35), the width in m at which a bracket is done,
+# golden-section steps of the dip search, and refinement passes (sharp model)
 _HALVINGS, _GOLDEN, _PASSES = 50, 12, 4
+_ROOT_TOL = 1e-12
 
 
 def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
@@ -97,9 +100,12 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
        the first dip are searched (golden section) and, where d * dh/dt reaches zero there, the
        cell is flagged with its end moved to the minimum (smooth paper variant, A = 0.076 m,
        f = 4.90 Hz).
-    3. **Refinement**, in path order from the first flagged cell, `n_passes` bisections of
-       `_HALVINGS` halvings: each brackets the first point after `a` where the label leaves
-       a's or d * dh/dt stops being positive. Without a label change that is a regular root;
+    3. **Refinement**, in path order from the first flagged cell, up to `n_passes` passes, each
+       bisecting a bracket to `_ROOT_TOL` (at most `_HALVINGS` halvings): the first point after
+       `a` where the label leaves a's or d * dh/dt stops being positive. Bisection rather than a
+       superlinear bracketing method: ITP steps on regular roots were tried (benchmarks/README.md,
+       session 39) and changed the likelihood's and the grid's times by less than 10 %, either
+       way; bisection is also what locates a jump. Without a label change that is a regular root;
        with one, a jump: a sliding equilibrium where d * dh/dt is <= 0 after it, otherwise the
        trajectory crosses the jump and the next pass starts just after it (in the same cell if
        its end still fails, else in the next flagged cell). A cell holding two jumps (labels a,
@@ -139,9 +145,13 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
         return (jnp.where(left, a, c), jnp.where(left, e, b), jnp.where(better, h_new, h_min),
                 jnp.where(better, F_new, F_min), jnp.where(better, l_new, l_min))  # fmt: skip
 
-    init = (hs[cells], hs[cells + 1], hs[cells], F[cells], labels[cells])
-    _, _, h_min, F_min, l_min = jax.lax.fori_loop(0, _GOLDEN, golden, init)
-    dip_hit = (k_dip < n_grid) & (F_min <= 0)
+    # a while loop: a batch (vmap) runs these steps only while some member has a dip
+    has_dip = k_dip < n_grid
+    init = (0, hs[cells], hs[cells + 1], hs[cells], F[cells], labels[cells])
+    _, _, _, h_min, F_min, l_min = jax.lax.while_loop(
+        lambda state: (state[0] < _GOLDEN) & has_dip, lambda state: (state[0] + 1, *golden(None, state[1:])), init
+    )
+    dip_hit = has_dip & (F_min <= 0)
     for lane in range(2):  # flag a dip cell that reaches zero, ending it at the minimum
         c, hit = cells[lane], dip_hit[lane]
         cell_end = cell_end.at[c].set(jnp.where(hit, h_min[lane], cell_end[c]))
@@ -158,19 +168,30 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
         kc = jnp.minimum(k, n_grid - 1)
         return hs[kc], labels[kc], cell_end[kc], F_end[kc], label_end[kc]
 
-    def halving(_, state):
-        a, la, b, Fb, lb = state
-        mid = 0.5 * (a + b)
-        r, lab = probe(mid)
-        Fm = d * r
-        keep = (lab == la) & (Fm > 0)
-        return (jnp.where(keep, mid, a), la, jnp.where(keep, b, mid), jnp.where(keep, Fb, Fm),
-                jnp.where(keep, lb, lab))  # fmt: skip
+    def shrink(bracket, active):
+        """The bracket (a, la, b, Fb, lb) bisected to `_ROOT_TOL`: the first point after a where
+        the label leaves la or d * dh/dt stops being positive lies in the result. A while loop, so
+        a batch runs only as many halvings as its widest active bracket needs."""
 
-    def refine(i, state):
-        k, bracket, done, found, root, jump_a, jump_b, jumps = state
-        a, la, b, Fb, lb = jax.lax.fori_loop(0, _HALVINGS, halving, bracket)
+        def cond(state):
+            j, a, _, b, _, _ = state
+            return active & (j < _HALVINGS) & (jnp.abs(b - a) > _ROOT_TOL)
+
+        def body(state):
+            j, a, la, b, Fb, lb = state
+            mid = 0.5 * (a + b)
+            r, lab = probe(mid)
+            Fm = d * r
+            keep = (lab == la) & (Fm > 0)
+            return (j + 1, jnp.where(keep, mid, a), la, jnp.where(keep, b, mid), jnp.where(keep, Fb, Fm),
+                    jnp.where(keep, lb, lab))  # fmt: skip
+
+        return jax.lax.while_loop(cond, body, (0, *bracket))[1:]
+
+    def refine(state):
+        i, k, bracket, done, found, root, jump_a, jump_b, jumps = state
         active = ~done
+        a, la, b, Fb, lb = shrink(bracket, active)
         jump = lb != la
         stop = active & (~jump | (Fb <= 0))  # a regular root, or a sign-changing jump
         root = jnp.where(stop, 0.5 * (a + b), root)
@@ -183,13 +204,16 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
         after = (b, lb, cell_end[kc], F_end[kc], label_end[kc])
         bracket = jax.tree_util.tree_map(lambda x, y: jnp.where(same, x, y), after, start(k_next))
         exhausted = active & ~stop & (k_next >= n_grid)
-        return k_next, bracket, done | stop | exhausted, found | stop, root, jump_a, jump_b, jumps
+        return i + 1, k_next, bracket, done | stop | exhausted, found | stop, root, jump_a, jump_b, jumps
 
     k0 = next_cell(-1)
     n = n_passes
-    init = (k0, start(k0), (d == 0) | (k0 >= n_grid), d == 0, h0,
+    init = (0, k0, start(k0), (d == 0) | (k0 >= n_grid), d == 0, h0,
             jnp.zeros(n, dtype), jnp.zeros(n, dtype), jnp.zeros(n, bool))  # fmt: skip
-    _, _, _, found, root, jump_a, jump_b, jumps = jax.lax.fori_loop(0, n, refine, init)
+    # passes while some member of a batch is not done
+    _, _, _, _, found, root, jump_a, jump_b, jumps = jax.lax.while_loop(
+        lambda state: (state[0] < n) & ~state[3], refine, init
+    )
     return found, root, d, (hs, F, labels, jump_a, jump_b, jumps)
 
 
