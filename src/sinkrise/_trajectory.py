@@ -8,10 +8,9 @@ Sliding equilibria. With sharp regime switches, dh/dt changes sign *discontinuou
 switch depths (e.g. A = 0.1 m, f = 6 Hz: sinking just above h = 0.494 m, rising just below).
 A plain adaptive solver then chatters across the switch forever. sinkrise handles this
 deliberately: it first locates the equilibrium directly (a scan of sign(dh/dt) from h0 towards the
-boundary, then bisection to 1e-12 m, which converges to a root or to a sign-changing jump
-alike), and then
-integrates with a terminating `diffrax.Event` that fires when h comes within `eq_tol` of it; the
-state is held at the equilibrium depth from then on. The solver never steps across the switch.
+boundary, then bisection to 1e-12 m, which converges to a root or to a sign-changing jump alike),
+and then integrates with a terminating `diffrax.Event` that fires when h comes within `eq_tol` of
+it; the state is held at the equilibrium depth from then on. The solver never steps across the switch.
 
 Gradients. The equilibrium depth carries the implicit-function gradient
 d h*/d theta = -(d f/d theta)/(d f/d h) of the smoothed right-hand side at h*: exact for the
@@ -134,23 +133,21 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
     cells = jnp.stack([kk - 1, kk])  # the left cell comes first along the path
     inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
 
-    def golden(_, state):
-        a, b, h_min, F_min, l_min = state
+    def golden(state):
+        j, a, b, h_min, F_min, l_min = state
         c, e = b - inv_phi * (b - a), a + inv_phi * (b - a)
         r, lab = jax.vmap(probe)(jnp.concatenate([c, e]))
         Fc, Fe = d * r[:2], d * r[2:]
         left = Fc < Fe
         h_new, F_new, l_new = jnp.where(left, c, e), jnp.minimum(Fc, Fe), jnp.where(left, lab[:2], lab[2:])
         better = F_new < F_min
-        return (jnp.where(left, a, c), jnp.where(left, e, b), jnp.where(better, h_new, h_min),
+        return (j + 1, jnp.where(left, a, c), jnp.where(left, e, b), jnp.where(better, h_new, h_min),
                 jnp.where(better, F_new, F_min), jnp.where(better, l_new, l_min))  # fmt: skip
 
     # a while loop: a batch (vmap) runs these steps only while some member has a dip
     has_dip = k_dip < n_grid
     init = (0, hs[cells], hs[cells + 1], hs[cells], F[cells], labels[cells])
-    _, _, _, h_min, F_min, l_min = jax.lax.while_loop(
-        lambda state: (state[0] < _GOLDEN) & has_dip, lambda state: (state[0] + 1, *golden(None, state[1:])), init
-    )
+    _, _, _, h_min, F_min, l_min = jax.lax.while_loop(lambda state: (state[0] < _GOLDEN) & has_dip, golden, init)
     dip_hit = has_dip & (F_min <= 0)
     for lane in range(2):  # flag a dip cell that reaches zero, ending it at the minimum
         c, hit = cells[lane], dip_hit[lane]
