@@ -136,8 +136,8 @@ ADJOINT_CASES = [(0.097, 4.93, None), (0.068, 5.59, None), (0.049, 6.24, None), 
 @pytest.mark.parametrize("A,f,smooth", ADJOINT_CASES)
 def test_adjoint_gradient_matches_finite_differences(A, f, smooth):
     """The exact-sensitivity gradient (`adjoint=True`, the default) of the depths at the save
-    times against central differences of the same solver's values (which move the nodes, hence
-    1e-3), and with the soft switch against reverse mode through the discretisation
+    times against central differences of the same solver's values at x's own nodes, fixed
+    (`quadrature_nodes`; 1e-3, the sharp model's jump nodes still move), and with the soft switch against reverse mode through the discretisation
     (`adjoint=False`, 1e-4). Soft switch: C, v_inf, the amplitude, the frequency and h0. Sharp: C
     and h0 only, the inputs that do not move the A/B switch, since neither solver differentiates
     the location of a jump that a trajectory crosses (`sinkrise._quadrature`); on these crossing
@@ -145,22 +145,25 @@ def test_adjoint_gradient_matches_finite_differences(A, f, smooth):
     (its steps straddle the jump) was measured 1.3-5x off."""
     import equinox as eqx
 
-    from sinkrise._quadrature import trajectory_quadrature
+    from sinkrise._quadrature import quadrature_nodes, trajectory_quadrature
 
     p = _as_array_params(sr.Params.paper())
     w = jnp.linspace(1.0, 2.0, 21)
 
-    def loss(x, adjoint=True):
+    def loss(x, adjoint=True, u_nodes=None):
         C, v_inf, a, ff, h0 = x
         q = eqx.tree_at(lambda t: (t.C, t.vc.v_inf), p, (C, v_inf))
         tr = trajectory_quadrature(a, ff, h0, q, "derived", smooth, t1=20.0, n_save=21, n_nodes=64, n_newton=1,
-                                   adjoint=adjoint)  # fmt: skip
+                                   adjoint=adjoint, u_nodes=u_nodes)  # fmt: skip
         return jnp.sum(w * tr.h**2)
 
     x = jnp.array([float(p.C), float(p.vc.v_inf), A, f, 0.5])
     g = jax.jit(jax.grad(loss))(x)
     assert bool(jnp.all(jnp.isfinite(g)))
-    f_ = jax.jit(loss)
+    # the differences at x's own nodes, fixed: the adaptive layout moves with the parameters and its
+    # discretisation error (~1e-6 m on the sharp crossing trajectories) would show in them
+    nodes = quadrature_nodes(A, f, 0.5, p, "derived", smooth, n_nodes=64)
+    f_ = jax.jit(lambda y: loss(y, u_nodes=nodes))
     # the sharp model's node pairs at its jumps move with the parameters: a wider step averages that out
     idx, eps = ([0, 4], 1e-3 * x) if smooth is None else (list(range(5)), 1e-5 * x)
     fd = jnp.array([(f_(x.at[i].add(eps[i])) - f_(x.at[i].add(-eps[i]))) / (2 * eps[i]) for i in range(5)])
@@ -240,3 +243,22 @@ def test_fixed_nodes_reproduce_the_layout_and_stay_fixed():
     own = trajectory_quadrature(0.1, 4.0, 0.5, q, "derived", **kw)
     assert not np.array_equal(np.asarray(other.h), np.asarray(own.h))
     np.testing.assert_allclose(np.asarray(other.h), np.asarray(own.h), atol=1e-4)
+
+
+# (A, f) of the 10^4 bench grid's worst trajectories before the graded nodes (sharp model, h0 0.5):
+# a jump crossed into a rate near zero (-3.3e-5 m/s, then F0 + c sqrt(x)), its error 2.6e-5 m; a
+# kink of dh/dt at a dip (the BII/BIII switch) before a sliding equilibrium, 1.7e-5 m
+GRADED_CASES = [(0.08636363636363636, 5.222222222222222), (0.10858585858585859, 5.6060606060606055)]
+
+
+@pytest.mark.parametrize("A,f", GRADED_CASES)
+def test_graded_nodes_resolve_near_singular_rates(A, f):
+    """Nodes graded towards a jump whose far side starts near zero, and one at a dip's kink
+    (`_graded_nodes`), bring these trajectories to within 4e-6 m of diffrax at rtol 1e-12 with the
+    bench's 64 panels (diffrax at the bench's rtol 1e-8 is 1.1e-5 m off on the first)."""
+    p = sr.Params.paper()
+    kw = dict(smooth=None, t1=30.0, n_save=31)
+    ref = sr.trajectory(A, f, 0.5, p, rtol=1e-12, atol=1e-14, max_steps=100000, **kw)
+    q = sr.trajectory(A, f, 0.5, p, solver="quadrature", n_nodes=64, n_newton=1, **kw)
+    assert sr.FATES[int(q.fate)] == sr.FATES[int(ref.fate)]
+    assert float(np.max(np.abs(np.asarray(q.h) - np.asarray(ref.h)))) < 4e-6

@@ -21,7 +21,13 @@ already evaluates, dh/dt at `n_grid` + 1 depths from h0 to the boundary) is inve
 steps, so panels crowd where the integrand changes fast (a smooth regime switch a few mm wide)
 and stay uniform where it is smooth. In the sharp model every jump of dh/dt on the way (a change
 of `jump_code` between scan points, located by bisection) becomes a pair of nodes, so no panel
-straddles a discontinuity. Each panel is integrated by `order`-point Gauss-Legendre.
+straddles a discontinuity. The scan weighs a whole cell at once, so a near-singularity of dt/dh
+inside one is graded explicitly (`_graded_nodes`, a few of the `n_nodes` moved there): either side
+of the first jump (past the A/B switch dh/dt goes as F0 + c sqrt(x), which may start near zero),
+either side of a dip of |dh/dt| that nearly touches zero, and a node at the dip's minimum (often a
+kink: the BII/BIII switch is an exact min). On the 10^4-trajectory bench grid this took the
+largest depth error against diffrax at rtol 1e-12 from 2.6e-5 m to 7e-6 m (session 40,
+benchmarks/README.md). Each panel is integrated by `order`-point Gauss-Legendre.
 
 Interpolation. At the save times, u(t) is a monotone (Fritsch-Carlson-limited) cubic Hermite
 interpolant of the nodes (t_j, u_j) with the exact slopes du/dt = 1 / (dt/du) at the nodes; h
@@ -92,18 +98,62 @@ def _hermite_monotone(x, xs, ys, slopes):
     return jnp.where(ok, jnp.clip(y, y0, y1), y0)
 
 
-def _node_layout(u_scan, weights, n_nodes):
-    """u in [0, 1] at the `n_nodes` + 1 equidistributed nodes of the density 1 + weights (weights
-    per scan cell [u_scan[k], u_scan[k + 1]], spread uniformly over it)."""
+def _node_layout(u_scan, weights, n_nodes, graded=None):
+    """u in [0, 1] at the `n_nodes` + 1 nodes: equidistributed by the density 1 + weights (weights
+    per scan cell [u_scan[k], u_scan[k + 1]], spread uniformly over it), less the `graded` nodes
+    (an array, 1.0 where unused; `_graded_nodes`), which take the places of as many of them."""
     breaks = jnp.concatenate([jnp.zeros(1), u_scan, jnp.ones(1)])
     # every cell of the scan carries its weight; the end cells (0 to the first scan point, the last
     # to 1) carry none
     w = jnp.concatenate([jnp.zeros(1), weights, jnp.zeros(1)])
     widths = jnp.diff(breaks)
     cdf = jnp.concatenate([jnp.zeros(1), jnp.cumsum(widths + w)])
-    targets = jnp.linspace(0.0, 1.0, n_nodes + 1) * cdf[-1]
-    u = jnp.interp(targets, cdf, breaks)
-    return u.at[0].set(0.0).at[-1].set(1.0)
+    if graded is None:
+        targets = jnp.linspace(0.0, 1.0, n_nodes + 1) * cdf[-1]
+    else:  # n_nodes - (graded nodes in use) equidistributed panels; the spare nodes sit at 1
+        count = n_nodes - jnp.sum(graded < 1.0)
+        targets = jnp.minimum(jnp.arange(n_nodes + 1) / count, 1.0) * cdf[-1]
+    u = jnp.interp(targets, cdf, breaks).at[0].set(0.0).at[-1].set(1.0)
+    if graded is None:
+        return u
+    return jnp.sort(jnp.concatenate([u, graded]))[: n_nodes + 1]
+
+
+# nodes per graded side (`_graded_nodes`), and the smallest graded spacing as a fraction of its range
+_GRADED, _GRADED_MIN = 6, 1e-6
+
+
+def _graded_nodes(rate, anchors, sides, reach, u_of_h, d):
+    """Nodes graded geometrically towards near-singular points of dt/dh = 1 / (dh/dt) that lie
+    inside a scan cell, where the equidistribution (one weight per cell) spreads its nodes evenly:
+    just past a jump of dh/dt where its magnitude starts near zero (sharp model), and a dip of
+    |dh/dt| towards zero (a near-tangency). `anchors` (depths), `sides` (+1 in the direction of
+    travel, -1 against it) and `reach` (the largest distance, m, that is still on the path and in
+    the anchor's cell) give each side, the dip's two first. With F = d dh/dt at the anchor and F'
+    at its reach, dt/dh varies on a scale eps = reach sqrt(F / (F' - F)) on a dip's side
+    (F + c x^2) and eps = reach (F / (F' - F))^2 on a jump's side (F + c sqrt(x): sin(omega tau)
+    = sqrt(1 - r^2) as r -> 1, the A/B switch); a jump's side where F' <= F is a square-root cusp
+    and is graded to the smallest spacing. `_GRADED` nodes at distances eps (reach /
+    eps)^(i / `_GRADED`), eps at least `_GRADED_MIN` reach, are put on each side where eps <
+    reach / 4, and one node at the dip's minimum. Returns their u values, 1.0 where unused."""
+    far = anchors + d * sides * reach
+    F = d * jax.vmap(rate)(jnp.concatenate([anchors, far]))
+    F0, F1 = F[: anchors.shape[0]], F[anchors.shape[0] :]
+    rising = (F0 > 0) & (F1 > F0) & (reach > 0)
+    ratio = jnp.where(rising, F0 / jnp.where(rising, F1 - F0, 1.0), 1.0)
+    dip = jnp.arange(anchors.shape[0]) < 2
+    frac = jnp.where(dip, jnp.sqrt(ratio), jnp.where(rising, ratio * ratio, _GRADED_MIN))
+    ok = (reach > 0) & (F0 > 0) & (frac < 0.25)
+    frac = jnp.maximum(frac, _GRADED_MIN)
+    i = jnp.arange(_GRADED) / _GRADED
+    dist = reach[:, None] * frac[:, None] ** (1.0 - i[None, :])  # eps .. reach, geometric
+    h = anchors[:, None] + d * sides[:, None] * dist
+    u = u_of_h(h)
+    u = jnp.where(ok[:, None] & (u < 1.0) & (u > 0.0), u, 1.0).reshape(-1)
+    # and a node at the dip's minimum itself, often a kink of dh/dt (the BII/BIII switch)
+    u_dip = u_of_h(anchors[0])
+    at_dip = ((reach[0] > 0) | (reach[1] > 0)) & (u_dip < 1.0) & (u_dip > 0.0)
+    return jnp.append(u, jnp.where(at_dip, u_dip, 1.0))
 
 
 class _Path(NamedTuple):
@@ -168,7 +218,7 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
     (amplitude, frequency, h0, p), bad, (found, h_eq, d, scan) = _guarded_root(
         amplitude, frequency, h0, params, variant, smooth, n_grid
     )
-    hs, F, _, jump_a, jump_b, jumps = scan
+    hs, F, _, jump_a, jump_b, jumps, dip_min, dip_open = scan
 
     def rate(h):
         return depth_rate(h, amplitude, frequency, p, variant, smooth)
@@ -206,7 +256,23 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
     weights = jnp.where(before & (F_[1:] > 0) & (F_[:-1] > 0), jnp.abs(jnp.diff(log_g)), 0.0)
     weights = jnp.where(jnp.isfinite(weights), weights, 0.0)
     if u_nodes is None:
-        u_nodes = _node_layout(u_scan, weights, n_nodes)
+        # graded sides: before and after the first jump (sharp model), either side of a dip
+        sg = jax.lax.stop_gradient
+        A_, f_, p_ = sg((amplitude, frequency, p))
+        spacing = jnp.abs(sg(boundary) - sg(h0)) / n_grid
+        stop = sg(jnp.where(found, h_eq, boundary))
+        to_start = lambda h: jnp.clip(d * (h - sg(h0)), 0.0, spacing)  # noqa: E731
+        to_stop = lambda h: jnp.clip(d * (stop - h), 0.0, spacing)  # noqa: E731
+        anchors, sides = [dip_min, dip_min], [-1.0, 1.0]
+        reach = [to_start(dip_min) * dip_open, to_stop(dip_min) * dip_open]
+        if sharp:  # (the smooth model has no jumps)
+            a0, b0 = sg(jump_a[0]), sg(jump_b[0])
+            anchors, sides = anchors + [a0, b0], sides + [-1.0, 1.0]
+            reach = reach + [to_start(a0) * jumps[0], to_stop(b0) * jumps[0]]
+        anchors, sides, reach = jnp.stack(anchors), jnp.asarray(sides, dtype), jnp.stack(reach)
+        graded = _graded_nodes(lambda h: depth_rate(h, A_, f_, p_, variant, smooth), anchors, sides, reach,
+                               lambda h: sg(u_of_h(h)), d)  # fmt: skip
+        u_nodes = _node_layout(u_scan, weights, n_nodes, graded)
     u_layout = u_nodes = jax.lax.stop_gradient(jnp.asarray(u_nodes, dtype))
     if sharp:
         # every jump of dh/dt that the stop search located before the stop becomes a pair of nodes

@@ -114,7 +114,8 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
 
     Returns (found, root, direction, scan): `scan` = (depths, d * dh/dt, labels) at the scan's
     points from h0 towards the boundary, then the brackets (a, b) of the jumps the passes crossed
-    or stopped at and whether each is one, used by the quadrature solver for its nodes.
+    or stopped at and whether each is one, then the first dip's minimum and whether it stays
+    above zero: used by the quadrature solver for its nodes.
     """
     dtype = jnp.result_type(h0, float)
     f0, _ = probe(h0)
@@ -128,7 +129,8 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
 
     # dips: falling into a scan point, then rising or changing sign
     dip = (F[1:-1] > 0) & (F[1:-1] < F[:-2]) & ((F[1:-1] <= F[2:]) | (F[2:] <= 0))
-    k_dip = jnp.nonzero(dip, size=1, fill_value=n_grid)[0][0] + 1
+    # the first dip by argmax (jnp.nonzero(size=1) does the same but costs a third of the scan)
+    k_dip = jnp.where(jnp.any(dip), jnp.argmax(dip), n_grid - 1) + 1
     kk = jnp.clip(k_dip, 1, n_grid - 1)
     cells = jnp.stack([kk - 1, kk])  # the left cell comes first along the path
     inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
@@ -149,14 +151,17 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
     init = (0, hs[cells], hs[cells + 1], hs[cells], F[cells], labels[cells])
     _, _, _, h_min, F_min, l_min = jax.lax.while_loop(lambda state: (state[0] < _GOLDEN) & has_dip, golden, init)
     dip_hit = has_dip & (F_min <= 0)
-    for lane in range(2):  # flag a dip cell that reaches zero, ending it at the minimum
-        c, hit = cells[lane], dip_hit[lane]
-        cell_end = cell_end.at[c].set(jnp.where(hit, h_min[lane], cell_end[c]))
-        F_end = F_end.at[c].set(jnp.where(hit, F_min[lane], F_end[c]))
-        label_end = label_end.at[c].set(jnp.where(hit, l_min[lane], label_end[c]))
-        flagged = flagged.at[c].set(flagged[c] | hit)
-
+    # the first dip's minimum (the lower of its two cells'), where it does not reach zero: a
+    # near-tangency that the quadrature solver grades its nodes towards
+    lane_min = jnp.argmin(F_min)
+    dip_min, dip_open = h_min[lane_min], has_dip & ~jnp.any(dip_hit)
     index = jnp.arange(n_grid)
+    for lane in range(2):  # flag a dip cell that reaches zero, ending it at the minimum
+        at = (index == cells[lane]) & dip_hit[lane]  # a dense select: cheaper than a batched scatter
+        cell_end = jnp.where(at, h_min[lane], cell_end)
+        F_end = jnp.where(at, F_min[lane], F_end)
+        label_end = jnp.where(at, l_min[lane], label_end)
+        flagged = flagged | at
 
     def next_cell(k):  # first flagged cell after k (n_grid when none)
         return jnp.min(jnp.where(flagged & (index > k), index, n_grid))
@@ -211,7 +216,7 @@ def _first_stop(probe, h0, lo, hi, n_grid: int, n_passes: int = _PASSES):
     _, _, _, _, found, root, jump_a, jump_b, jumps = jax.lax.while_loop(
         lambda state: (state[0] < n) & ~state[3], refine, init
     )
-    return found, root, d, (hs, F, labels, jump_a, jump_b, jumps)
+    return found, root, d, (hs, F, labels, jump_a, jump_b, jumps, dip_min, dip_open)
 
 
 def _implicit(root, rate):
