@@ -224,6 +224,14 @@ def main():
     t_q = min(tq)
     dq = np.abs(np.asarray(q.h) - np.asarray(out.h)).max(axis=1)
     fate_q = int(np.sum(np.asarray(q.fate) == np.asarray(out.fate)))
+    # both against diffrax at rtol 1e-12, atol 1e-14: the difference of the two above is mostly
+    # diffrax's own error at rtol 1e-8 on trajectories that cross a jump
+    t0 = time.perf_counter()
+    tight = trajectory_batch(a, ff, h0, pa, **dict(opts, rtol=1e-12, atol=1e-14, max_steps=100000))
+    tight.h.block_until_ready()
+    t_tight = time.perf_counter() - t0
+    e_q = np.abs(np.asarray(q.h) - np.asarray(tight.h)).max(axis=1)
+    e_d = np.abs(np.asarray(out.h) - np.asarray(tight.h)).max(axis=1)
 
     def loss_q(params):
         return jnp.mean((trajectory_batch(a, ff, h0, params, **qopts).h - 0.5) ** 2)
@@ -287,6 +295,9 @@ def main():
     print(f"quadrature ({args.nodes} panels, 1 Newton step): steady {t_q:.3f} s; SPEED-UP vs diffrax {t_sr / t_q:.2f}x "
           f"(target >= 10x); max |h difference| {dq.max():.2e} m, 95th percentile {np.quantile(dq, 0.95):.2e} m "
           f"(target <= 1e-5 m); fates equal {fate_q}/{a.size}; all solver_ok {bool(np.all(q.solver_ok))}")  # fmt: skip
+    print(f"against diffrax at rtol 1e-12 ({t_tight:.1f} s, all solver_ok {bool(np.all(tight.solver_ok))}): max |h error| "
+          f"quadrature {e_q.max():.2e} m (95th percentile {np.quantile(e_q, 0.95):.1e}), diffrax at rtol {RTOL:g} "
+          f"{e_d.max():.2e} m (95th percentile {np.quantile(e_d, 0.95):.1e})")  # fmt: skip
     print(f"quadrature gradient (exact sensitivities): forward {min(tfq):.3f} s, grad {min(tgq):.3f} s, "
           f"RATIO {min(tgq) / min(tfq):.2f} (target <= 3); grad vs diffrax's grad {min(tg) / min(tgq):.2f}x faster")  # fmt: skip
     print(f"quadrature gradient through the discretisation (adjoint=False): grad {min(tgq_disc):.3f} s, "
