@@ -111,19 +111,21 @@ def _node_layout(u_scan, weights, n_nodes, graded=None):
     if graded is None:
         targets = jnp.linspace(0.0, 1.0, n_nodes + 1) * cdf[-1]
     else:  # n_nodes - (graded nodes in use) equidistributed panels; the spare nodes sit at 1
-        count = n_nodes - jnp.sum(graded < 1.0)
+        count = jnp.maximum(n_nodes - jnp.sum(graded < 1.0), 1)
         targets = jnp.minimum(jnp.arange(n_nodes + 1) / count, 1.0) * cdf[-1]
     u = jnp.interp(targets, cdf, breaks).at[0].set(0.0).at[-1].set(1.0)
     if graded is None:
         return u
-    return jnp.sort(jnp.concatenate([u, graded]))[: n_nodes + 1]
+    # (with fewer nodes than graded ones, the graded nodes nearest 1 give way to the end node)
+    return jnp.sort(jnp.concatenate([u, graded]))[: n_nodes + 1].at[-1].set(1.0)
 
 
 # nodes per graded side (`_graded_nodes`), and the smallest graded spacing as a fraction of its range
+# (fewer per side where `n_nodes` is small: the graded nodes take at most half of them)
 _GRADED, _GRADED_MIN = 6, 1e-6
 
 
-def _graded_nodes(rate, anchors, sides, reach, u_of_h, d):
+def _graded_nodes(rate, anchors, sides, reach, u_of_h, d, per_side=_GRADED):
     """Nodes graded geometrically towards near-singular points of dt/dh = 1 / (dh/dt) that lie
     inside a scan cell, where the equidistribution (one weight per cell) spreads its nodes evenly:
     just past a jump of dh/dt where its magnitude starts near zero (sharp model), and a dip of
@@ -133,8 +135,8 @@ def _graded_nodes(rate, anchors, sides, reach, u_of_h, d):
     at its reach, dt/dh varies on a scale eps = reach sqrt(F / (F' - F)) on a dip's side
     (F + c x^2) and eps = reach (F / (F' - F))^2 on a jump's side (F + c sqrt(x): sin(omega tau)
     = sqrt(1 - r^2) as r -> 1, the A/B switch); a jump's side where F' <= F is a square-root cusp
-    and is graded to the smallest spacing. `_GRADED` nodes at distances eps (reach /
-    eps)^(i / `_GRADED`), eps at least `_GRADED_MIN` reach, are put on each side where eps <
+    and is graded to the smallest spacing. `per_side` nodes at distances eps (reach /
+    eps)^(i / `per_side`), eps at least `_GRADED_MIN` reach, are put on each side where eps <
     reach / 4, and one node at the dip's minimum. Returns their u values, 1.0 where unused."""
     far = anchors + d * sides * reach
     F = d * jax.vmap(rate)(jnp.concatenate([anchors, far]))
@@ -145,7 +147,7 @@ def _graded_nodes(rate, anchors, sides, reach, u_of_h, d):
     frac = jnp.where(dip, jnp.sqrt(ratio), jnp.where(rising, ratio * ratio, _GRADED_MIN))
     ok = (reach > 0) & (F0 > 0) & (frac < 0.25)
     frac = jnp.maximum(frac, _GRADED_MIN)
-    i = jnp.arange(_GRADED) / _GRADED
+    i = jnp.arange(per_side) / per_side
     dist = reach[:, None] * frac[:, None] ** (1.0 - i[None, :])  # eps .. reach, geometric
     h = anchors[:, None] + d * sides[:, None] * dist
     u = u_of_h(h)
@@ -270,8 +272,11 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
             anchors, sides = anchors + [a0, b0], sides + [-1.0, 1.0]
             reach = reach + [to_start(a0) * jumps[0], to_stop(b0) * jumps[0]]
         anchors, sides, reach = jnp.stack(anchors), jnp.asarray(sides, dtype), jnp.stack(reach)
-        graded = _graded_nodes(lambda h: depth_rate(h, A_, f_, p_, variant, smooth), anchors, sides, reach,
-                               lambda h: sg(u_of_h(h)), d)  # fmt: skip
+        per_side = min(_GRADED, (n_nodes // 2 - 1) // len(sides))  # at most half of the nodes
+        graded = None
+        if per_side > 0:
+            graded = _graded_nodes(lambda h: depth_rate(h, A_, f_, p_, variant, smooth), anchors, sides, reach,
+                                   lambda h: sg(u_of_h(h)), d, per_side)  # fmt: skip
         u_nodes = _node_layout(u_scan, weights, n_nodes, graded)
     u_layout = u_nodes = jax.lax.stop_gradient(jnp.asarray(u_nodes, dtype))
     if sharp:
