@@ -137,8 +137,8 @@ ADJOINT_CASES = [(0.097, 4.93, None), (0.068, 5.59, None), (0.049, 6.24, None), 
 def test_adjoint_gradient_matches_finite_differences(A, f, smooth):
     """The exact-sensitivity gradient (`adjoint=True`, the default) of the depths at the save
     times against central differences of the same solver's values at x's own nodes, fixed
-    (`quadrature_nodes`; 1e-3, the sharp model's jump nodes still move), and with the soft switch against reverse mode through the discretisation
-    (`adjoint=False`, 1e-4). Soft switch: C, v_inf, the amplitude, the frequency and h0. Sharp: C
+    (`quadrature_nodes`; 1e-3, the sharp model's jump nodes still move), and with the soft switch
+    against reverse mode through the discretisation (`adjoint=False`, 1e-4). Soft switch: C, v_inf, the amplitude, the frequency and h0. Sharp: C
     and h0 only, the inputs that do not move the A/B switch, since neither solver differentiates
     the location of a jump that a trajectory crosses (`sinkrise._quadrature`); on these crossing
     trajectories the adjoint's dL/dC is within 1e-3 of the differences where diffrax's reverse mode

@@ -260,7 +260,6 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
     if u_nodes is None:
         # graded sides: before and after the first jump (sharp model), either side of a dip
         sg = jax.lax.stop_gradient
-        A_, f_, p_ = sg((amplitude, frequency, p))
         spacing = jnp.abs(sg(boundary) - sg(h0)) / n_grid
         stop = sg(jnp.where(found, h_eq, boundary))
         to_start = lambda h: jnp.clip(d * (h - sg(h0)), 0.0, spacing)  # noqa: E731
@@ -275,8 +274,8 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
         per_side = min(_GRADED, (n_nodes // 2 - 1) // len(sides))  # at most half of the nodes
         graded = None
         if per_side > 0:
-            graded = _graded_nodes(lambda h: depth_rate(h, A_, f_, p_, variant, smooth), anchors, sides, reach,
-                                   lambda h: sg(u_of_h(h)), d, per_side)  # fmt: skip
+            graded = _graded_nodes(lambda h: sg(rate(h)), anchors, sides, reach, lambda h: sg(u_of_h(h)), d,
+                                   per_side)  # fmt: skip
         u_nodes = _node_layout(u_scan, weights, n_nodes, graded)
     u_layout = u_nodes = jax.lax.stop_gradient(jnp.asarray(u_nodes, dtype))
     if sharp:
