@@ -262,3 +262,46 @@ def test_graded_nodes_resolve_near_singular_rates(A, f):
     q = sr.trajectory(A, f, 0.5, p, solver="quadrature", n_nodes=64, n_newton=1, **kw)
     assert sr.FATES[int(q.fate)] == sr.FATES[int(ref.fate)]
     assert float(np.max(np.abs(np.asarray(q.h) - np.asarray(ref.h)))) < 4e-6
+
+
+def test_panel_newton_inverts_the_panels_polynomial():
+    """`_panel_newton` on a panel whose dt/du is a quintic in s (exactly the panel polynomial's
+    degree at 4 Gauss points): from a crude start, its steps reach the u with t(u) = tau to 1e-12,
+    with no correction term (the Gauss-Legendre time of a quintic is exact), and its du/dt is
+    1 / (dt/du) there."""
+    from sinkrise._quadrature import _panel_newton, _panel_polynomials
+
+    order = 4
+    x, _ = np.polynomial.legendre.leggauss(order)
+    s_pts = np.concatenate([[-1.0], x, [1.0]])
+    coef = np.array([2.0, 0.5, -0.3, 0.2, 0.1, -0.05])  # dt/du in s, positive on [-1, 1]
+    poly = np.polynomial.Polynomial(coef)
+    u_left, half = 0.3, 0.05
+    dt_panel = half * (poly.integ()(1.0) - poly.integ()(-1.0))
+    g = jnp.asarray(poly(s_pts))[None, :]
+    a, c, corr, misfit = _panel_polynomials(g, jnp.array([half]), jnp.array([dt_panel]), jnp.ones(1), order)
+    assert abs(float(corr[0])) < 1e-14 and float(misfit[0]) < 1e-3 * dt_panel
+    s_true = np.array([-0.9, -0.2, 0.4, 0.95])
+    tau = half * (poly.integ()(s_true) - poly.integ()(-1.0))
+    n = len(s_true)
+    row = lambda v: jnp.repeat(v, n, axis=0)  # noqa: E731
+    u, du_dt = _panel_newton(jnp.full(n, u_left + half), jnp.asarray(tau), jnp.full(n, u_left), jnp.full(n, half),
+                             row(a), row(c), row(corr), 8, 0.0)  # fmt: skip
+    np.testing.assert_allclose(np.asarray(u), u_left + half * (1.0 + s_true), atol=1e-12)
+    np.testing.assert_allclose(np.asarray(du_dt), 1.0 / poly(s_true), rtol=1e-10)
+
+
+def test_save_times_in_a_poorly_fitted_panel_take_fresh_newton_steps():
+    """Save times are refined on their panel's polynomial of dt/du, with new rates only at the
+    few in the worst-fitted panels (`_quadrature._FRESH`). This trajectory (sharp, from the 40 x 40
+    bench sample) slows sharply just before t = 18 s; there the polynomial alone is 1.0e-5 m off
+    diffrax at rtol 1e-12, and the fresh step brings it to 2.6e-6 m, as a fresh step at every save
+    time did (after 18 s the error is the panels' quadrature, 6e-6 m)."""
+    A, f = 0.055128205128205134, 5.871794871794871
+    p = sr.Params.paper()
+    kw = dict(smooth=None, t1=30.0, n_save=31)
+    ref = sr.trajectory(A, f, 0.5, p, rtol=1e-12, atol=1e-14, max_steps=100000, **kw)
+    q = sr.trajectory(A, f, 0.5, p, solver="quadrature", n_nodes=64, n_newton=1, **kw)
+    err = np.abs(np.asarray(q.h) - np.asarray(ref.h))
+    t = np.asarray(q.t)
+    assert err[t <= 18.0].max() < 4e-6 and err.max() < 7e-6

@@ -32,7 +32,13 @@ benchmarks/README.md). Each panel is integrated by `order`-point Gauss-Legendre.
 Interpolation. At the save times, u(t) is a monotone (Fritsch-Carlson-limited) cubic Hermite
 interpolant of the nodes (t_j, u_j) with the exact slopes du/dt = 1 / (dt/du) at the nodes; h
 follows from u. Near a regular root u is linear in t, so the exponential approach is resolved
-exactly up to the Hermite error of a nearly linear function.
+exactly up to the Hermite error of a nearly linear function. `n_newton` > 0 then corrects u by
+Newton steps on t(u) = t inside the save time's panel, t(u) from the polynomial through the
+panel's dt/du at its nodes and Gauss points, which are already evaluated (`_panel_newton`), and
+at the few save times where that polynomial fits worst (`_FRESH`, a kink or the square-root onset
+past the A/B jump inside the panel), by one step with new evaluations of dh/dt. Before session 41
+every save time took such a step (`order` + 1 rates each, 5 per save time by default); on the
+bench samples the depths are as accurate as they were (`_FRESH`).
 
 Gradients. By default (`adjoint=True`) every value is computed without a gradient and the
 gradient comes from the exact sensitivities of t(h) = integral from h0 to h of dh' / F(h'): at
@@ -96,6 +102,87 @@ def _hermite_monotone(x, xs, ys, slopes):
     h00, h10, h01, h11 = _hermite_basis(s)
     y = h00 * y0 + h10 * dx * m0 + h01 * y1 + h11 * dx * m1
     return jnp.where(ok, jnp.clip(y, y0, y1), y0)
+
+
+def _panel_coefficients(order: int) -> np.ndarray:
+    """The matrix taking the values of a polynomial of degree `order` + 1 at s = -1, the
+    `order` Gauss-Legendre points and s = 1 to its monomial coefficients (increasing powers)."""
+    x, _ = np.polynomial.legendre.leggauss(order)
+    return np.linalg.inv(np.vander(np.concatenate([[-1.0], x, [1.0]]), increasing=True))
+
+
+def _panel_polynomials(g, half, dt, r_ends, order):
+    """Per panel, the polynomial through its dt/du values `g` (shape (n_panels, `order` + 2): at
+    its left node, its `order` Gauss points and its right node) as coefficients in s in [-1, 1]
+    (u = left node + half (1 + s)), those of its antiderivative, and the constant that makes the
+    integral over the panel its Gauss-Legendre time `dt` (spread linearly in s, so that t(u) is
+    continuous across nodes), for `_panel_newton`; and the panel's misfit in depth: the difference
+    of `dt` from the panel time of a second interpolant of the same values (the polynomial through
+    du/dt = 1 / g, its reciprocal integrated by `order` + 1 Gauss points), times the larger |dh/dt|
+    at its nodes (`r_ends`). It is large where dt/du is not polynomial-like on the panel (a kink,
+    or the square-root onset past the A/B jump). (Differences at s = -1/2, 0, 1/2 inside the panel
+    gave the same depths on the bench samples at 10x the cost; the polynomial of dt/du itself
+    integrates to nearly `dt` even there, sharing its Gauss points, so it cannot be the check.)"""
+    V = _panel_coefficients(order)
+    c = _apply(V, g)  # dt/du = sum_k c_k s^k
+    a = c / jnp.arange(1, V.shape[0] + 1, dtype=g.dtype)  # antiderivative sum_k a_k s^(k+1)
+    corr = dt - half * (_horner(a, 1.0) + _horner(a, -1.0))
+    c_rate = _apply(V, jnp.where(g > 0, 1.0 / jnp.where(g > 0, g, 1.0), 0.0))
+    x, w = (jnp.asarray(v, g.dtype) for v in np.polynomial.legendre.leggauss(order + 1))
+
+    def time_b(s):  # the second interpolant's time from the left node to s
+        m = 0.5 * (s + 1.0)
+        rate = _horner(c_rate[:, None, :], (-1.0 + m * (1.0 + x))[None, :])
+        return half * m * jnp.sum(w / jnp.where(rate > 0, rate, jnp.inf), axis=1)
+
+    misfit = jnp.where(half > 0, jnp.abs(time_b(1.0) - dt) * r_ends, 0.0)
+    return a, c, corr, misfit
+
+
+def _panel_newton(u, tau, u_left, half, a, c, corr, steps, slope):
+    """Newton steps on t(u) = `tau` (the time since the panel's left node) inside each save time's
+    panel, from `u`, on the panel's polynomial (`_panel_polynomials`: coefficients `a`, `c`,
+    `corr`, gathered per save time), with no new evaluation of dh/dt. Steps stay inside the
+    panel. Returns (u, du/dt at u); du/dt is `slope` where a panel has zero width."""
+    wide = half > 0
+    half_safe = jnp.where(wide, half, 1.0)  # double-where: a zero-width panel keeps its u
+
+    def time_and_slope(s):  # t(s) and dt/ds
+        t = half * (s * _horner(a, s) + _horner(a, -1.0)) + 0.5 * corr * (1.0 + s)
+        return t, half * _horner(c, s) + 0.5 * corr
+
+    s = jnp.clip((u - (u_left + half)) / half_safe, -1.0, 1.0)
+    for _ in range(steps):
+        t_s, dts = time_and_slope(s)
+        ok = wide & (dts > 0)
+        s = jnp.where(ok, jnp.clip(s - (t_s - tau) / jnp.where(ok, dts, 1.0), -1.0, 1.0), s)
+    dts = time_and_slope(s)[1]
+    ok = wide & (dts > 0)
+    return jnp.where(wide, u_left + half * (1.0 + s), u), jnp.where(ok, half_safe / jnp.where(ok, dts, 1.0), slope)
+
+
+def _apply(V, values):
+    """values @ V.T for a small constant matrix V, as sums of scaled columns: under vmap a
+    matrix product of this size is a batched dot, several times slower than these fused
+    multiply-adds."""
+    cols = [sum(float(V[k, i]) * values[..., i] for i in range(V.shape[1])) for k in range(V.shape[0])]
+    return jnp.stack(cols, axis=-1)
+
+
+def _horner(coef, s):
+    """sum_k coef[..., k] s^k by Horner's rule (`coef` in increasing powers)."""
+    out = coef[..., -1]
+    for k in range(coef.shape[-1] - 2, -1, -1):
+        out = out * s + coef[..., k]
+    return out
+
+
+# save times per trajectory (those before the stop with the largest `_panel_newton` misfit, in
+# depth) whose Newton step evaluates dh/dt afresh. On the bench grid's samples (sharp, 40 x 40, 31
+# save times; smooth 0.02, 30 x 30, 31; sharp, 20 x 20, 301), against diffrax at rtol 1e-12, 4
+# gave the largest depth errors of a fresh step at every save time (6.0e-6, 6.8e-7, 4.2e-6 m), 2
+# gave 6.0e-6, 6.8e-7, 4.7e-6 m, and none 1.0e-5, 1.1e-6, 6.2e-6 m (session 41)
+_FRESH = 4
 
 
 def _node_layout(u_scan, weights, n_nodes, graded=None):
@@ -376,24 +463,36 @@ def trajectory_quadrature(
         u_t, du_dt_t = jax.jvp(interp, (ts,), (jnp.ones_like(ts),))
     else:
         u_t = interp(ts)
-    # Newton on t(u) = tau inside each save time's panel, from the Hermite value: t(u) by
-    # Gauss-Legendre from the panel's left node, dt/du at u from the integrand
+    # Newton on t(u) = tau inside each save time's panel, from the Hermite value, on the panel's
+    # own interpolant of dt/du: the polynomial through its two nodes and `order` Gauss points,
+    # whose rates are already known, so a step costs no evaluation of dh/dt (`_panel_newton`)
     j = jnp.clip(jnp.searchsorted(t_nodes, ts, side="right") - 1, 0, t_nodes.shape[0] - 2)
-    u_left, t_left = u_nodes[j], t_nodes[j]
-
-    def g(u):
-        r = sg(rate(sg(h_of_u(u))))
-        return sg(dh_du(u)) / jnp.where(d * r > 0, r, d)
-
-    for _ in range(n_newton):
-        half_n = 0.5 * (u_t - u_left)
-        un = (0.5 * (u_t + u_left))[:, None] + half_n[:, None] * x[None, :]
-        g_all = jax.vmap(g)(jnp.concatenate([un.reshape(-1), u_t]))  # one call site, as above
-        t_u = t_left + half_n * jnp.sum(w[None, :] * g_all[: un.size].reshape(un.shape), axis=1)
-        g_t = g_all[un.size :]
-        du_dt_t = 1.0 / g_t  # du/dt at the save times, one Newton step behind (no new evaluation)
-        step = (t_u - ts) / g_t
-        u_t = jnp.clip(u_t - step, u_left, u_nodes[j + 1])
+    if n_newton > 0:
+        g_nodes = jnp.where(ok_n, dhdu_n / jnp.where(ok_n, r_nodes, 1.0), 1.0)
+        g_panel = jnp.concatenate([g_nodes[:-1, None], dt_du, g_nodes[1:, None]], axis=1)
+        r_ends = jnp.maximum(jnp.abs(r_nodes[:-1]), jnp.abs(r_nodes[1:]))
+        # the polynomials of the save times' panels, from those panels alone where there are fewer
+        # save times than panels (a smaller computation), else of every panel, then gathered
+        per_save = ts.shape[0] < half.shape[0]
+        rows = (lambda v: v[j]) if per_save else (lambda v: v)
+        polys = _panel_polynomials(rows(g_panel), rows(half), rows(dt), rows(r_ends), order)
+        a, c, corr, misfit = polys if per_save else (v[j] for v in polys)
+        u_t, du_dt_t = _panel_newton(u_t, ts - t_nodes[j], lo[j], half[j], a, c, corr, n_newton,
+                                     du_dt_t if adjoint else 0.0)  # fmt: skip
+        # then one Newton step with new rates (t(u) by Gauss-Legendre from the panel's left node,
+        # dt/du at u) at the `_FRESH` save times before the stop in the worst-fitted panels
+        score = jnp.where(ts < t_end, misfit, -1.0)
+        i = jax.lax.top_k(score, min(_FRESH, ts.shape[0]))[1]
+        u_i, j_i = u_t[i], j[i]
+        u_left = u_nodes[j_i]
+        half_i = 0.5 * (u_i - u_left)
+        u_gl = (0.5 * (u_i + u_left))[:, None] + half_i[:, None] * x[None, :]
+        r_new = jax.vmap(rate)(sg(h_of_u(jnp.concatenate([u_gl.reshape(-1), u_i]))))  # one call site
+        g_new = sg(dh_du(jnp.concatenate([u_gl.reshape(-1), u_i]))) / jnp.where(d * r_new > 0, r_new, d)
+        t_u = t_nodes[j_i] + half_i * jnp.sum(w[None, :] * g_new[: u_gl.size].reshape(u_gl.shape), axis=1)
+        g_i = g_new[u_gl.size :]
+        u_t = u_t.at[i].set(jnp.clip(u_i - (t_u - ts[i]) / g_i, u_left, u_nodes[j_i + 1]))
+        du_dt_t = du_dt_t.at[i].set(1.0 / g_i)  # one step behind, as its depth's rate
     u_t = sg(u_t)
     h_path = h_of_u(u_t)
     if adjoint:

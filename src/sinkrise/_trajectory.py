@@ -339,7 +339,8 @@ def trajectory(
       (h(t) as the inverse of t(h) = integral of dh / (dh/dt), `sinkrise._quadrature`; `rtol`,
       `atol`, `max_steps` and `checkpoints` do not apply to it).
     - `n_nodes`, `n_newton`: quadrature panels, and Newton corrections of the interpolated
-      depth at each save time (`solver="quadrature"` only; 0 keeps the monotone Hermite
+      depth at each save time, on each panel's polynomial of dt/du, with new evaluations of
+      dh/dt at four save times only (`solver="quadrature"` only; 0 keeps the monotone Hermite
       interpolant, accurate to ~1e-4 m, which the calibration likelihood uses).
     - `adjoint`: the quadrature's reverse-mode gradient from the exact sensitivities of
       t(h) (True, one pass through dh/dt at its points) or through its discretisation (False);
