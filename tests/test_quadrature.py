@@ -279,14 +279,16 @@ def test_panel_newton_inverts_the_panels_polynomial():
     u_left, half = 0.3, 0.05
     dt_panel = half * (poly.integ()(1.0) - poly.integ()(-1.0))
     g = jnp.asarray(poly(s_pts))[None, :]
-    a, c, corr, misfit = _panel_polynomials(g, jnp.array([half]), jnp.array([dt_panel]), jnp.ones(1), order)
-    assert abs(float(corr[0])) < 1e-14 and float(misfit[0]) < 1e-3 * dt_panel
+    time_coef, misfit = _panel_polynomials(g, jnp.array([half]), jnp.array([dt_panel]), jnp.ones(1), order)
+    # t(s) from the left node, in powers of s: half times the antiderivative, no correction
+    exact = half * (poly.integ() - poly.integ()(-1.0)).coef
+    np.testing.assert_allclose(np.asarray(time_coef[0]), exact, atol=1e-14)
+    assert float(misfit[0]) < 1e-3 * dt_panel
     s_true = np.array([-0.9, -0.2, 0.4, 0.95])
     tau = half * (poly.integ()(s_true) - poly.integ()(-1.0))
     n = len(s_true)
-    row = lambda v: jnp.repeat(v, n, axis=0)  # noqa: E731
     u, du_dt = _panel_newton(jnp.full(n, u_left + half), jnp.asarray(tau), jnp.full(n, u_left), jnp.full(n, half),
-                             row(a), row(c), row(corr), 8, 0.0)  # fmt: skip
+                             jnp.repeat(time_coef, n, axis=0), 8, 0.0)  # fmt: skip
     np.testing.assert_allclose(np.asarray(u), u_left + half * (1.0 + s_true), atol=1e-12)
     np.testing.assert_allclose(np.asarray(du_dt), 1.0 / poly(s_true), rtol=1e-10)
 

@@ -112,17 +112,18 @@ def _panel_coefficients(order: int) -> np.ndarray:
 
 
 def _panel_polynomials(g, half, dt, r_ends, order):
-    """Per panel, the polynomial through its dt/du values `g` (shape (n_panels, `order` + 2): at
-    its left node, its `order` Gauss points and its right node) as coefficients in s in [-1, 1]
-    (u = left node + half (1 + s)), those of its antiderivative, and the constant that makes the
-    integral over the panel its Gauss-Legendre time `dt` (spread linearly in s, so that t(u) is
-    continuous across nodes), for `_panel_newton`; and the panel's misfit in depth: the difference
-    of `dt` from the panel time of a second interpolant of the same values (the polynomial through
-    du/dt = 1 / g, its reciprocal integrated by `order` + 1 Gauss points), times the larger |dh/dt|
-    at its nodes (`r_ends`). It is large where dt/du is not polynomial-like on the panel (a kink,
-    or the square-root onset past the A/B jump). (Differences at s = -1/2, 0, 1/2 inside the panel
-    gave the same depths on the bench samples at 10x the cost; the polynomial of dt/du itself
-    integrates to nearly `dt` even there, sharing its Gauss points, so it cannot be the check.)"""
+    """Per panel (rows of `g`, shape (n_panels, `order` + 2): dt/du at its left node, its `order`
+    Gauss points and its right node), the time from its left node as a polynomial in s in
+    [-1, 1] (u = left node + half (1 + s); coefficients in increasing powers): the integral of the
+    polynomial through `g`, plus a term linear in s that makes it the panel's Gauss-Legendre time
+    `dt` at s = 1, so that t(u) is continuous across nodes; for `_panel_newton`. And the panel's
+    misfit in depth: the difference of `dt` from the panel time of a second interpolant of the same
+    values (the polynomial through du/dt = 1 / g, its reciprocal integrated by `order` + 1 Gauss
+    points), times the larger |dh/dt| at its nodes (`r_ends`). It is large where dt/du is not
+    polynomial-like on the panel (a kink, or the square-root onset past the A/B jump). (Differences
+    at s = -1/2, 0, 1/2 inside the panel gave the same depths on the bench samples at 10x the cost;
+    the polynomial of dt/du itself integrates to nearly `dt` even there, sharing its Gauss points,
+    so it cannot be the check.) Returns (time coefficients, misfit)."""
     V = _panel_coefficients(order)
     c = _apply(V, g)  # dt/du = sum_k c_k s^k
     a = c / jnp.arange(1, V.shape[0] + 1, dtype=g.dtype)  # antiderivative sum_k a_k s^(k+1)
@@ -136,27 +137,26 @@ def _panel_polynomials(g, half, dt, r_ends, order):
         return half * m * jnp.sum(w / jnp.where(rate > 0, rate, jnp.inf), axis=1)
 
     misfit = jnp.where(half > 0, jnp.abs(time_b(1.0) - dt) * r_ends, 0.0)
-    return a, c, corr, misfit
+    # t(s) - t(-1) = half (s sum_k a_k s^k + sum_k a_k (-1)^k) + corr (1 + s) / 2, in powers of s
+    h = half[..., None]
+    low = jnp.stack([half * _horner(a, -1.0) + 0.5 * corr, half * a[..., 0] + 0.5 * corr], axis=-1)
+    return jnp.concatenate([low, h * a[..., 1:]], axis=-1), misfit
 
 
-def _panel_newton(u, tau, u_left, half, a, c, corr, steps, slope):
+def _panel_newton(u, tau, u_left, half, time_coef, steps, slope):
     """Newton steps on t(u) = `tau` (the time since the panel's left node) inside each save time's
-    panel, from `u`, on the panel's polynomial (`_panel_polynomials`: coefficients `a`, `c`,
-    `corr`, gathered per save time), with no new evaluation of dh/dt. Steps stay inside the
-    panel. Returns (u, du/dt at u); du/dt is `slope` where a panel has zero width."""
+    panel, from `u`, on the panel's polynomial t(s) (`_panel_polynomials`' `time_coef`, gathered
+    per save time), with no new evaluation of dh/dt. Steps stay inside the panel. Returns (u,
+    du/dt at u); du/dt is `slope` where a panel has zero width."""
     wide = half > 0
     half_safe = jnp.where(wide, half, 1.0)  # double-where: a zero-width panel keeps its u
-
-    def time_and_slope(s):  # t(s) and dt/ds
-        t = half * (s * _horner(a, s) + _horner(a, -1.0)) + 0.5 * corr * (1.0 + s)
-        return t, half * _horner(c, s) + 0.5 * corr
-
+    slope_coef = time_coef[..., 1:] * jnp.arange(1, time_coef.shape[-1], dtype=time_coef.dtype)
     s = jnp.clip((u - (u_left + half)) / half_safe, -1.0, 1.0)
     for _ in range(steps):
-        t_s, dts = time_and_slope(s)
+        t_s, dts = _horner(time_coef, s), _horner(slope_coef, s)
         ok = wide & (dts > 0)
         s = jnp.where(ok, jnp.clip(s - (t_s - tau) / jnp.where(ok, dts, 1.0), -1.0, 1.0), s)
-    dts = time_and_slope(s)[1]
+    dts = _horner(slope_coef, s)
     ok = wide & (dts > 0)
     return jnp.where(wide, u_left + half * (1.0 + s), u), jnp.where(ok, half_safe / jnp.where(ok, dts, 1.0), slope)
 
@@ -476,8 +476,8 @@ def trajectory_quadrature(
         per_save = ts.shape[0] < half.shape[0]
         rows = (lambda v: v[j]) if per_save else (lambda v: v)
         polys = _panel_polynomials(rows(g_panel), rows(half), rows(dt), rows(r_ends), order)
-        a, c, corr, misfit = polys if per_save else (v[j] for v in polys)
-        u_t, du_dt_t = _panel_newton(u_t, ts - t_nodes[j], lo[j], half[j], a, c, corr, n_newton,
+        time_coef, misfit = polys if per_save else (v[j] for v in polys)
+        u_t, du_dt_t = _panel_newton(u_t, ts - t_nodes[j], lo[j], half[j], time_coef, n_newton,
                                      du_dt_t if adjoint else 0.0)  # fmt: skip
         # then one Newton step with new rates (t(u) by Gauss-Legendre from the panel's left node,
         # dt/du at u) at the `_FRESH` save times before the stop in the worst-fitted panels
