@@ -68,7 +68,9 @@ def solve_run(p, A, f, h0, t_obs):
     h = np.full(t_obs.shape, sol.y[0, -1] if sol.y.size else h0)
     h[: sol.y.shape[1]] = sol.y[0]
     if sol.status == 1:  # an event: hold the state at the event
-        h[sol.y.shape[1] :] = np.concatenate(sol.y_events)[0, 0] if sol.y_events else sol.y[0, -1]
+        # the state at the event that fired (the other events' arrays are empty, of varying shape)
+        fired = [y for y in sol.y_events if np.size(y)]
+        h[sol.y.shape[1] :] = np.ravel(fired[0])[0] if fired else sol.y[0, -1]
     return np.clip(h, R, H - R)
 
 
