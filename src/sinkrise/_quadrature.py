@@ -127,7 +127,8 @@ def _panel_polynomials(g, half, dt, r_ends, order):
     V = _panel_coefficients(order)
     c = _apply(V, g)  # dt/du = sum_k c_k s^k
     a = c / jnp.arange(1, V.shape[0] + 1, dtype=g.dtype)  # antiderivative sum_k a_k s^(k+1)
-    corr = dt - half * (_horner(a, 1.0) + _horner(a, -1.0))
+    a_left = _horner(a, -1.0)  # minus the antiderivative at s = -1
+    corr = dt - half * (_horner(a, 1.0) + a_left)
     c_rate = _apply(V, jnp.where(g > 0, 1.0 / jnp.where(g > 0, g, 1.0), 0.0))
     x, w = (jnp.asarray(v, g.dtype) for v in np.polynomial.legendre.leggauss(order + 1))
 
@@ -138,9 +139,8 @@ def _panel_polynomials(g, half, dt, r_ends, order):
 
     misfit = jnp.where(half > 0, jnp.abs(time_b(1.0) - dt) * r_ends, 0.0)
     # t(s) - t(-1) = half (s sum_k a_k s^k + sum_k a_k (-1)^k) + corr (1 + s) / 2, in powers of s
-    h = half[..., None]
-    low = jnp.stack([half * _horner(a, -1.0) + 0.5 * corr, half * a[..., 0] + 0.5 * corr], axis=-1)
-    return jnp.concatenate([low, h * a[..., 1:]], axis=-1), misfit
+    low = jnp.stack([half * a_left + 0.5 * corr, half * a[..., 0] + 0.5 * corr], axis=-1)
+    return jnp.concatenate([low, half[..., None] * a[..., 1:]], axis=-1), misfit
 
 
 def _panel_newton(u, tau, u_left, half, time_coef, steps, slope):
@@ -487,8 +487,9 @@ def trajectory_quadrature(
         u_left = u_nodes[j_i]
         half_i = 0.5 * (u_i - u_left)
         u_gl = (0.5 * (u_i + u_left))[:, None] + half_i[:, None] * x[None, :]
-        r_new = jax.vmap(rate)(sg(h_of_u(jnp.concatenate([u_gl.reshape(-1), u_i]))))  # one call site
-        g_new = sg(dh_du(jnp.concatenate([u_gl.reshape(-1), u_i]))) / jnp.where(d * r_new > 0, r_new, d)
+        u_new = jnp.concatenate([u_gl.reshape(-1), u_i])
+        r_new = jax.vmap(rate)(sg(h_of_u(u_new)))  # one call site
+        g_new = sg(dh_du(u_new)) / jnp.where(d * r_new > 0, r_new, d)
         t_u = t_nodes[j_i] + half_i * jnp.sum(w[None, :] * g_new[: u_gl.size].reshape(u_gl.shape), axis=1)
         g_i = g_new[u_gl.size :]
         u_t = u_t.at[i].set(jnp.clip(u_i - (t_u - ts[i]) / g_i, u_left, u_nodes[j_i + 1]))
