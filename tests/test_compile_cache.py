@@ -108,3 +108,39 @@ def test_fast_compile_flags_are_set_unless_the_caller_chose_flags_and_xla_accept
     out = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
     assert out.stdout.split() == ["False", "False", "False", "3.0"]
+
+
+def test_fast_compile_jit_matches_filter_jit_and_compiles_once_per_static_form():
+    """`filter_jit_fast_compile` (the posterior predictive's, the log-likelihood's and the predicted
+    depths' programs): arrays traced, the rest static and in the cache key, as `equinox.filter_jit`;
+    the same values; XLA takes its options (it refuses an option it does not know)."""
+    import equinox as eqx
+    import jax.numpy as jnp
+    import numpy as np
+
+    from sinkrise._compile_cache import FAST_COMPILE_OPTIONS, filter_jit_fast_compile
+
+    traces = []
+
+    def f(x, n, scale=1.0):
+        traces.append((n, scale))
+        return {"s": jnp.sum(jnp.sin(x) ** n) * scale, "x": x * n}
+
+    fast = filter_jit_fast_compile(f)
+    x = jnp.linspace(0.0, 1.0, 7)
+    got, ref = fast(x, 2), eqx.filter_jit(f)(x, 2)
+    np.testing.assert_allclose(got["s"], ref["s"], rtol=1e-14)
+    np.testing.assert_array_equal(got["x"], ref["x"])
+    assert fast.__name__ == "f"
+    traces.clear()
+    fast(x + 1.0, 2)  # new values, same shapes and statics: no new trace
+    fast(np.asarray(x) * 2.0, 2)
+    assert traces == []
+    fast(x, 3)
+    fast(x, 2, scale=2.0)
+    fast(x[:3], 2)
+    assert traces == [(3, 1.0), (2, 2.0), (2, 1.0)]
+    np.testing.assert_allclose(fast(x, 2, scale=2.0)["s"], 2.0 * ref["s"], rtol=1e-14)
+    jax.jit(jnp.sin, compiler_options=FAST_COMPILE_OPTIONS).lower(x).compile()
+    with pytest.raises(Exception, match="xla_no_such_option"):
+        jax.jit(jnp.sin, compiler_options={"xla_no_such_option": True}).lower(x).compile()

@@ -21,7 +21,10 @@ import numpyro, numpyro.distributions as dist
 from sinkrise.calibration import programs
 jax.config.update("jax_enable_x64", True)
 
+traces = [0]
+
 def model(scale):
+    traces[0] += 1  # Python runs once per trace, not per evaluation
     cov = jnp.array([[1.0, 0.8], [0.8, 1.0]]) * scale
     numpyro.sample("x", dist.MultivariateNormal(jnp.zeros(2), cov))
 
@@ -29,7 +32,8 @@ z0 = {"x": jnp.array([[0.1, 0.2], [-0.3, 0.1], [0.5, -0.5], [0.0, 0.3]])}
 ch = programs.nuts_chains(model, (jnp.asarray(2.0),), z0, None, jax.random.PRNGKey(3), warmup=60,
                           draws=60, progress=False)
 print(json.dumps({"asked": n, "devices": jax.local_device_count(), "groups": programs.chain_devices(4),
-                  "x": np.asarray(ch.z["x"]).tolist(), "steps": np.asarray(ch.num_steps).tolist()}))
+                  "x": np.asarray(ch.z["x"]).tolist(), "steps": np.asarray(ch.num_steps).tolist(),
+                  "traces": traces[0]}))
 """
 
 
@@ -54,6 +58,10 @@ def test_chains_on_two_devices_match_the_vectorised_chains():
     np.testing.assert_allclose(x2, x1, rtol=0, atol=1e-8)
     assert one["steps"] == two["steps"]
     assert np.std(x1[:, :, 0]) > 0.5  # the chains moved
+    # the chunk program is traced once on two devices as on one: its first call used to get the
+    # state on one device and every later one the chunk's own (sharded) output, and jit's cache
+    # keys on the inputs' sharding, so it was traced and compiled twice (14-17 s per DEM fit)
+    assert two["traces"] == one["traces"]
 
 
 def test_use_cpu_devices_keeps_a_started_backend_and_the_callers_choice(monkeypatch):

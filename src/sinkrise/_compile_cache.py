@@ -10,16 +10,20 @@ with a niced job): 391 s with an empty cache, 186 s with the cache the first run
 
 from __future__ import annotations
 
+import functools
 import os
 from pathlib import Path
 
+import equinox as eqx
 import jax
 
 __all__ = [
     "CACHE_LIMIT_BYTES",
     "FAST_COMPILE_FLAGS",
+    "FAST_COMPILE_OPTIONS",
     "default_cache_dir",
     "enable_compilation_cache",
+    "filter_jit_fast_compile",
     "use_fast_compile",
 ]
 
@@ -31,8 +35,42 @@ CACHE_LIMIT_BYTES = 2 * 1024**3  # JAX evicts the least recently used programs b
 # 25.6 s with XLA's defaults, at 1.5x its run time (benchmarks/README.md, "XLA flags"); no
 # fast-math either way, so results agree to rounding. Not for fits: NUTS runs its programs
 # thousands of times (the shared recovery fit: 541 s with these flags, ~300 s without).
-FAST_COMPILE_FLAGS = ("--xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true "
-                      "--xla_cpu_use_fusion_emitters=false --xla_cpu_parallel_codegen_split_count=1")  # fmt: skip
+FAST_COMPILE_OPTIONS = {
+    "xla_backend_optimization_level": 0,
+    "xla_llvm_disable_expensive_passes": True,
+    "xla_cpu_use_fusion_emitters": False,
+    "xla_cpu_parallel_codegen_split_count": 1,
+}
+FAST_COMPILE_FLAGS = " ".join(f"--{k}={str(v).lower()}" for k, v in FAST_COMPILE_OPTIONS.items())
+
+
+def filter_jit_fast_compile(fun):
+    """`equinox.filter_jit` for a program that runs once or a few times per fit (the posterior
+    predictive, the pointwise log-likelihood, the predicted depths of the draws): compiled with
+    `FAST_COMPILE_OPTIONS` (`jax.jit`'s `compiler_options`, this program only), whatever the
+    process's XLA flags. Array leaves of the arguments are traced, everything else is static and
+    part of the cache key (so it must be hashable), as with `equinox.filter_jit`.
+
+    Measured on `inference/fit_dem.py` (12 lab DEM runs, both variants, 2026-12-23): these
+    programs took 44 s of its compiling with XLA's defaults (benchmarks/README.md)."""
+    programs = {}
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+        leaves, treedef = jax.tree_util.tree_flatten(static)
+        key = (treedef, tuple(leaves))
+        if key not in programs:
+
+            def program(dyn, static=static):
+                a, kw = eqx.combine(dyn, static)
+                return fun(*a, **kw)
+
+            program.__name__ = program.__qualname__ = fun.__name__  # JAX names the program after it
+            programs[key] = jax.jit(program, compiler_options=FAST_COMPILE_OPTIONS)
+        return programs[key](dynamic)
+
+    return call
 
 
 _OFF = ("off", "0", "none")

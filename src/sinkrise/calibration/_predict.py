@@ -15,13 +15,13 @@ import math
 import warnings
 
 import arviz as az
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 from scipy.special import logsumexp
 
+from .._compile_cache import filter_jit_fast_compile
 from .._params import Params
 from ..data import TrajectorySet
 from ._likelihood import rate_scaled, trajectory_likelihood
@@ -83,7 +83,7 @@ def predict_trajectories(idata: az.InferenceData, ts: TrajectorySet, n_draws: in
             "likelihood": likelihood, "log_rate": np.asarray(log_rate), "form": form}  # fmt: skip
 
 
-@eqx.filter_jit
+@filter_jit_fast_compile  # runs once per prediction
 def _depths(draws, log_rate, batch, base, variant, smooth, solver):
     """The runs' model depths (draw, run, obs) at each draw's parameters and per-run log-rates.
     Jitted once per shapes and model form (every leave-one-run-out prediction reuses it)."""
@@ -184,7 +184,7 @@ def psis_loo_by_run(log_lik: np.ndarray, chains: int = 1) -> dict:
             "good_k": good, "elpd": float(res.elpd_loo)}  # fmt: skip
 
 
-@eqx.filter_jit
+@filter_jit_fast_compile  # runs once per prediction
 def _rate_lpd(draws, sigma_model, sigma_rate, batch, base, variant, smooth, solver, n_rate, n_peak):
     """Per draw and run, log int p(run | theta, sigma_rate z) phi(z) dz (`log_predictive_density`),
     shape (draw, run). Every run's z enters only its own trajectory, so all runs are solved

@@ -47,6 +47,8 @@ from numpyro.infer.hmc import hmc
 from numpyro.infer.util import ParamInfo, constrain_fn, initialize_model, potential_energy
 from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
 
+from .._compile_cache import filter_jit_fast_compile
+
 __all__ = [
     "prior_median_z",
     "prior_draws_z",
@@ -172,6 +174,8 @@ def potential_and_grad(model_fn, model_args, zs: dict, width: int | None = None)
     width = n if width is None else int(width)
     if width < 1:
         raise ValueError(f"`width` must be >= 1, got {width}")
+    if n == width:  # one full block (every Adam step): no gathers or slices, ~0.4 ms each eagerly
+        return _potential_and_grad(model_fn, dynamic, static, zs)
     values, grads = [], []
     for start in range(0, n, width):
         take = np.arange(start, start + width) % n
@@ -289,6 +293,10 @@ def _nuts_programs(model_fn, static, spec: NutsSpec):
     return _NUTS_PROGRAMS[key]
 
 
+# the identity over devices: its output is sharded as a pmapped program's output is
+_spread = jax.pmap(lambda tree: tree)
+
+
 def chain_devices(n_chains: int) -> int:
     """Devices the chains are spread over: the largest divisor of `n_chains` not above
     `jax.local_device_count()` (1 on a CPU unless `sinkrise.use_cpu_devices` gave JAX several)."""
@@ -339,6 +347,11 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
         # chains in groups of n_chains / n_dev, one group per device (`jax.pmap`): each device runs
         # its own trees, so a chain never waits for a longer tree of another group's
         state = jax.tree_util.tree_map(lambda x: x.reshape(n_dev, -1, *x.shape[1:]), state)
+        # laid out over the devices as the chunk's own output is: a first call on the reshaped
+        # (one-device) state traced and compiled the chunk a second time (jit's cache keys on
+        # the inputs' sharding): 5.8 s of tracing and 14-17 s of compiling per fit of the 12 lab
+        # DEM runs (2026-12-23, benchmarks/README.md)
+        state = _spread(state)
 
         def chunk(state, dynamic):
             state, out = chunk_spread(state, dynamic)
@@ -388,7 +401,7 @@ def constrain(model_fn, model_args, zs: dict) -> dict:
     return _constrain(model_fn, dynamic, static, zs)
 
 
-@eqx.filter_jit
+@filter_jit_fast_compile  # runs once per fit
 def _predictive(model_fn, dynamic, static, samples, key):
     return Predictive(model_fn, posterior_samples=samples)(key, *eqx.combine(dynamic, static))
 
@@ -400,7 +413,7 @@ def predictive(model_fn, model_args, samples: dict, key) -> dict:
     return _predictive(model_fn, dynamic, static, samples, key)
 
 
-@eqx.filter_jit
+@filter_jit_fast_compile  # runs once per fit
 def _log_likelihood(model_fn, dynamic, static, samples):
     args = eqx.combine(dynamic, static)
     return _numpyro_log_likelihood(model_fn, samples, *args)
