@@ -118,7 +118,7 @@ def test_fast_compile_jit_matches_filter_jit_and_compiles_once_per_static_form()
     import jax.numpy as jnp
     import numpy as np
 
-    from sinkrise._compile_cache import FAST_COMPILE_OPTIONS, filter_jit_fast_compile
+    from sinkrise._compile_cache import FAST_COMPILE_OPTIONS, _fast_options, filter_jit_fast_compile
 
     traces = []
 
@@ -141,6 +141,21 @@ def test_fast_compile_jit_matches_filter_jit_and_compiles_once_per_static_form()
     fast(x[:3], 2)
     assert traces == [(3, 1.0), (2, 2.0), (2, 1.0)]
     np.testing.assert_allclose(fast(x, 2, scale=2.0)["s"], 2.0 * ref["s"], rtol=1e-14)
-    jax.jit(jnp.sin, compiler_options=FAST_COMPILE_OPTIONS).lower(x).compile()
+    assert _fast_options() == FAST_COMPILE_OPTIONS  # this XLA takes every option
     with pytest.raises(Exception, match="xla_no_such_option"):
         jax.jit(jnp.sin, compiler_options={"xla_no_such_option": True}).lower(x).compile()
+
+
+def test_fast_compile_falls_back_to_xla_defaults_where_an_option_is_unknown(monkeypatch):
+    """A later XLA that drops one of the options must not break the programs that use them."""
+    import jax.numpy as jnp
+
+    from sinkrise import _compile_cache as cc
+
+    monkeypatch.setattr(cc, "FAST_COMPILE_OPTIONS", {"xla_no_such_option": True})
+    cc._fast_options.cache_clear()
+    try:
+        assert cc._fast_options() is None
+        assert float(cc.filter_jit_fast_compile(lambda x: jnp.sum(x) * 2)(jnp.ones(3))) == 6.0
+    finally:
+        cc._fast_options.cache_clear()

@@ -44,6 +44,18 @@ FAST_COMPILE_OPTIONS = {
 FAST_COMPILE_FLAGS = " ".join(f"--{k}={str(v).lower()}" for k, v in FAST_COMPILE_OPTIONS.items())
 
 
+@functools.cache
+def _fast_options() -> dict | None:
+    """`FAST_COMPILE_OPTIONS` where this jaxlib's XLA takes them (checked once, on a one-op
+    program), else None (XLA's defaults): a later XLA that drops an option would otherwise fail
+    every fit at its posterior predictive."""
+    try:
+        jax.jit(lambda x: x + 1, compiler_options=FAST_COMPILE_OPTIONS).lower(1.0).compile()
+    except Exception:  # noqa: BLE001 - XLA reports an unknown option as one of several error types
+        return None
+    return FAST_COMPILE_OPTIONS
+
+
 def filter_jit_fast_compile(fun):
     """`equinox.filter_jit` for a program that runs once or a few times per fit (the posterior
     predictive, the pointwise log-likelihood, the predicted depths of the draws): compiled with
@@ -67,7 +79,7 @@ def filter_jit_fast_compile(fun):
                 return fun(*a, **kw)
 
             program.__name__ = program.__qualname__ = fun.__name__  # JAX names the program after it
-            programs[key] = jax.jit(program, compiler_options=FAST_COMPILE_OPTIONS)
+            programs[key] = jax.jit(program, compiler_options=_fast_options())
         return programs[key](dynamic)
 
     return call
