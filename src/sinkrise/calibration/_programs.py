@@ -14,8 +14,8 @@ be kept in JAX's persistent compilation cache.
   its gradient at a batch of points.
 - `adam_map` - Adam from several starts, vectorised, stepping with `potential_and_grad`.
 - `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
-  size and mass matrix) with vectorised chains, one group per device where JAX has several CPU
-  devices (`sinkrise.use_cpu_devices`), run in chunks with a progress bar.
+  size and mass matrix), one group of chains per device where JAX has several CPU devices
+  (`sinkrise.use_cpu_devices`), the chains of a group in turn, run in chunks with a progress bar.
 
 Why NUTS is driven here and not by numpyro's `MCMC(..., chain_method="vectorized",
 jit_model_args=True)`: measured with `benchmarks/bench_nuts_driver.py` (3 synthetic runs,
@@ -283,11 +283,21 @@ def _nuts_programs(model_fn, static, spec: NutsSpec):
             return jax.vmap(one)(z0, pe0, grad0, keys)
 
         def chunk(state, dynamic):
-            def body(s, _):
-                s = jax.vmap(lambda x: sample_kernel(x, model_args=(dynamic,)))(s)
-                return s, (s.z, s.diverging, s.num_steps, s.accept_prob, s.adapt_state.step_size, s.potential_energy)
+            # the chains one after the other (`lax.map`), each its `spec.chunk` iterations: a
+            # trajectory likelihood's gradient costs in proportion to the points it is taken at
+            # (12 lab runs: 2.19, 4.44, 8.93 ms at 1, 2, 4 points vmapped), so vectorised chains
+            # cost every iteration the longest tree among them times their number, and chains in
+            # turn only the sum of their own trees (benchmarks/README.md, session 43)
+            def one_chain(s):
+                def body(s, _):
+                    s = sample_kernel(s, model_args=(dynamic,))
+                    return s, (s.z, s.diverging, s.num_steps, s.accept_prob, s.adapt_state.step_size,
+                               s.potential_energy)  # fmt: skip
 
-            return jax.lax.scan(body, state, None, length=spec.chunk)
+                return jax.lax.scan(body, s, None, length=spec.chunk)
+
+            state, out = jax.lax.map(one_chain, state)
+            return state, jax.tree_util.tree_map(lambda x: jnp.swapaxes(x, 0, 1), out)  # (iteration, chain, ...)
 
         _NUTS_PROGRAMS[key] = (jax.jit(init), jax.jit(chunk), jax.pmap(chunk, in_axes=(0, None)))
     return _NUTS_PROGRAMS[key]
@@ -315,7 +325,7 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
                 target_accept: float = 0.9, max_tree_depth: int = 8, dense_mass: bool = True,
                 progress: bool = True, desc: str = "NUTS", z_fallback: dict | None = None,
                 width: int | None = None) -> Chains:  # fmt: skip
-    """NUTS with vectorised chains from `z_init` (unconstrained, leading axis = chain), warm-up
+    """NUTS chains from `z_init` (unconstrained, leading axis = chain), warm-up
     adaptation starting from `inverse_mass` (dense: a (d, d) matrix over the sites' sorted,
     ravelled coordinates; ignored when `dense_mass` is False). A chain whose start has a
     non-finite potential or gradient starts from `z_fallback` (one point, no chain axis) instead,
@@ -324,8 +334,8 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
     post-warm-up iterations of every chain.
 
     Where JAX has several devices (`sinkrise.use_cpu_devices`), the chains are spread over them
-    (`chain_devices`), each device running its group's chains vectorised; the draws are those of
-    the vectorised run up to rounding."""
+    (`chain_devices`), each device running its group's chains in turn (`lax.map`, chunk by
+    chunk); the draws are those of the one-device run up to rounding."""
     dynamic, static = _split(model_args)
     spec = NutsSpec(int(warmup), float(target_accept), int(max_tree_depth), bool(dense_mass),
                     chunk_length(warmup, draws))  # fmt: skip

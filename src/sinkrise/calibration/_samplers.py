@@ -78,7 +78,7 @@ NutsFit = SamplerFit  # the earlier name
 def run_sampler(model_fn, model_args, settings: FitSettings, key):
     """The fitting recipe shared by `calibrate`, the claims fit and the SBC: multi-start MAP, then
     `settings.sampler`. NUTS: a Laplace covariance at the MAP as the initial (dense) inverse mass
-    matrix and `settings.chains` vectorised chains started from independent draws of that Laplace
+    matrix and `settings.chains` chains started from independent draws of that Laplace
     approximation (`chain_starts`). SMC: blackjax's tempered SMC from the sample sites' base
     densities (`_smc.smc_chains`, `settings.chains` populations of `settings.draws` particles,
     `settings.smc_steps` moves of `settings.smc_kernel` per stage); the MAP then serves
