@@ -2,7 +2,12 @@
 (issue 14 item 5: the fits of the 12 lab DEM runs >= 5x faster in wall time than with the engine
 of the issue, c709ea1), one after the other on the same machine.
 
-    python benchmarks/bench_fit_dem.py [--ref c709ea1] [--chains 2 --warmup 150 --draws 150]
+    python benchmarks/bench_fit_dem.py [--ref c709ea1] [--chains 4 --warmup 300 --draws 300]
+
+The default is `fit_dem.py`'s own fit (4 chains x (300 + 300), what the script runs and its
+report shows: about 5 min with this engine on the 2-core machine, 24 min with c709ea1's).
+`--chains 2 --warmup 150 --draws 150`, the size earlier sessions timed, is mostly compiling: a
+figure for the fixed costs, not the headline (benchmarks/README.md, session 43).
 
 The reference is checked out with `git worktree` into a temporary folder and run from there with
 its own `src/` first on the path; both write their posteriors and report into temporary folders
@@ -42,9 +47,9 @@ def headers(report: Path) -> list[str]:
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--ref", default="c709ea1", help="the reference engine's commit")
-    ap.add_argument("--chains", default="2")
-    ap.add_argument("--warmup", default="150")
-    ap.add_argument("--draws", default="150")
+    ap.add_argument("--chains", default="4")
+    ap.add_argument("--warmup", default="300")
+    ap.add_argument("--draws", default="300")
     ap.add_argument("--seed", default="0")
     args = ap.parse_args()
     fit_args = ["--chains", args.chains, "--warmup", args.warmup, "--draws", args.draws, "--seed", args.seed]
