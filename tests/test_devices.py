@@ -1,5 +1,5 @@
 """NUTS chains spread over several CPU devices (`sinkrise.use_cpu_devices`,
-`calibration.nuts_chains`): the same draws as the vectorised chains on one device."""
+`calibration.nuts_chains`): the same draws as the chains on one device."""
 
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def _run(n: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def test_chains_on_two_devices_match_the_vectorised_chains():
+def test_chains_on_two_devices_match_the_chains_on_one_device():
     import numpy as np
 
     one, two = _run(1), _run(2)
