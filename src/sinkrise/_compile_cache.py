@@ -24,6 +24,7 @@ __all__ = [
     "default_cache_dir",
     "enable_compilation_cache",
     "filter_jit_fast_compile",
+    "static_key",
     "use_fast_compile",
 ]
 
@@ -56,6 +57,13 @@ def _fast_options() -> dict | None:
     return FAST_COMPILE_OPTIONS
 
 
+def static_key(static):
+    """A hashable key for a pytree of static (non-array) values: its structure and leaves. The
+    compiled-program caches key on it (`filter_jit_fast_compile`, `calibration._programs`)."""
+    leaves, treedef = jax.tree_util.tree_flatten(static)
+    return treedef, tuple(leaves)
+
+
 def filter_jit_fast_compile(fun):
     """`equinox.filter_jit` for a program that runs once or a few times per fit (the posterior
     predictive, the pointwise log-likelihood, the predicted depths of the draws): compiled with
@@ -70,8 +78,7 @@ def filter_jit_fast_compile(fun):
     @functools.wraps(fun)
     def call(*args, **kwargs):
         dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-        leaves, treedef = jax.tree_util.tree_flatten(static)
-        key = (treedef, tuple(leaves))
+        key = static_key(static)
         if key not in programs:
 
             def program(dyn, static=static):

@@ -3,10 +3,11 @@
 On a CPU, JAX has one device unless told otherwise, and NUTS chains then run on it in turn, on
 one core. Given several CPU devices (`jax_num_cpu_devices`, JAX's public setting for this),
 `sinkrise.calibration`'s NUTS driver spreads the chains over them
-(`calibration._programs.nuts_chains`), one group of chains per device, each device on a core. JAX reads the setting when it starts its backend (the first
-computation), so a program sets it at its start: `sinkrise calibrate` and the scripts in
-`inference/` do, a notebook calls `use_cpu_devices()` right after its imports. Measured in
-benchmarks/README.md ("NUTS chains on several CPU cores").
+(`calibration._programs.nuts_chains`), one group of chains per device, each device on a core.
+JAX reads the setting when it starts its backend (the first computation), so a program sets it
+at its start: `sinkrise calibrate` and the scripts in `inference/` do, a notebook calls
+`use_cpu_devices()` right after its imports. Measured in benchmarks/README.md ("NUTS chains on
+several CPU cores").
 """
 
 from __future__ import annotations

@@ -48,6 +48,7 @@ from numpyro.infer.util import ParamInfo, constrain_fn, initialize_model, potent
 from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
 
 from .._compile_cache import filter_jit_fast_compile
+from .._compile_cache import static_key as _static_key
 
 __all__ = [
     "prior_median_z",
@@ -67,11 +68,6 @@ __all__ = [
 
 def _split(model_args):
     return eqx.partition(model_args, eqx.is_array)
-
-
-def _static_key(static):
-    leaves, treedef = jax.tree_util.tree_flatten(static)
-    return treedef, tuple(leaves)
 
 
 def _potential(model_fn, dynamic, static):

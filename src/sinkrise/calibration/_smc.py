@@ -71,6 +71,7 @@ from blackjax.smc.pretuning import build_pretune
 from blackjax.smc.resampling import systematic
 from numpyro.distributions import biject_to
 
+from .._compile_cache import static_key
 from . import _programs as programs
 
 __all__ = ["SmcError", "SmcResult", "log_density_split", "smc_chains"]
@@ -233,7 +234,7 @@ _PROGRAMS: dict = {}
 def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel="rw"):
     """(init, stage) for this model, static arguments and settings, jitted once: both take the
     data (`dynamic`) as an argument and advance every population (leading axis) at once."""
-    key = (model_fn, programs._static_key(static), layout, float(ess_target), int(num_mcmc_steps), kernel)
+    key = (model_fn, static_key(static), layout, float(ess_target), int(num_mcmc_steps), kernel)
     layout_dim = _dim(layout)
     if key not in _PROGRAMS:
 
