@@ -233,7 +233,7 @@ def test_fixed_nodes_reproduce_the_layout_and_stay_fixed():
 
     p = sr.Params.paper()
     kw = dict(smooth=0.02, t1=20.0, n_save=41, n_grid=64, n_nodes=48, n_newton=0)
-    u = quadrature_nodes(0.1, 4.0, 0.5, p, "derived", 0.02, n_grid=64, n_nodes=48)
+    u = quadrature_nodes(0.1, 4.0, 0.5, p, "derived", 0.02, n_grid=64, n_nodes=48, t1=20.0)
     assert u.shape == (49,) and float(u[0]) == 0.0 and float(u[-1]) == 1.0 and bool(jnp.all(jnp.diff(u) >= 0))
     adaptive = trajectory_quadrature(0.1, 4.0, 0.5, p, "derived", **kw)
     fixed = trajectory_quadrature(0.1, 4.0, 0.5, p, "derived", u_nodes=u, **kw)
@@ -307,3 +307,36 @@ def test_save_times_in_a_poorly_fitted_panel_take_fresh_newton_steps():
     err = np.abs(np.asarray(q.h) - np.asarray(ref.h))
     t = np.asarray(q.t)
     assert err[t <= 18.0].max() < 4e-6 and err.max() < 7e-6
+
+
+def test_window_puts_the_panels_where_the_save_times_are():
+    """A trajectory still moving at its last save time (a lab DEM run, A = 0.1 m, f = 10 Hz, at a
+    `derived` posterior draw, the likelihood's settings): laid out over the whole path to the
+    surface, 28 of its 32 panels lay past the save times and the depths were 8.9e-5 m off a tight
+    diffrax solve; laid out over the window (`_window_cut`) they are within 1e-5 m. A trajectory
+    that stops inside its save times (the same one, saved to 200 s) gets the same layout either
+    way, bit for bit."""
+    from sinkrise._quadrature import quadrature_nodes
+
+    p = sr.Params.paper(C=1960.96, C_sink=1.01249e-5, alpha=0.534588, beta=0.0068774, H=0.6047,
+                        vc=sr.SaturatingVc(v_inf=7.73613, length=0.0945248))  # fmt: skip
+    A, f, h0, t = 0.1, 10.0, 0.3047, jnp.linspace(0.0, 7.9745, 161)
+    like = dict(n_grid=48, n_nodes=32, n_newton=0, adjoint=False)
+    ref = sr.trajectory(A, f, h0, p, "derived", 0.02, save_times=t, rtol=1e-12, atol=1e-14, max_steps=16384)
+    assert ref.fate_name == "moving"
+    err, past = {}, {}
+    for window in (False, True):
+        q = sr.trajectory(A, f, h0, p, "derived", 0.02, save_times=t, solver="quadrature", window=window, **like)
+        assert q.fate_name == "moving" and not np.isfinite(float(q.event_time))
+        err[window] = float(np.max(np.abs(np.asarray(q.h - ref.h))))
+        u = np.asarray(quadrature_nodes(A, f, h0, p, "derived", 0.02, n_grid=48, n_nodes=32, save_times=t,
+                                        window=window))  # fmt: skip
+        reach = (float(ref.h[-1]) - h0) / (float(p.R) - h0)  # u at the last save time (u is linear in h here)
+        past[window] = int(np.sum(u[1:] > reach))  # panels that end past the last save time
+    assert past[False] >= 28 and past[True] <= past[False] // 2, past
+    assert err[False] > 5e-5 and err[True] < 1e-5, err
+    # the surface reached at 116 s, inside the save times: the same nodes
+    ts = jnp.linspace(0.0, 200.0, 41)
+    same = [np.asarray(quadrature_nodes(A, f, h0, p, "derived", 0.02, n_grid=48, n_nodes=32, save_times=ts,
+                                        window=w)) for w in (False, True)]  # fmt: skip
+    np.testing.assert_array_equal(same[0], same[1])

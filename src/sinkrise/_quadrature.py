@@ -29,6 +29,16 @@ kink: the BII/BIII switch is an exact min). On the 10^4-trajectory bench grid th
 largest depth error against diffrax at rtol 1e-12 from 2.6e-5 m to 7e-6 m (session 40,
 benchmarks/README.md). Each panel is integrated by `order`-point Gauss-Legendre.
 
+Window. The scan runs to the stop, but the save times may end long before it (a lab run observed
+for 8 s on its way to a surface it reaches in minutes): panels past the last save time only carry
+the path on to a stop whose time is then not reported. `_window_cut` bounds from below the time to
+each scan point (a cell's width over the larger of its two end rates) and the layout gives about
+`_PAST` of its equidistributed panels to the path past the first scan point whose bound exceeds
+`_CUT_MARGIN` times the last save time. A trajectory that stops inside its save times keeps the
+layout it had before. On the likelihood's trajectories (12 lab runs, 32 panels, no Newton step, 16
+posterior draws of each of five fits) the largest depth error against diffrax at rtol 1e-12 went
+from 8.9e-5 to 1.4e-5 m (that run: 8.9e-5 to 4.7e-8 m; `window=False` is the old layout).
+
 Interpolation. At the save times, u(t) is a monotone (Fritsch-Carlson-limited) cubic Hermite
 interpolant of the nodes (t_j, u_j) with the exact slopes du/dt = 1 / (dt/du) at the nodes; h
 follows from u. Near a regular root u is linear in t, so the exponential approach is resolved
@@ -185,26 +195,54 @@ def _horner(coef, s):
 _FRESH = 4
 
 
-def _node_layout(u_scan, weights, n_nodes, graded=None):
+def _node_layout(u_scan, weights, n_nodes, graded=None, u_cut=None):
     """u in [0, 1] at the `n_nodes` + 1 nodes: equidistributed by the density 1 + weights (weights
     per scan cell [u_scan[k], u_scan[k + 1]], spread uniformly over it), less the `graded` nodes
-    (an array, 1.0 where unused; `_graded_nodes`), which take the places of as many of them."""
+    (an array, 1.0 where unused; `_graded_nodes`), which take the places of as many of them.
+    Beyond `u_cut` (a scan point; `_window_cut`) the density is scaled down so that about `_PAST`
+    of the equidistributed panels lie there."""
     breaks = jnp.concatenate([jnp.zeros(1), u_scan, jnp.ones(1)])
     # every cell of the scan carries its weight; the end cells (0 to the first scan point, the last
     # to 1) carry none
     w = jnp.concatenate([jnp.zeros(1), weights, jnp.zeros(1)])
-    widths = jnp.diff(breaks)
-    cdf = jnp.concatenate([jnp.zeros(1), jnp.cumsum(widths + w)])
+    mass = jnp.diff(breaks) + w
+    count = n_nodes if graded is None else jnp.maximum(n_nodes - jnp.sum(graded < 1.0), 1)
+    if u_cut is not None:
+        past = breaks[:-1] >= u_cut
+        m_in, m_out = jnp.sum(jnp.where(past, 0.0, mass)), jnp.sum(jnp.where(past, mass, 0.0))
+        want = m_in * _PAST / jnp.maximum(count - _PAST, 1)
+        scale = jnp.clip(want / jnp.where(m_out > 0, m_out, 1.0), 1e-6, 1.0)
+        mass = jnp.where(past, scale * mass, mass)
+    cdf = jnp.concatenate([jnp.zeros(1), jnp.cumsum(mass)])
     if graded is None:
         targets = jnp.linspace(0.0, 1.0, n_nodes + 1) * cdf[-1]
     else:  # n_nodes - (graded nodes in use) equidistributed panels; the spare nodes sit at 1
-        count = jnp.maximum(n_nodes - jnp.sum(graded < 1.0), 1)
         targets = jnp.minimum(jnp.arange(n_nodes + 1) / count, 1.0) * cdf[-1]
     u = jnp.interp(targets, cdf, breaks).at[0].set(0.0).at[-1].set(1.0)
     if graded is None:
         return u
     # (with fewer nodes than graded ones, the graded nodes nearest 1 give way to the end node)
     return jnp.sort(jnp.concatenate([u, graded]))[: n_nodes + 1].at[-1].set(1.0)
+
+
+# the save window's cut (`_window_cut`): the scan point whose lower bound on the time to reach it
+# is this many times the last save time, and the equidistributed panels left past it
+_CUT_MARGIN, _PAST = 1.1, 2
+
+
+def _window_cut(hs, F, u_scan, t_last):
+    """The path coordinate u past which no save time can fall: the first scan point (after h0)
+    whose time from h0 is at least `_CUT_MARGIN` times `t_last`, by a lower bound on each scan
+    cell's time, its width over the larger of d * dh/dt at its ends (a cell where d * dh/dt is not
+    positive at both ends takes forever); 1 where there is none. Panels past it only carry the
+    path on to its stop, whose time then lies past the save times and is not reported (`event_time`
+    is inf), so the layout gives them few nodes (`_node_layout`)."""
+    ok = (F[1:] > 0) & (F[:-1] > 0)
+    fmax = jnp.where(ok, jnp.maximum(F[1:], F[:-1]), 1.0)
+    cell_t = jnp.where(ok, jnp.abs(hs[1:] - hs[:-1]) / fmax, jnp.inf)
+    t_low = jnp.concatenate([jnp.zeros(1, cell_t.dtype), jnp.cumsum(cell_t)])
+    past = (t_low >= _CUT_MARGIN * t_last) & (jnp.arange(t_low.shape[0]) > 0)
+    return jnp.min(jnp.where(past, u_scan, 1.0))
 
 
 # nodes per graded side (`_graded_nodes`), and the smallest graded spacing as a fraction of its range
@@ -300,7 +338,9 @@ def _adjoint(h_path, t_end, ts, u_t, j, f_t, half, w, dhdu_g, rg_live, rg, u_nod
     return sg(h_path) + lin_h - sg(lin_h), sg(t_end) + lin_t - sg(lin_t)
 
 
-def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes=None) -> _Path:
+def _path(
+    amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes=None, t_last=None
+) -> _Path:
     dtype = jnp.result_type(float)
     sharp = _is_sharp(smooth)
     # non-finite inputs or scan: solved with stand-ins, reported as NaN (`_trajectory._guarded_root`)
@@ -363,7 +403,11 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
         if per_side > 0:
             graded = _graded_nodes(lambda h: sg(rate(h)), anchors, sides, reach, lambda h: sg(u_of_h(h)), d,
                                    per_side)  # fmt: skip
-        u_nodes = _node_layout(u_scan, weights, n_nodes, graded)
+        # past the last save time's reach the path needs few panels (`_window_cut`)
+        u_cut = None if t_last is None else _window_cut(hs_, F_, u_scan, sg(t_last))
+        if graded is not None and u_cut is not None:
+            graded = jnp.where(graded > u_cut, 1.0, graded)
+        u_nodes = _node_layout(u_scan, weights, n_nodes, graded, u_cut)
     u_layout = u_nodes = jax.lax.stop_gradient(jnp.asarray(u_nodes, dtype))
     if sharp:
         # every jump of dh/dt that the stop search located before the stop becomes a pair of nodes
@@ -375,14 +419,22 @@ def _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_n
 
 
 def quadrature_nodes(amplitude, frequency, h0, params: Params, variant: str = "derived", smooth=None,
-                     eq_tol: float = 1e-4, n_grid: int = 256, n_nodes: int = 64):  # fmt: skip
+                     eq_tol: float = 1e-4, n_grid: int = 256, n_nodes: int = 64, t1: float = 30.0,
+                     save_times=None, window: bool = True):  # fmt: skip
     """The nodes in the path coordinate u (`n_nodes` + 1 values from 0 to 1, module docstring) that
     `trajectory_quadrature` lays out from its scan at these arguments, without a gradient (the
     sharp model's jumps, which it adds as node pairs, are not among them). Passed back as its
     `u_nodes`, they fix the discretisation: the result is then a smooth function of the parameters
     (the adaptive layout moves with them, continuously but not smoothly, which a sampler sees as
     roughness where the quadrature's error is not small)."""
-    return _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes).u_layout
+    t_last = _last_save(t1, save_times) if window else None
+    return _path(amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, t_last=t_last).u_layout
+
+
+def _last_save(t1, save_times):
+    """The last save time: `t1`, or the largest of `save_times`."""
+    dtype = jnp.result_type(float)
+    return jnp.asarray(t1, dtype) if save_times is None else jnp.max(jnp.asarray(save_times, dtype))
 
 
 def trajectory_quadrature(
@@ -402,6 +454,7 @@ def trajectory_quadrature(
     n_newton: int = 1,
     u_nodes=None,
     adjoint: bool = True,
+    window: bool = True,
 ) -> Trajectory:
     """h(t) of Eq. EoM from h(0) = `h0` by quadrature of t(h) (module docstring); the same
     arguments and result as `sinkrise.trajectory`, which calls it for `solver="quadrature"`.
@@ -412,6 +465,10 @@ def trajectory_quadrature(
     - `order`: Gauss-Legendre points per panel.
     - `u_nodes`: optional fixed panel nodes in u (increasing, from 0 to 1; `quadrature_nodes`)
       instead of the layout from the scan; the sharp model's jumps are still added to them.
+    - `window`: lay the panels out over the part of the path that the save times can reach
+      (`_window_cut`, module docstring), with few past it; False spreads them over the whole path
+      to its stop (the layout before 2026-12-24). Values past the save times are not reported
+      either way (a stop after the last save time has `event_time` inf).
     - `adjoint`: gradients from the exact sensitivities of t(h) (module docstring), one
       reverse pass through dh/dt at the quadrature's points; False differentiates through the
       discretisation instead (the reference the tests and `benchmarks/bench_grid.py` compare).
@@ -419,8 +476,9 @@ def trajectory_quadrature(
     **Returns:** a `Trajectory`; `num_steps` is the number of panels, and `solver_ok` is False
     where dh/dt was not of one sign along the path (a pair of roots closer than the scan spacing).
     """
+    t_last = _last_save(t1, save_times) if window else None
     (amplitude, frequency, h0, p, bad, found, h_eq, d, at_eq0, boundary, rate, h_of_u, dh_du, u_nodes, _) = _path(
-        amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes
+        amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes, t_last
     )
     dtype = jnp.result_type(float)
     # `adjoint`: every value below is computed without a gradient, and the gradient comes from the

@@ -317,6 +317,7 @@ def trajectory(
     n_nodes: int = 64,
     n_newton: int = 1,
     adjoint: bool = True,
+    window: bool = True,
 ) -> Trajectory:
     """Integrate dh/dt (Eq. EoM) from h(0) = `h0` to `t1` or the first event.
 
@@ -345,6 +346,9 @@ def trajectory(
     - `adjoint`: the quadrature's reverse-mode gradient from the exact sensitivities of
       t(h) (True, one pass through dh/dt at its points) or through its discretisation (False);
       `solver="quadrature"` only (`sinkrise._quadrature`).
+    - `window`: the quadrature's panels over the part of the path the save times can reach, few
+      past it (True), or spread over the whole path to its stop (False); `solver="quadrature"`
+      only (`sinkrise._quadrature`).
 
     **Returns:** a `Trajectory`. Pure JAX: vmap over any of the numeric arguments for grids
     (see `simulate_grid`), `jax.grad` through `h`, `event_time` and `equilibrium_depth`.
@@ -355,7 +359,7 @@ def trajectory(
         del rtol, atol, max_steps, checkpoints  # time stepping only
         return trajectory_quadrature(amplitude, frequency, h0, params, variant, smooth, t1=t1, n_save=n_save,
                                      eq_tol=eq_tol, n_grid=n_grid, save_times=save_times, n_nodes=n_nodes,
-                                     n_newton=n_newton, adjoint=adjoint)  # fmt: skip
+                                     n_newton=n_newton, adjoint=adjoint, window=window)  # fmt: skip
     check_choice("solver", solver, SOLVERS, ValueError)
     dtype = jnp.result_type(float)
     (amplitude, frequency, h0, p), bad, (found, h_eq, d, _) = _guarded_root(

@@ -216,6 +216,19 @@ def params_from(theta: dict, base: Params) -> Params:
 # alpha (central differences -3.7e6 against gradients of 1.3e4 from either path). Per evaluation
 # of the 12-run likelihood at the derived posterior (2 points vmapped, as NUTS's chains): gradient
 # 4.77 ms against 5.12 ms, forward 2.12 against 1.76 ms (benchmarks/README.md, "Session 26").
+#
+# The panels over the save times' window since 2026-12-24 (`trajectory(window=True)`, the
+# quadrature's default; `sinkrise._quadrature`, "Window"). Measured at 16 posterior draws of each of
+# five fits of the 12 runs (derived and paper from `fit_dem.py`, persistent-lift, hybrid-persistent
+# and speed-amplitude-ratchet-fill / iid from inference/fits/prediction), largest depth error
+# against diffrax at rtol 1e-12: the whole-path layout 8.9e-5, 1.6e-6, 1.3e-6, 2.5e-5 and 1.6e-6 m;
+# the window 5.2e-6, 1.6e-6, 1.3e-6, 1.4e-5 and 7.6e-8 m (the 2.8e-6 m above had been measured on
+# persistent-lift fits only). The derived draws' worst run, lab A = 0.1 m, f = 10 Hz, rises for its
+# 8 s of data towards a surface it reaches after minutes: 28 of the 32 panels lay past the data.
+# Tried, not taken (benchmarks/README.md, session 44): 16 panels, 1.54 against 2.05 ms per
+# gradient, but up to 5.5e-4 m off on the derived draws (9.3e-5 m with the window); the Newton
+# step (`n_newton=1`, 16 panels: 1.4e-5 m without the window) costs as much per gradient as the
+# panels it saves, and its larger programs compile longer (`fit_dem.py` 335 s against 294-300 s).
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
     "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 32, "n_newton": 0, "adjoint": False},
