@@ -63,7 +63,11 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     that shapes the posterior equal to the asked one, the chains, warmup, draws and MAP starts at
     least as many, the same runs, and data files with the same content (SHA-256) as those the fit
     read. A setting the fit does not record counts as the value the code used before it was
-    recorded (`_UNRECORDED`), or as a difference where there was none."""
+    recorded (`_UNRECORDED`), or as a difference where there was none. The solver's own options
+    (`SOLVER_SETTINGS`: its panels, scan and window, recorded as `solver_settings`) are not
+    compared: they are its discretisation, each change of which was measured to move the
+    likelihood's depths by less than 1e-4 m (`SOLVER_SETTINGS`' comment), so a fit made before one
+    still stands for the fit asked (docs/dem-prediction.md lists each reused fit's)."""
     attrs = idata.posterior.attrs
     try:
         saved = json.loads(attrs["sampler"])

@@ -231,7 +231,14 @@ def params_from(theta: dict, base: Params) -> Params:
 # panels it saves, and its larger programs compile longer (`fit_dem.py` 335 s against 294-300 s).
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
-    "quadrature": {"solver": "quadrature", "n_grid": 48, "n_nodes": 32, "n_newton": 0, "adjoint": False},
+    "quadrature": {
+        "solver": "quadrature",
+        "n_grid": 48,
+        "n_nodes": 32,
+        "n_newton": 0,
+        "adjoint": False,
+        "window": True,
+    },
 }
 DEFAULT_SOLVER = "quadrature"
 
