@@ -1,12 +1,13 @@
 """Benchmark: the likelihood's quadrature panel count, in accuracy and in a real fit.
 
-    python benchmarks/bench_panels.py accuracy [--fits a.nc b.nc ...] [--panels 16,32,48,96]
+    python benchmarks/bench_panels.py accuracy [--fits a.nc b.nc ...] [--panels 16,32,48,96] [--whole-path]
     python benchmarks/bench_panels.py fit [--panels 32,96] [--model persistent-lift] [--likelihood iid]
 
 `accuracy`: at 16 posterior draws of each archived fit, every observation time of the 12 lab DEM
 runs solved with the quadrature at each panel count (`SOLVER_SETTINGS["quadrature"]` otherwise)
 against diffrax at rtol 1e-12, atol 1e-14; prints the largest and the median over the draws of each
-draw's worst depth error.
+draw's worst depth error. `--whole-path` adds each panel count with the panels spread over the
+whole path to its stop (`window=False`, the layout before session 44) beside the save window's.
 
 `fit`: the fit of `inference/predict_dem.py` (12 lab runs, 2 chains x (300 + 300), seed 0, MAP 8
 starts) once per panel count, one after the other in fresh processes (pin them with `taskset`), and
@@ -28,7 +29,7 @@ DATA = ROOT / "data" / "dem" / "lab-trajectories.nc"
 ARCHIVE = ROOT / "inference" / "fits" / "prediction"
 
 
-def accuracy(fits, panels):
+def accuracy(fits, panels, windows=(True,)):
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -53,15 +54,18 @@ def accuracy(fits, panels):
         ref = jax.jit(
             lambda th, m=model: predict_runs(th, batch, base, m, 0.02, solver="diffrax", solver_options=tight)
         )
-        quad = {n: jax.jit(lambda th, n=n, m=model: predict_runs(th, batch, base, m, 0.02, solver="quadrature",
-                                                                solver_options={"n_nodes": n})) for n in panels}  # fmt: skip
-        err = {n: [] for n in panels}
+        cases = [(n, w) for n in panels for w in windows]
+        quad = {(n, w): jax.jit(lambda th, n=n, w=w, m=model: predict_runs(
+            th, batch, base, m, 0.02, solver="quadrature", solver_options={"n_nodes": n, "window": w}))
+            for n, w in cases}  # fmt: skip
+        err = {c: [] for c in cases}
         for i in np.linspace(0, post.sizes["s"] - 1, 16).astype(int):
             th = {k: jnp.asarray(post[k].isel(s=i).values) for k in names}
             r = np.asarray(ref(th))
-            for n in panels:
-                err[n].append(float(np.abs(np.where(mask, np.asarray(quad[n](th)) - r, 0.0)).max()))
-        cells = ", ".join(f"{n}: {max(e):.1e} / {np.median(e):.1e}" for n, e in err.items())
+            for c in cases:
+                err[c].append(float(np.abs(np.where(mask, np.asarray(quad[c](th)) - r, 0.0)).max()))
+        label = {True: "", False: " whole path"}
+        cells = ", ".join(f"{n}{label[w]}: {max(e):.1e} / {np.median(e):.1e}" for (n, w), e in err.items())
         print(f"{Path(fit).name} ({model.name}, {model.switch} switch): {cells}", flush=True)
 
 
@@ -115,11 +119,12 @@ def main():
     ap.add_argument("--fits", nargs="*", default=None, help="archived fits (accuracy)")
     ap.add_argument("--model", default="persistent-lift")
     ap.add_argument("--likelihood", default="iid")
+    ap.add_argument("--whole-path", action="store_true", help="also the whole-path layout (accuracy)")
     args = ap.parse_args()
     if args.what == "accuracy":
         panels = [int(x) for x in (args.panels or "16,32,48,96").split(",")]
         fits = args.fits or [str(ARCHIVE / f"{n}.nc") for n in ("persistent-lift-iid", "persistent-lift-ou")]
-        accuracy(fits, panels)
+        accuracy(fits, panels, (True, False) if args.whole_path else (True,))
     else:
         fit([int(x) for x in (args.panels or "32,96").split(",")], args.model, args.likelihood)
 
