@@ -342,7 +342,8 @@ def trajectory(
     - `n_nodes`, `n_newton`: quadrature panels, and Newton corrections of the interpolated
       depth at each save time, on each panel's polynomial of dt/du, with new evaluations of
       dh/dt at four save times only (`solver="quadrature"` only; 0 keeps the monotone Hermite
-      interpolant, accurate to ~1e-4 m, which the calibration likelihood uses).
+      interpolant, which the calibration likelihood uses: within 1.4e-5 m of a tight diffrax
+      solve at its fits' posterior draws with the window, 8.9e-5 m without; `calibration.SOLVER_SETTINGS`).
     - `adjoint`: the quadrature's reverse-mode gradient from the exact sensitivities of
       t(h) (True, one pass through dh/dt at its points) or through its discretisation (False);
       `solver="quadrature"` only (`sinkrise._quadrature`).
