@@ -95,6 +95,29 @@ def test_log_likelihood_is_one_value_per_run(synthetic):
         _ = tr["h_model"]  # no per-point deterministic in the posterior
 
 
+def test_predictive_and_log_likelihood_from_one_trace(synthetic):
+    """`calibrate` takes its posterior predictive and pointwise log likelihood from one program
+    (`programs.predictive_log_likelihood`): the same values as numpyro's `Predictive` with the
+    same key and numpyro's `log_likelihood`, each its own program, at prior draws (the `rate`
+    likelihood: it has a deterministic site, `log_rate`, recomputed, not substituted)."""
+    programs, likelihood = sr.calibration.programs, "rate"
+    base = sr.Params.paper()
+    batch = make_batch(synthetic, base)
+    args = (batch, base, sr.resolve_model("derived"), 0.02)
+    zs = programs.prior_draws_z(model, (*args, True, "quadrature", likelihood), jax.random.PRNGKey(3), 3)
+    samples = programs.constrain(model, (*args, True, "quadrature", likelihood), zs)
+    key = jax.random.PRNGKey(7)
+    pred_args = (*args, False, "quadrature", likelihood)
+    draws, ll = programs.predictive_log_likelihood(model, pred_args, samples, key, {"h": batch.h})
+    want_h = programs.predictive(model, pred_args, samples, key)["h"]
+    want_ll = programs.log_likelihood(model, (*args, True, "quadrature", likelihood), samples)["h"]
+    assert ll["h"].shape == (3, 2) and draws["h"].shape == (3, *batch.h.shape)
+    assert np.all(np.isfinite(np.asarray(ll["h"])))
+    np.testing.assert_allclose(draws["h"], want_h, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(ll["h"], want_ll, rtol=1e-12)
+    np.testing.assert_allclose(draws["log_rate"], samples["log_rate"], rtol=1e-12)
+
+
 def test_priors_bound_the_parameters():
     pri = sr.calibration.priors()
     key = jax.random.PRNGKey(0)

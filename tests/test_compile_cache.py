@@ -153,9 +153,23 @@ def test_fast_compile_falls_back_to_xla_defaults_where_an_option_is_unknown(monk
     from sinkrise import _compile_cache as cc
 
     monkeypatch.setattr(cc, "FAST_COMPILE_OPTIONS", {"xla_no_such_option": True})
-    cc._fast_options.cache_clear()
+    monkeypatch.setattr(cc, "GRADIENT_COMPILE_OPTIONS", {"xla_no_such_option": True})
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    cc._accepted.cache_clear()
     try:
-        assert cc._fast_options() is None
+        assert cc._fast_options() is None and cc.gradient_compile_options() is None
         assert float(cc.filter_jit_fast_compile(lambda x: jnp.sum(x) * 2)(jnp.ones(3))) == 6.0
     finally:
-        cc._fast_options.cache_clear()
+        cc._accepted.cache_clear()
+
+
+def test_gradient_options_unless_the_caller_chose_xla_flags(monkeypatch):
+    """The fit's gradient program (`calibration.programs.potential_and_grad`) compiles with
+    `GRADIENT_COMPILE_OPTIONS` (this XLA takes them), except in a process whose caller set
+    `XLA_FLAGS` (this test session's fast-compile flags), whose flags then hold for it too."""
+    from sinkrise import _compile_cache as cc
+
+    monkeypatch.setenv("XLA_FLAGS", cc.FAST_COMPILE_FLAGS)
+    assert cc.gradient_compile_options() is None
+    monkeypatch.delenv("XLA_FLAGS")
+    assert cc.gradient_compile_options() == cc.GRADIENT_COMPILE_OPTIONS

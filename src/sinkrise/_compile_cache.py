@@ -21,9 +21,12 @@ __all__ = [
     "CACHE_LIMIT_BYTES",
     "FAST_COMPILE_FLAGS",
     "FAST_COMPILE_OPTIONS",
+    "GRADIENT_COMPILE_OPTIONS",
     "default_cache_dir",
     "enable_compilation_cache",
     "filter_jit_fast_compile",
+    "filter_jit_options",
+    "gradient_compile_options",
     "static_key",
     "use_fast_compile",
 ]
@@ -45,16 +48,40 @@ FAST_COMPILE_OPTIONS = {
 FAST_COMPILE_FLAGS = " ".join(f"--{k}={str(v).lower()}" for k, v in FAST_COMPILE_OPTIONS.items())
 
 
+# XLA options for the fit's gradient program (`calibration.programs.potential_and_grad`: the MAP's
+# Adam steps, its Laplace differences, the screen and the chains' starts, a few hundred calls per
+# fit): XLA's CPU fusion emitters off and LLVM's backend at optimisation level 1. Measured on the 12
+# lab DEM runs (`derived`, 16 points, one process, alternating, 2026-12-24): compiling 14.2 -> 7.1 s,
+# an evaluation 22.3 -> 21.4 ms (median of 5 x 20), the potential the same to 1e-13 relative
+# (benchmarks/README.md, session 45). Not for NUTS's programs, which take thousands of gradients:
+# session 32 measured each leapfrog step about 15 % slower with the emitters off.
+GRADIENT_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
+
+
 @functools.cache
-def _fast_options() -> dict | None:
-    """`FAST_COMPILE_OPTIONS` where this jaxlib's XLA takes them (checked once, on a one-op
-    program), else None (XLA's defaults): a later XLA that drops an option would otherwise fail
-    every fit at its posterior predictive."""
+def _accepted(items: tuple) -> dict | None:
+    """The options `items` where this jaxlib's XLA takes them (checked once, on a one-op program),
+    else None (XLA's defaults): a later XLA that drops an option would otherwise fail every fit."""
+    options = dict(items)
     try:
-        jax.jit(lambda x: x + 1, compiler_options=FAST_COMPILE_OPTIONS).lower(1.0).compile()
+        jax.jit(lambda x: x + 1, compiler_options=options).lower(1.0).compile()
     except Exception:  # noqa: BLE001 - XLA reports an unknown option as one of several error types
         return None
-    return FAST_COMPILE_OPTIONS
+    return options
+
+
+def _fast_options() -> dict | None:
+    """`FAST_COMPILE_OPTIONS` where this XLA takes them, else None."""
+    return _accepted(tuple(FAST_COMPILE_OPTIONS.items()))
+
+
+def gradient_compile_options() -> dict | None:
+    """`GRADIENT_COMPILE_OPTIONS` where this XLA takes them, else None; None too where the process
+    runs with XLA flags of its caller's (`XLA_FLAGS`: the test session's `FAST_COMPILE_FLAGS`, a
+    user's own), which then hold for this program as for every other."""
+    if "XLA_FLAGS" in os.environ:
+        return None
+    return _accepted(tuple(GRADIENT_COMPILE_OPTIONS.items()))
 
 
 def static_key(static):
@@ -64,32 +91,43 @@ def static_key(static):
     return treedef, tuple(leaves)
 
 
+def filter_jit_options(options):
+    """`equinox.filter_jit` with XLA compiler options: `options()` (a dict, or None for XLA's
+    defaults), asked when a program is first compiled, is passed as `jax.jit`'s
+    `compiler_options`, this program only. Array leaves of the arguments are traced, everything
+    else is static and part of the cache key (so it must be hashable), as with
+    `equinox.filter_jit`."""
+
+    def decorate(fun):
+        programs = {}
+
+        @functools.wraps(fun)
+        def call(*args, **kwargs):
+            dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
+            key = static_key(static)
+            if key not in programs:
+
+                def program(dyn, static=static):
+                    a, kw = eqx.combine(dyn, static)
+                    return fun(*a, **kw)
+
+                program.__name__ = program.__qualname__ = fun.__name__  # JAX names the program after it
+                programs[key] = jax.jit(program, compiler_options=options())
+            return programs[key](dynamic)
+
+        return call
+
+    return decorate
+
+
 def filter_jit_fast_compile(fun):
-    """`equinox.filter_jit` for a program that runs once or a few times per fit (the posterior
-    predictive, the pointwise log-likelihood, the predicted depths of the draws): compiled with
-    `FAST_COMPILE_OPTIONS` (`jax.jit`'s `compiler_options`, this program only), whatever the
-    process's XLA flags. Array leaves of the arguments are traced, everything else is static and
-    part of the cache key (so it must be hashable), as with `equinox.filter_jit`.
+    """`filter_jit_options` with `FAST_COMPILE_OPTIONS`, whatever the process's XLA flags: for a
+    program that runs once or a few times per fit (the posterior predictive with the pointwise
+    log-likelihood, the predicted depths of the draws).
 
     Measured on `inference/fit_dem.py` (12 lab DEM runs, both variants, 2026-12-23): these
     programs took 44 s of its compiling with XLA's defaults (benchmarks/README.md)."""
-    programs = {}
-
-    @functools.wraps(fun)
-    def call(*args, **kwargs):
-        dynamic, static = eqx.partition((args, kwargs), eqx.is_array)
-        key = static_key(static)
-        if key not in programs:
-
-            def program(dyn, static=static):
-                a, kw = eqx.combine(dyn, static)
-                return fun(*a, **kw)
-
-            program.__name__ = program.__qualname__ = fun.__name__  # JAX names the program after it
-            programs[key] = jax.jit(program, compiler_options=_fast_options())
-        return programs[key](dynamic)
-
-    return call
+    return filter_jit_options(_fast_options)(fun)
 
 
 _OFF = ("off", "0", "none")

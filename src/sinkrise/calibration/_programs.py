@@ -27,6 +27,8 @@ compilation at all for `nuts_chains` (first fits: 220 s and 146 s). Both run num
 only the driver differs.
 - `constrain` and `log_likelihood` - constrained values with deterministic sites, and the
   pointwise log likelihood of every observed site, for a batch of unconstrained draws.
+- `predictive` and `predictive_log_likelihood` - posterior predictive draws, and those with the
+  pointwise log likelihood from one trace (what a fit stores).
 """
 
 from __future__ import annotations
@@ -46,8 +48,9 @@ from numpyro.infer import Predictive
 from numpyro.infer.hmc import hmc
 from numpyro.infer.util import ParamInfo, constrain_fn, initialize_model, potential_energy
 from numpyro.infer.util import log_likelihood as _numpyro_log_likelihood
+from numpyro.util import soft_vmap
 
-from .._compile_cache import filter_jit_fast_compile
+from .._compile_cache import filter_jit_fast_compile, filter_jit_options, gradient_compile_options
 from .._compile_cache import static_key as _static_key
 
 __all__ = [
@@ -57,6 +60,7 @@ __all__ = [
     "potential_and_grad",
     "adam_map",
     "predictive",
+    "predictive_log_likelihood",
     "NutsSpec",
     "Chains",
     "nuts_chains",
@@ -146,7 +150,7 @@ def potential(model_fn, model_args, zs: dict, width: int | None = None):
     return _potential_batch(model_fn, dynamic, static, zs)
 
 
-@eqx.filter_jit
+@filter_jit_options(gradient_compile_options)  # XLA's options for this program: `GRADIENT_COMPILE_OPTIONS`
 def _potential_and_grad(model_fn, dynamic, static, zs):
     return jax.vmap(jax.value_and_grad(_potential(model_fn, dynamic, static)))(zs)
 
@@ -417,6 +421,41 @@ def predictive(model_fn, model_args, samples: dict, key) -> dict:
     leading batch axis): the posterior predictive when `model_args` ask the model not to observe."""
     dynamic, static = _split(model_args)
     return _predictive(model_fn, dynamic, static, samples, key)
+
+
+@filter_jit_fast_compile  # runs once per fit
+def _predictive_log_likelihood(model_fn, dynamic, static, samples, key, observed):
+    args = eqx.combine(dynamic, static)
+    n = _leading(samples)
+    keys = jax.random.split(key, n) if n > 1 else key[None]  # as `Predictive` splits it
+
+    def one(val):
+        # numpyro's `Predictive` (its `_predictive`, parallel=False, exclude_deterministic=True)
+        # for one draw, the observed sites' log densities taken from the same trace
+        k, s = val
+        sub = handlers.substitute(
+            model_fn, substitute_fn=lambda m: s.get(m["name"]) if m["type"] != "deterministic" else None
+        )
+        tr = handlers.trace(handlers.seed(sub, k)).get_trace(*args)
+        pred = {name: site["value"] for name, site in tr.items()
+                if (site["type"] == "sample" and name not in s) or site["type"] == "deterministic"}  # fmt: skip
+        return pred, {name: tr[name]["fn"].log_prob(value) for name, value in observed.items()}
+
+    return soft_vmap(one, (jax.random.key_data(keys), samples), 1, 1)
+
+
+def predictive_log_likelihood(model_fn, model_args, samples: dict, key, observed: dict) -> tuple[dict, dict]:
+    """`predictive`'s draws and, from the same trace of the model, the log density of each
+    `observed` value ({site: array}, the data the fit was conditioned on) at its site: the
+    posterior predictive and the pointwise log likelihood in one program, so the model (its
+    trajectory solves) is traced, compiled and run once per fit, not once for each.
+
+    `model_args` ask the model not to observe (`predictive`'s); the site's distribution is the
+    one the observed model scores its data with, so the log likelihood is `log_likelihood`'s
+    and the draws `predictive`'s with the same `key` (tested). Returns (draws, log likelihoods),
+    each with a leading batch axis."""
+    dynamic, static = _split(model_args)
+    return _predictive_log_likelihood(model_fn, dynamic, static, samples, key, observed)
 
 
 @filter_jit_fast_compile  # runs once per fit
