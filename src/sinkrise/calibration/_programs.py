@@ -11,7 +11,8 @@ them are NaN (a rejected point; `sinkrise._errors_mode`), and, having no host ca
 be kept in JAX's persistent compilation cache.
 
 - `potential_and_grad` - the potential energy (negative log joint in the unconstrained space) and
-  its gradient at a batch of points.
+  its gradient at a batch of points (compiled with `sinkrise._compile_cache.GRADIENT_COMPILE_OPTIONS`:
+  half the compiling at the same evaluation time).
 - `adam_map` - Adam from several starts, vectorised, stepping with `potential_and_grad`.
 - `nuts_chains` - NUTS (numpyro's `hmc(..., algo="NUTS")` kernel, its warm-up adaptation of step
   size and mass matrix), one group of chains per device where JAX has several CPU devices
