@@ -200,7 +200,9 @@ def _node_layout(u_scan, weights, n_nodes, graded=None, u_cut=None):
     per scan cell [u_scan[k], u_scan[k + 1]], spread uniformly over it), less the `graded` nodes
     (an array, 1.0 where unused; `_graded_nodes`), which take the places of as many of them.
     Beyond `u_cut` (a scan point; `_window_cut`) the density is scaled down so that about `_PAST`
-    of the equidistributed panels lie there."""
+    of the equidistributed panels lie there, and no graded node."""
+    if graded is not None and u_cut is not None:
+        graded = jnp.where(graded > u_cut, 1.0, graded)
     breaks = jnp.concatenate([jnp.zeros(1), u_scan, jnp.ones(1)])
     # every cell of the scan carries its weight; the end cells (0 to the first scan point, the last
     # to 1) carry none
@@ -405,8 +407,6 @@ def _path(
                                    per_side)  # fmt: skip
         # past the last save time's reach the path needs few panels (`_window_cut`)
         u_cut = None if t_last is None else _window_cut(hs_, F_, u_scan, sg(t_last))
-        if graded is not None and u_cut is not None:
-            graded = jnp.where(graded > u_cut, 1.0, graded)
         u_nodes = _node_layout(u_scan, weights, n_nodes, graded, u_cut)
     u_layout = u_nodes = jax.lax.stop_gradient(jnp.asarray(u_nodes, dtype))
     if sharp:

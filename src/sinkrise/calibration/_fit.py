@@ -166,18 +166,14 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
         model, (*args, False, settings.solver, settings.likelihood), samples, k_pp, {"h": batch.h}
     )
     pp = np.asarray(draws["h"])[take]
-    by_chain = mcmc.get_samples(group_by_chain=True)["C"].shape[:2]
-    dims = {"h": ["run", "obs"], "rate_z": ["run"], "log_rate": ["run"]}
-    idata = mcmc.to_inference_data(log_likelihood=False, observed={"h": np.asarray(batch.h)},
-                                   coords={"run": run_ids}, dims=dims)  # fmt: skip
-    ll = np.asarray(ll["h"])
-    idata.add_groups(log_likelihood={"h": ll.reshape(by_chain + ll.shape[1:])}, coords={"run": run_ids},
-                     dims={"h": ["run"]})  # one value per run  # fmt: skip
+    idata = mcmc.to_inference_data(log_likelihood={"h": ll["h"]}, observed={"h": np.asarray(batch.h)},
+                                   coords={"run": run_ids}, dims={"h": ["run", "obs"], "rate_z": ["run"],
+                                                                        "log_rate": ["run"]})  # fmt: skip
     _check_finite(pp, np.asarray(batch.mask), "posterior predictive depth")
     _check_finite(idata.log_likelihood["h"].values, None, "log-likelihood")
     # every draw: shaped (chain, draw) like the posterior, so that arviz pairs it with the
     # log-likelihood (LOO-PIT); a thinned set is one pseudo-chain
-    pp = pp.reshape(by_chain + pp.shape[1:]) if every else pp[None]
+    pp = pp.reshape(mcmc.get_samples(group_by_chain=True)["C"].shape[:2] + pp.shape[1:]) if every else pp[None]
     idata.add_groups(posterior_predictive={"h": pp}, coords={"run": run_ids}, dims={"h": ["run", "obs"]})
     idata.add_groups(constant_data=constant_data(base, batch, run_ids))
     losses, starts = fit.losses, fit.start_losses

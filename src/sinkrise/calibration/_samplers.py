@@ -53,7 +53,9 @@ class SamplerFit:
                           dims=None) -> az.InferenceData:  # fmt: skip
         """posterior, sample_stats (diverging, n_steps, tree_depth, acceptance_rate, step_size,
         lp), `observed` data, and the pointwise log_likelihood of every observed site
-        (`log_likelihood=True`), of the named sites only (a sequence of names), or none (False)."""
+        (`log_likelihood=True`), of the named sites only (a sequence of names), the values given
+        ({site: array}, one row per draw in `get_samples()`'s order: computed already, as
+        `calibrate` does with its predictive) or none (False)."""
         c = self.chains
         if self.sampler == "smc":  # no trajectories: the last stage's Metropolis acceptance and scale
             stats = {"diverging": c.diverging, "acceptance_rate": c.accept_prob, "step_size": c.step_size,
@@ -62,11 +64,13 @@ class SamplerFit:
             stats = {"diverging": c.diverging, "n_steps": c.num_steps, "tree_depth": c.tree_depth,
                      "acceptance_rate": c.accept_prob, "step_size": c.step_size, "lp": -c.potential_energy}  # fmt: skip
         ll = None
-        if log_likelihood:
+        if log_likelihood is not False:
             n_chains, n_draws = c.diverging.shape
-            flat = self.get_samples()
-            raw = programs.log_likelihood(self.model_fn, self.model_args, flat)
-            names = raw if log_likelihood is True else log_likelihood
+            if isinstance(log_likelihood, dict):
+                raw = names = log_likelihood
+            else:
+                raw = programs.log_likelihood(self.model_fn, self.model_args, self.get_samples())
+                names = raw if log_likelihood is True else log_likelihood
             ll = {k: np.asarray(raw[k]).reshape(n_chains, n_draws, *raw[k].shape[1:]) for k in names}
         return az.from_dict(posterior=self.samples, sample_stats=stats, log_likelihood=ll, observed_data=observed,
                             coords=coords, dims=dims)  # fmt: skip
