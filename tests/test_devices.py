@@ -38,7 +38,11 @@ print(json.dumps({"asked": n, "devices": jax.local_device_count(), "groups": pro
 
 
 def _run(n: int) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("JAX_NUM_CPU_DEVICES", "XLA_FLAGS")}
+    # the device count is the script's to choose: none from this process's environment (the test
+    # session's own XLA flags, which compile faster and name no device count, are kept)
+    env = {k: v for k, v in os.environ.items() if k != "JAX_NUM_CPU_DEVICES"}
+    if "device_count" in env.get("XLA_FLAGS", ""):
+        del env["XLA_FLAGS"]
     out = subprocess.run([sys.executable, "-c", _SCRIPT, str(n)], env=env, capture_output=True, text=True,
                          timeout=600)  # fmt: skip
     assert out.returncode == 0, out.stderr[-3000:]

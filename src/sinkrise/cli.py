@@ -664,15 +664,15 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _quiet_arviz_import():
-    """Import arviz without its once-a-day FutureWarning (arviz >= 0.23: "ArviZ is undergoing a
+def _quiet_arviz_notice():
+    """Silence arviz's once-a-day FutureWarning on import (arviz >= 0.23: "ArviZ is undergoing a
     major refactor ..."), which is addressed to library users and would otherwise be the CLI's
-    stderr on the first run of each day. Nothing else is filtered, and library imports keep it."""
+    stderr on the first run of each day. A filter for this one message, for the rest of the CLI's
+    process, so that arviz is imported only by the commands that use it (its import is ~1.8 s of
+    a `sinkrise simulate`'s ~5 s); nothing else is filtered, and library imports keep it."""
     import warnings
 
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing a major refactor", category=FutureWarning)
-        import arviz  # noqa: F401
+    warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing a major refactor", category=FutureWarning)
 
 
 def main(argv=None) -> int:
@@ -695,7 +695,7 @@ def main(argv=None) -> int:
         from ._compile_cache import enable_compilation_cache
 
         enable_compilation_cache()  # compiled programs kept on disk for the next command (`_compile_cache`)
-        _quiet_arviz_import()
+        _quiet_arviz_notice()
         return args.func(args)
     except (UserError, ParameterError, ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"sinkrise: error: {e}".replace("sinkrise: error: sinkrise", "sinkrise"), file=sys.stderr)
