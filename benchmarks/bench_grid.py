@@ -222,6 +222,17 @@ def main():
         q.h.block_until_ready()
         tq.append(time.perf_counter() - t0)
     t_q = min(tq)
+    # the stop search that both solvers run first (`equilibrium_depth`, the same scan and
+    # refinement): a quadrature that shares it can be at most (diffrax) / (search) times faster
+    # than the diffrax path, even if its own integration cost nothing
+    search = jax.jit(jax.vmap(lambda a_, f_, h_: sr.equilibrium_depth(a_, f_, h_, pa, args.variant, None, 256)[1]))
+    search(a, ff, h0).block_until_ready()
+    t_s = []
+    for _ in range(args.repeat):
+        t0 = time.perf_counter()
+        search(a, ff, h0).block_until_ready()
+        t_s.append(time.perf_counter() - t0)
+    t_s = min(t_s)
     dq = np.abs(np.asarray(q.h) - np.asarray(out.h)).max(axis=1)
     fate_q = int(np.sum(np.asarray(q.fate) == np.asarray(out.fate)))
     # both against diffrax at rtol 1e-12, atol 1e-14: the difference of the two above is mostly
@@ -295,6 +306,9 @@ def main():
     print(f"quadrature ({args.nodes} panels, 1 Newton step): steady {t_q:.3f} s; SPEED-UP vs diffrax {t_sr / t_q:.2f}x "
           f"(target >= 10x); max |h difference| {dq.max():.2e} m, 95th percentile {np.quantile(dq, 0.95):.2e} m "
           f"(target <= 1e-5 m); fates equal {fate_q}/{a.size}; all solver_ok {bool(np.all(q.solver_ok))}")  # fmt: skip
+    print(f"the stop search both solvers run first (equilibrium_depth, n_grid 256): {t_s:.3f} s; their own parts: "
+          f"diffrax {t_sr - t_s:.3f} s, quadrature {t_q - t_s:.3f} s ({(t_sr - t_s) / (t_q - t_s):.2f}x); "
+          f"BOUND on the speed-up for a quadrature that cost nothing beyond the search: {t_sr / t_s:.2f}x")  # fmt: skip
     print(f"against diffrax at rtol 1e-12 ({t_tight:.1f} s, all solver_ok {bool(np.all(tight.solver_ok))}): max |h error| "
           f"quadrature {e_q.max():.2e} m (95th percentile {np.quantile(e_q, 0.95):.1e}), diffrax at rtol {RTOL:g} "
           f"{e_d.max():.2e} m (95th percentile {np.quantile(e_d, 0.95):.1e})")  # fmt: skip
