@@ -90,6 +90,22 @@ def test_cli_error_stays_one_line_on_arviz_daily_notice(tmp_path):
     assert len(lines) == 1 and "missing.csv" in lines[0], proc.stderr
 
 
+def test_cli_quiets_arviz_only_while_a_command_runs(capsys):
+    """The CLI's filter for arviz's daily notice ends with the command (`cli._quiet_arviz_notice`):
+    a library user who calls `main` keeps the notice for their own later imports."""
+    import warnings
+
+    def arviz_filters():
+        return [f for f in warnings.filters if f[1] is not None and "ArviZ" in f[1].pattern]
+
+    with warnings.catch_warnings():  # without the test session's own filter for it (pyproject.toml)
+        for f in arviz_filters():
+            warnings.filters.remove(f)
+        assert main(["simulate", "-A", "0.1", "-f", "3", "--t1", "1", "--n-save", "2"]) == 0
+        assert arviz_filters() == []
+    capsys.readouterr()
+
+
 def test_cli_simulate_json_and_plot(tmp_path, capsys):
     plot = tmp_path / "traj.png"
     assert (

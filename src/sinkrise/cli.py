@@ -11,6 +11,7 @@ import contextlib
 import json
 import math
 import sys
+import warnings
 from pathlib import Path
 
 __all__ = ["main", "UserError"]
@@ -664,15 +665,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+@contextlib.contextmanager
 def _quiet_arviz_notice():
-    """Silence arviz's once-a-day FutureWarning on import (arviz >= 0.23: "ArviZ is undergoing a
-    major refactor ..."), which is addressed to library users and would otherwise be the CLI's
-    stderr on the first run of each day. A filter for this one message, for the rest of the CLI's
-    process, so that arviz is imported only by the commands that use it (its import is ~1.8 s of
-    a `sinkrise simulate`'s ~5 s); nothing else is filtered, and library imports keep it."""
-    import warnings
-
-    warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing a major refactor", category=FutureWarning)
+    """While a command runs, silence arviz's once-a-day FutureWarning on import (arviz >= 0.23:
+    "ArviZ is undergoing a major refactor ..."), which is addressed to library users and would
+    otherwise be the CLI's stderr on the first run of each day. A filter for this one message
+    rather than importing arviz up front, so that only the commands that use arviz import it (its
+    import is ~1.8 s of a `sinkrise simulate`'s ~5 s). Nothing else is filtered, and the filter
+    ends with the command: library imports after it keep the notice."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r"\s*ArviZ is undergoing a major refactor", category=FutureWarning)
+        yield
 
 
 def main(argv=None) -> int:
@@ -695,8 +698,8 @@ def main(argv=None) -> int:
         from ._compile_cache import enable_compilation_cache
 
         enable_compilation_cache()  # compiled programs kept on disk for the next command (`_compile_cache`)
-        _quiet_arviz_notice()
-        return args.func(args)
+        with _quiet_arviz_notice():
+            return args.func(args)
     except (UserError, ParameterError, ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"sinkrise: error: {e}".replace("sinkrise: error: sinkrise", "sinkrise"), file=sys.stderr)
         return 2
