@@ -19,7 +19,6 @@ Session 46 (benchmarks/README.md) ran it on the `paper` fits of the 12 lab DEM r
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 from pathlib import Path
 
@@ -32,17 +31,19 @@ jax.config.update("jax_enable_x64", True)
 import arviz as az  # noqa: E402
 from numpyro.infer.util import unconstrain_fn  # noqa: E402
 
-from sinkrise import Params  # noqa: E402
-from sinkrise.calibration import FitSettings, make_batch, model, programs  # noqa: E402
+from sinkrise.calibration import base_from, fitted_model, make_batch, model, programs  # noqa: E402
 from sinkrise.data import TrajectorySet, load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _settings(idata) -> FitSettings:
-    saved = json.loads(idata.posterior.attrs["sampler"])
-    names = {f.name for f in dataclasses.fields(FitSettings)}
-    return FitSettings(**{k: v for k, v in saved.items() if k in names})
+def _fit_of(path: str, idata) -> tuple:
+    """(model, smooth, likelihood, solver, fixed parameters) the fit was made with: the package's
+    own readers of a fit's record (`fitted_model`, `base_from`), and the likelihood's solver."""
+    solver = json.loads(idata.posterior.attrs.get("sampler", "{}")).get("solver")
+    if solver is None:
+        raise SystemExit(f"{path}: records no likelihood solver (a fit older than the quadrature solver)")
+    return (*fitted_model(idata), solver, base_from(idata))
 
 
 def main(argv=None):
@@ -52,19 +53,19 @@ def main(argv=None):
     ap.add_argument("--line", type=int, default=21, help="points on the line between the first two fits' best draws")
     args = ap.parse_args(argv)
     fits = [az.from_netcdf(f) for f in args.fits]
-    settings = [_settings(i) for i in fits]
-    keys = ("variant", "likelihood", "switch", "smooth", "solver")
-    for f, s in zip(args.fits[1:], settings[1:]):
-        if any(getattr(s, k) != getattr(settings[0], k) for k in keys):
-            raise SystemExit(f"{f}: another model or likelihood than {args.fits[0]} ({', '.join(keys)} must match)")
-    s = settings[0]
+    recorded = [_fit_of(f, i) for f, i in zip(args.fits, fits)]
+    for f, r in zip(args.fits[1:], recorded[1:]):
+        if r != recorded[0]:
+            raise SystemExit(
+                f"{f}: another model, smooth width, likelihood, solver or fixed parameters than {args.fits[0]}"
+            )
+    physics, smooth, likelihood, solver, base = recorded[0]
     ts = load(args.data)
-    base = Params.paper()
     batch = make_batch(TrajectorySet(ts.runs, ts.attrs).validate(), base, max(len(r.t) for r in ts.runs))
-    margs = (batch, base, s.model, s.smooth, True, s.solver, s.likelihood)
+    margs = (batch, base, physics, smooth, True, solver, likelihood)
     names = sorted(programs.prior_median_z(model, margs, jax.random.PRNGKey(0)))
     d = len(names)
-    print(f"# {s.variant} / {s.likelihood} on {args.data}: {d} latent sites ({', '.join(names)})")
+    print(f"# {physics.name} / {likelihood} on {args.data}: {d} latent sites ({', '.join(names)})")
     best = []
     for path, idata in zip(args.fits, fits):
         post, lp = idata.posterior, idata.sample_stats["lp"].values
