@@ -11,9 +11,13 @@ prints, on one potential (the fit's numpyro model on `--data`, unconstrained coo
   (d/2) log 2 pi + (1/2) log det Cov(z). Chains that did not mix understate the covariance, so for
   them it is an underestimate; the per-chain log det is printed beside the pooled one;
 - the potential along the straight line (unconstrained) between the best draws of the first two
-  fits: a barrier there says the two regions are separate modes, not one ridge.
+  fits: a barrier there says the two regions are separate modes, not one ridge;
+- with `--probe SITE`, the potential at the first fit's best draw moved by 0, +-1, +-10 `--step`
+  along that site's unconstrained coordinate, and the log likelihood of each run that moves by
+  more than 0.1 there: a kink, and which run makes it.
 
-Session 46 (benchmarks/README.md) ran it on the `paper` fits of the 12 lab DEM runs at seeds 0 and 2.
+Session 46 (benchmarks/README.md) ran it on the `paper` fits of the 12 lab DEM runs at seeds 0 and
+2; session 47 probed the highest of them along v_inf (`--probe v_inf --step 5e-5`).
 """
 
 from __future__ import annotations
@@ -46,11 +50,32 @@ def _fit_of(path: str, idata) -> tuple:
     return (*fitted_model(idata), solver, base_from(idata))
 
 
+def probe(margs, names, z_best, site: str, step: float, run_ids):
+    """The potential, and each run's log likelihood where it moves by more than 0.1, at `z_best`
+    moved by 0, +-1 and +-10 `step` along `site` (unconstrained)."""
+    if site not in names:
+        raise SystemExit(f"--probe: no latent site {site!r}; the sites are {', '.join(names)}")
+    offsets = np.array([-10.0, -1.0, 0.0, 1.0, 10.0]) * step
+    k = names.index(site)
+    pts = {n: jnp.asarray(z_best[j] + (offsets if j == k else 0.0 * offsets)) for j, n in enumerate(names)}
+    pe = np.asarray(programs.potential(model, margs, pts, width=len(offsets)))
+    ll = np.asarray(programs.log_likelihood(model, margs, programs.constrain(model, margs, pts))["h"])
+    per_run = ll.reshape(ll.shape[0], len(run_ids), -1).sum(axis=2)
+    per_run = per_run - per_run[2]
+    print(f"probe along {site} (unconstrained) at the first fit's best draw, offsets {offsets.tolist()}:")
+    print(f"  potential minus its value there: {np.round(pe - pe[2], 2).tolist()}")
+    for r, rid in enumerate(run_ids):
+        if np.abs(per_run[:, r]).max() > 0.1:
+            print(f"  log likelihood of {rid}: {np.round(per_run[:, r], 2).tolist()}")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("fits", nargs="+", help="posterior files (.nc) of one model fitted to the same runs")
     ap.add_argument("--data", default=str(ROOT / "data" / "dem" / "lab-trajectories.nc"))
     ap.add_argument("--line", type=int, default=21, help="points on the line between the first two fits' best draws")
+    ap.add_argument("--probe", help="a latent site: the potential and each run's log likelihood along it")
+    ap.add_argument("--step", type=float, default=5e-5, help="the probe's step (unconstrained coordinate)")
     args = ap.parse_args(argv)
     fits = [az.from_netcdf(f) for f in args.fits]
     recorded = [_fit_of(f, i) for f, i in zip(args.fits, fits)]
@@ -88,6 +113,8 @@ def main(argv=None):
               f"Gaussian log mass {mass:.1f}")  # fmt: skip
         k = int(np.argmin(pe))
         best.append(Z[i_best[k]])
+    if args.probe is not None:
+        probe(margs, names, best[0], args.probe, args.step, [r.run_id for r in ts.runs])
     if len(best) >= 2:
         t = np.linspace(0.0, 1.0, args.line)
         line = {n: jnp.asarray((1 - t) * best[0][k] + t * best[1][k]) for k, n in enumerate(names)}

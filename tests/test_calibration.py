@@ -649,6 +649,48 @@ def test_map_fit_screens_prior_draws_for_the_global_mode():
     assert abs(float(alone.values["x"])) < 0.05
 
 
+_VALLEY_MEAN = jnp.asarray([1.0, -2.0])
+_VALLEY_PRECISION = jnp.asarray([[1.0, 0.999], [0.999, 1.0]]) * 1e4  # condition number 2e3
+
+
+def _valley(scale):
+    """A toy posterior with a narrow straight valley: z ~ Normal(0, scale) and a Gaussian factor of
+    mean `_VALLEY_MEAN` and precision `_VALLEY_PRECISION`; its mode is exact (`_valley_mode`)."""
+    import numpyro
+
+    z = numpyro.sample("z", dist.Normal(0.0, scale).expand([2]).to_event(1))
+    r = z - _VALLEY_MEAN
+    numpyro.factor("valley", -0.5 * r @ _VALLEY_PRECISION @ r)
+
+
+def _valley_mode(scale):
+    prior = jnp.eye(2) / scale**2
+    return np.linalg.solve(_VALLEY_PRECISION + prior, _VALLEY_PRECISION @ _VALLEY_MEAN)
+
+
+def test_map_fit_polishes_adam_ends_by_lbfgs():
+    """Adam stops short of the floor of a narrow valley; L-BFGS from its ends reaches the exact mode
+    of every start, in lockstep on one gradient program, with a potential that never rises. A
+    start where the potential is not finite stays where it is (inf), and does not stop the others."""
+    from sinkrise.calibration import map_fit, programs
+
+    args = (jnp.asarray(10.0),)
+    exact = _valley_mode(10.0)
+    adam = map_fit(_valley, args, jax.random.PRNGKey(0), steps=100, n_starts=4, polish=0)
+    assert np.abs(np.asarray(adam.ends["z"]) - exact).max() > 1e-2  # Adam alone: not at the mode
+    fit = map_fit(_valley, args, jax.random.PRNGKey(0), steps=100, n_starts=4)
+    np.testing.assert_allclose(np.asarray(fit.ends["z"]), np.broadcast_to(exact, (4, 2)), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(fit.values["z"]), exact, atol=1e-6)
+    assert np.all(fit.start_losses < adam.start_losses)
+    assert fit.losses.shape[0] > 100  # Adam's 100 steps, then the L-BFGS iterations
+    assert np.all(np.diff(fit.losses[100:]) <= 1e-9)
+    z0 = {"z": jnp.asarray([[0.0, 0.0], [jnp.nan, 0.0], [3.0, 3.0]])}
+    ends, trace, final = programs.lbfgs_map(_valley, args, z0, 200)
+    assert not np.isfinite(final[1]) and np.isnan(np.asarray(ends["z"])[1, 0])
+    np.testing.assert_allclose(np.asarray(ends["z"])[[0, 2]], np.broadcast_to(exact, (2, 2)), atol=1e-6)
+    assert trace.shape[0] == 3 and trace.shape[1] < 200  # every finite start converged
+
+
 def _twin_peaks(width):
     import numpyro
 

@@ -1,6 +1,6 @@
 """The MAP point estimate and the Laplace approximation at it: multi-start Adam on the
-potential (starts screened from prior draws), the inverse Hessian by central differences of the
-autodiff gradient, and chain starts drawn from that approximation."""
+potential (starts screened from prior draws), each end polished by L-BFGS, the inverse Hessian by
+central differences of the autodiff gradient, and chain starts drawn from that approximation."""
 
 from __future__ import annotations
 
@@ -13,13 +13,17 @@ from jax.flatten_util import ravel_pytree
 
 from . import _programs as programs
 
-__all__ = ["MapResult", "map_fit", "laplace_covariance", "chain_starts"]
+__all__ = ["MapResult", "map_fit", "laplace_covariance", "chain_starts", "LBFGS_ITERATIONS"]
+
+# L-BFGS iterations after Adam (at most; each start stops when its potential stops falling)
+LBFGS_ITERATIONS = 300
 
 
 class MapResult(NamedTuple):
     """A MAP fit: `values` (every site, constrained), `z` (the winning unconstrained point),
-    `losses` (its potential per Adam step), `start_losses` (final potential of every start),
-    `ends` (every start's end point, unconstrained, leading axis = start)."""
+    `losses` (its potential per Adam step, then per L-BFGS iteration), `start_losses` (final
+    potential of every start), `ends` (every start's end point, unconstrained, leading axis =
+    start)."""
 
     values: dict
     z: dict
@@ -29,10 +33,20 @@ class MapResult(NamedTuple):
 
 
 def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 0.05, n_starts: int = 8,
-            n_screen: int = 256) -> MapResult:  # fmt: skip
+            n_screen: int = 256, polish: int = LBFGS_ITERATIONS) -> MapResult:  # fmt: skip
     """Maximum a posteriori of `model_fn(*model_args)` by Adam on the unconstrained parameters,
     from `n_starts` starts run in parallel: the prior median and the `n_starts - 1` best (lowest
-    potential) of `n_screen` independent prior draws. The best end point wins.
+    potential) of `n_screen` independent prior draws; then up to `polish` L-BFGS iterations from
+    every Adam end (`programs.lbfgs_map`). The best end point wins.
+
+    Adam finds basins; it does not reach their floor. On the 12 lab DEM runs (seed 0, 16 starts,
+    400 steps) its best end lay 21.7 above the optimum that L-BFGS then reached (`derived`:
+    -2071.6 against -2093.3: a mode whose chains mix, their draws' log density 21 above that of
+    the fit made without L-BFGS) and 20.1 above (`paper`), for 358-501 more gradient evaluations (9 s -> 17-21
+    s of MAP, warm; benchmarks/README.md, session 47). An optimum can be a kink: the `paper`
+    posterior's highest one balances one run on an unstable equilibrium at its start depth, where
+    NUTS's step size collapses (same section); the diagnostics then fail, as they should.
+    `polish = 0` keeps Adam's ends.
 
     The posterior can be multimodal, and on sparse designs the global mode can lie far from the
     prior median (simulation-based calibration on 3 runs: in about half the replicates whose
@@ -40,9 +54,9 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     133 lower than the MAP from starts within +-1 of the prior median). Screening prior draws by
     their potential costs one batched evaluation, about `n_screen / n_starts` Adam steps, and
     found lower optima in all nine of those (benchmarks/README.md, SBC v5). `steps = 0` skips
-    Adam: the best start is then the point estimate (enough for SMC, which starts from the prior
-    and uses the MAP only for the multimodality check). It does not make the
-    chains visit every mode: `optima_outside_draws` reports the ones they miss. The compiled
+    Adam and L-BFGS: the best start is then the point estimate (enough for SMC, which starts from
+    the prior and uses the MAP only for the multimodality check). It does not make the chains
+    visit every mode: `optima_outside_draws` reports the ones they miss. The compiled
     programs are shared by every fit of the same shape (`_programs`)."""
     k_med, k_draw = jax.random.split(key)
     z_med = programs.prior_median_z(model_fn, model_args, k_med)
@@ -56,6 +70,9 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
         starts = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), starts, picked)
     if steps > 0:
         xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
+        if polish > 0:
+            xs, more, final = programs.lbfgs_map(model_fn, model_args, xs, polish, width=n_starts)
+            losses = jnp.concatenate([losses, more], axis=1)
     else:  # no optimisation (e.g. before SMC, which needs no MAP): the best start is the point estimate
         final = programs.potential(model_fn, model_args, starts, width=n_starts)
         final = jnp.where(jnp.isfinite(final), final, jnp.inf)
