@@ -49,12 +49,13 @@ FAST_COMPILE_FLAGS = " ".join(f"--{k}={str(v).lower()}" for k, v in FAST_COMPILE
 
 
 # XLA options for the fit's gradient program (`calibration.programs.potential_and_grad`: the MAP's
-# Adam steps, its Laplace differences, the screen and the chains' starts, a few hundred calls per
-# fit): XLA's CPU fusion emitters off and LLVM's backend at optimisation level 1. Measured on the 12
-# lab DEM runs (`derived`, 16 points, one process, alternating, 2026-12-24): compiling 14.2 -> 7.1 s,
-# an evaluation 22.3 -> 21.4 ms (median of 5 x 20), the potential the same to 1e-13 relative
-# (benchmarks/README.md, session 45). Not for NUTS's programs, which take thousands of gradients:
-# session 32 measured each leapfrog step about 15 % slower with the emitters off.
+# Adam steps and L-BFGS line searches, its Laplace differences, the screen and the chains' starts,
+# several hundred calls per fit): XLA's CPU fusion emitters off and LLVM's backend at optimisation
+# level 1. Measured on the 12 lab DEM runs (`derived`, 16 points, one process, alternating,
+# 2026-12-24): compiling 14.2 -> 7.1 s, an evaluation 22.3 -> 21.4 ms (median of 5 x 20), the
+# potential the same to 1e-13 relative (benchmarks/README.md, session 45). Not for NUTS's programs,
+# which take thousands of gradients: session 32 measured each leapfrog step about 15 % slower with
+# the emitters off.
 GRADIENT_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
 
 

@@ -6,11 +6,11 @@ How such a check acts is set by the `EQX_ON_ERROR` environment variable, which e
 once, when it is first imported. sinkrise sets it to `"nan"` on import unless the user has set it
 (`os.environ.setdefault`) or equinox was imported earlier, because:
 
-- **A breakdown is a rejected point, not a crash.** In a fit, a leapfrog or Adam step into a
+- **A breakdown is a rejected point, not a crash.** In a fit, a leapfrog, Adam or L-BFGS step into a
   region where one trajectory's solve breaks down must be a rejection (NaN potential: a divergence
-  for NUTS, a skipped step for the MAP fit). Outside fits the solvers already report such a
-  trajectory as NaN depths with `solver_ok` False (as for non-finite inputs, `_trajectory`), and
-  `calibrate` refuses to write a non-finite result (`FitError`).
+  for NUTS, a skipped step for Adam, a shorter step for L-BFGS's line search). Outside fits the
+  solvers already report such a trajectory as NaN depths with `solver_ok` False (as for non-finite
+  inputs, `_trajectory`), and `calibrate` refuses to write a non-finite result (`FitError`).
 - **Every program can be cached on disk.** In `"raise"` mode each check is a host callback, and
   JAX does not persist a program with host callbacks in its compilation cache. Measured
   (2026-12-17, `sinkrise demo` at the tiny size of `test_cli_demo_tiny`, fast-compile flags, one

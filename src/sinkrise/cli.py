@@ -455,7 +455,8 @@ def _map_options(parser, starts: int):
     """The MAP's settings, shared by `calibrate` and `demo` (small values make tiny test fits)."""
     parser.add_argument("--map-starts", type=int, default=starts,
                         help="MAP starts: the prior median and the best of 256 screened prior draws")  # fmt: skip
-    parser.add_argument("--map-steps", type=int, default=400, help="Adam steps of every MAP start (0: no optimisation)")
+    parser.add_argument("--map-steps", type=int, default=400,
+                        help="Adam steps of every MAP start, each end then polished by L-BFGS (0: no optimisation)")  # fmt: skip
 
 
 def _check_fit_sizes(args):
