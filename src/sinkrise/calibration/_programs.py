@@ -306,7 +306,7 @@ def lbfgs_map(model_fn, model_args, z0: dict, iterations: int, width: int | None
 
     Why not optax's own `lbfgs` with its zoom line search: that line search calls the potential
     inside the optimiser's update, so the optimiser becomes a program of its own that traces and
-    compiles the likelihood again (5-11 s per fit shape on the 12 lab runs, `potential_and_grad`'s
+    compiles the likelihood again (7-11 s per fit shape on the 12 lab runs, `potential_and_grad`'s
     measured compile), where this loop reuses the fit's one gradient program."""
     init, direction, start, trial, accept, advance = _lbfgs_programs(int(memory))
     n = _leading(z0)
