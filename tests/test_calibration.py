@@ -402,7 +402,10 @@ def test_sbc_replicates_tiny(monkeypatch):
     traced = _model.trajectory
     monkeypatch.setattr(_model, "trajectory", lambda *a, **k: solves.append(1) or traced(*a, **k))
     try:
-        settings = FitSettings(chains=2, warmup=20, draws=20, map_starts=2, map_steps=20, progress=False)
+        # warm-up 40: at 20, numpyro's step-size adaptation had not settled (final step sizes 1.4-2.2,
+        # 15-20 of a chain's 20 draws divergent, with the MAP polished by L-BFGS or not), so whether
+        # every chain moved was luck; at 40 the step sizes are 0.48-0.51 with 0-3 divergences
+        settings = FitSettings(chains=2, warmup=40, draws=20, map_starts=2, map_steps=20, progress=False)
         res = sbc(2, [(0.1, 3.0, 0.5)], np.linspace(0.0, 4.0, 5), settings, n_rank=9, seed=0,
                   progress=lambda i, r: after.append(len(compiles)))  # fmt: skip
     finally:

@@ -72,7 +72,7 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
         xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
         if polish > 0:
             xs, more, final = programs.lbfgs_map(model_fn, model_args, xs, polish, width=n_starts)
-            losses = jnp.concatenate([losses, more], axis=1)
+            losses = np.concatenate([np.asarray(losses), more], axis=1)  # numpy: no program per length
     else:  # no optimisation (e.g. before SMC, which needs no MAP): the best start is the point estimate
         final = programs.potential(model_fn, model_args, starts, width=n_starts)
         final = jnp.where(jnp.isfinite(final), final, jnp.inf)

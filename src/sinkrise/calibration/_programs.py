@@ -339,8 +339,10 @@ def lbfgs_map(model_fn, model_args, z0: dict, iterations: int, width: int | None
         f_now = np.asarray(f)
         f_old, f_now = np.where(moved, f_old, 0.0), np.where(moved, f_now, 0.0)  # no inf - inf
         active = moved & (f_old - f_now > rtol * np.maximum(1.0, np.abs(f_now)))
-        trace.append(f)
-    trace = jnp.stack(trace, axis=1) if trace else jnp.zeros((n, 0))
+        trace.append(np.asarray(f))
+    # numpy, not jnp: a jnp.stack of as many arrays as iterations ran would compile a program for
+    # every count (an SBC replicate after the first would compile again)
+    trace = np.stack(trace, axis=1) if trace else np.zeros((n, 0))
     return x, trace, f
 
 
