@@ -267,8 +267,11 @@ def _lbfgs_programs(memory: int):
         p, p0 = neg(p), neg(p0)
         gp = optax.tree_utils.tree_vdot(g, p)
         descent = jnp.isfinite(gp) & (gp < 0)
-        pick = lambda a, b: jax.tree_util.tree_map(lambda u, v: jnp.where(descent, u, v), a, b)  # noqa: E731
-        return pick(p, p0), pick(new_state, fresh), jnp.where(descent, gp, optax.tree_utils.tree_vdot(g, p0))
+        return (
+            _pick(descent, p, p0),
+            _pick(descent, new_state, fresh),
+            jnp.where(descent, gp, optax.tree_utils.tree_vdot(g, p0)),
+        )
 
     @jax.jit
     def start(f, g):
@@ -336,10 +339,10 @@ def lbfgs_map(model_fn, model_args, z0: dict, iterations: int, width: int | None
         last = np.where(moved, alpha, last)
         f_old = np.asarray(f)
         x, f, g, state = advance(jnp.asarray(moved), (*best, new_state), (x, f, g, state))
-        f_now = np.asarray(f)
-        f_old, f_now = np.where(moved, f_old, 0.0), np.where(moved, f_now, 0.0)  # no inf - inf
-        active = moved & (f_old - f_now > rtol * np.maximum(1.0, np.abs(f_now)))
-        trace.append(np.asarray(f))
+        f_new = np.asarray(f)
+        trace.append(f_new)
+        was, now = np.where(moved, f_old, 0.0), np.where(moved, f_new, 0.0)  # no inf - inf
+        active = moved & (was - now > rtol * np.maximum(1.0, np.abs(now)))
     # numpy, not jnp: a jnp.stack of as many arrays as iterations ran would compile a program for
     # every count (an SBC replicate after the first would compile again)
     trace = np.stack(trace, axis=1) if trace else np.zeros((n, 0))
