@@ -54,7 +54,7 @@ def main():
 
         idata = az.from_netcdf(args.fit)
         model = fitted_model(idata)[0]
-        names = FIT_PARAMS + tuple(model.EXTRA)
+        names = FIT_PARAMS + tuple(model.own_fields())
         # per entry: the hybrid's correction is a (2, 3) array
         point = {k: idata.posterior[k].median(("chain", "draw")).values for k in names}
     model = sr.resolve_model(model)

@@ -50,7 +50,7 @@ def accuracy(fits, panels, windows=(True,)):
         idata = az.from_netcdf(fit)
         model = sr.resolve_model(fitted_model(idata)[0])
         post = idata.posterior.stack(s=("chain", "draw"))
-        names = FIT_PARAMS + tuple(model.EXTRA)
+        names = FIT_PARAMS + tuple(model.own_fields())
         ref = jax.jit(
             lambda th, m=model: predict_runs(th, batch, base, m, 0.02, solver="diffrax", solver_options=tight)
         )

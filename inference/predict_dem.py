@@ -64,7 +64,7 @@ import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 
-from sinkrise import MODELS, Params, source_commit  # noqa: E402
+from sinkrise import MODELS, LearnedCorrection, Params, name_of, source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402
     LIKELIHOODS,
     FitJob,
@@ -524,7 +524,7 @@ def write_report(args, fits, loro, train, base, fit):
         C = post["C"].values.ravel()
         v3 = vc_at(idata, 0.3)
         own = []
-        for v in MODELS[key[0]].EXTRA:
+        for v in MODELS[key[0]].own_fields():
             if v in post:
                 own.append(
                     f"{v} = {np.round(np.median(post[v].values.reshape(-1, *post[v].shape[2:]), 0), 3).tolist()}"
@@ -542,7 +542,7 @@ def write_report(args, fits, loro, train, base, fit):
           f"Posterior mean of the rise speed over the first 2 s from h0 = {train.runs[0].h0:.3f} m, best model "
           f"({label[best]}); circles: training runs, squares: validation runs, coloured on the same scale by the "
           "DEM's own rise speed.", "", "![rise-speed map](figures/dem-prediction-rise-map.png)", ""]  # fmt: skip
-    for key in [k for k in fits if hasattr(MODELS[k[0]], "fixed_weights")]:  # the hybrids
+    for key in [k for k in fits if MODELS[k[0]].find(LearnedCorrection)]:  # the hybrids
         L += correction_section(fits[key], key, label[key], train, val, fig_dir, plt)
     write_text(args.doc, "\n".join(L))
     print("wrote", args.doc)
@@ -676,13 +676,13 @@ def fits_section(fits, label) -> list:
 def correction_section(idata, key, name, train, val, fig_dir, plt):
     """The hybrid's learned correction: posterior of its exponents and maps of its sink and rise
     factors exp(w . phi) over the (A, f) plane at the runs' h0."""
-    from sinkrise import CORRECTION_FEATURES, Hybrid, stroke
+    from sinkrise import CORRECTION_FEATURES, stroke
 
     post = idata.posterior
     w = post["correction"].values.reshape(-1, 2, 3)
     lam = post["correction_scale"].values.ravel()
     rows = ["| half | " + " | ".join(f"exponent of {f}" for f in CORRECTION_FEATURES) + " |", "|---|---|---|---|"]
-    fixed = MODELS[key[0]].fixed_weights()
+    fixed = MODELS[key[0]].fixed_sites()
     for i, half in enumerate(("sink", "rise")):
         cells = ["0 (not learned)" if f"correction[{i}, {j}]" in fixed else
                  f"{np.median(w[:, i, j]):.2f} [{np.quantile(w[:, i, j], 0.03):.2f}, {np.quantile(w[:, i, j], 0.97):.2f}]"
@@ -694,7 +694,7 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
     base = Params.paper()
     AA, FF = np.meshgrid(A, f, indexing="ij")
     st = stroke(h0, AA, 2 * np.pi * FF, base)
-    phi = np.asarray(Hybrid().features(st, h0, AA, base))  # (A, f, 3); the same features in hybrid-ratchet
+    phi = np.asarray(LearnedCorrection().features(st, h0, AA, base))  # (A, f, 3); the same in every hybrid
     fig, axes = plt.subplots(1, 2, figsize=(12, 4.5))
     for i, (ax, half) in enumerate(zip(axes, ("sink", "rise"))):
         factor = np.median(np.exp(np.einsum("afk,sk->saf", phi, w[:, i, :])), 0)
@@ -714,7 +714,7 @@ def correction_section(idata, key, name, train, val, fig_dir, plt):
     fig.savefig(path, dpi=100)
     return ["## The hybrid's learned correction" + f" ({name})", "",
             f"Posterior median [94 %] of the exponents (0 = the physics of "
-            f"`{'derived' if key[0] == 'hybrid' else MODELS[key[0]].PHYSICS.name}`); shrinkage scale "
+            f"`{name_of(MODELS[key[0]].without(LearnedCorrection))}`); shrinkage scale "
             f"correction_scale = {np.median(lam):.2f} [{np.quantile(lam, 0.03):.2f}, {np.quantile(lam, 0.97):.2f}] "
             "(prior HalfNormal(0.5)).", "", *rows, "",
             "Where in the plane the correction is large: the posterior median factor on each half of Eq. EoM at the "

@@ -1,4 +1,4 @@
-"""Models as objects (`sinkrise._models`): the registry, the paper's two models unchanged, the
+"""Models as compositions of mechanisms (`sinkrise.Model`): the registry, the paper's two models unchanged, the
 physics extensions' closed forms against quadrature of their defining integrals, their limits,
 finite gradients across every regime boundary, and their use in simulate and calibration."""
 
@@ -15,17 +15,21 @@ from sinkrise._eom import _stroke_of
 from sinkrise._rise import rise_A, rise_B_after_derived, rise_B_before
 from sinkrise._sink import sink_derived
 
-HYBRID = sr.Hybrid(weights=np.array([[0.3, -0.4, 0.2], [0.5, 0.25, -0.6]]))
-EXTENSIONS = [sr.SpeedResistance(n_speed=0.6), sr.AmplitudeRise(kappa=1.5),
-              sr.SpeedAmplitude(n_speed=-0.3, kappa=0.7), HYBRID]  # fmt: skip
+W_HYBRID = np.array([[0.3, -0.4, 0.2], [0.5, 0.25, -0.6]])
+HYBRID = sr.make_model("hybrid", correction=W_HYBRID)
+EXTENSIONS = [sr.make_model("speed", n_speed=0.6), sr.make_model("amplitude", kappa=1.5),
+              sr.make_model("speed-amplitude", n_speed=-0.3, kappa=0.7), HYBRID]  # fmt: skip
 # the ratchets bound the closed forms' rise rather than integrate a lift of their own
-RATCHETS = [sr.RatchetRise(climb=0.15), sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1)]
+RATCHETS = [
+    sr.make_model("ratchet", climb=0.15),
+    sr.make_model("speed-amplitude-ratchet", n_speed=0.4, kappa=1.2, climb=0.1),
+]
 # and the void-filling models keep a share of the bounded rise
 FILLS = [
-    sr.RatchetFill(climb=0.15, fill=0.03),
-    sr.SpeedAmplitudeRatchetFill(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
+    sr.make_model("ratchet-fill", climb=0.15, fill=0.03),
+    sr.make_model("speed-amplitude-ratchet-fill", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
 ]
-PERSISTENT = sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
+PERSISTENT = sr.make_model("persistent-lift", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
 
 
 def _strokes(points_by_regime, model, paper, n, scales=(1.0,)):
@@ -51,14 +55,14 @@ def test_registry_names_and_resolution():
     assert sr.VARIANTS == sr.MODEL_NAMES
     for name, m in sr.MODELS.items():
         assert m.name == name and sr.resolve_model(name) is m
-    m = sr.SpeedResistance(n_speed=0.1)
+    m = sr.make_model("speed", n_speed=0.1)
     assert sr.resolve_model(m) is m
     with pytest.raises(ValueError, match="`model` must be one of paper, derived, speed"):
         sr.resolve_model("printed")
     with pytest.raises(sr.ParameterError, match=r"`speed.n_speed` must be in \(-1, 2\)"):
-        sr.simulate(0.1, 4.0, 0.3, variant=sr.SpeedResistance(n_speed=5.0))
+        sr.simulate(0.1, 4.0, 0.3, variant=sr.make_model("speed", n_speed=5.0))
     with pytest.raises(sr.ParameterError, match="`amplitude.kappa` must be finite"):
-        sr.simulate(0.1, 4.0, 0.3, variant=sr.AmplitudeRise(kappa=float("nan")))
+        sr.simulate(0.1, 4.0, 0.3, variant=sr.make_model("amplitude", kappa=float("nan")))
 
 
 def test_paper_and_derived_rates_are_unchanged(points_by_regime, paper):
@@ -105,7 +109,8 @@ def test_extension_closed_forms_are_their_integrals(points_by_regime, paper, mod
                 return float(p.beta * p.mass) * (A * w * np.cos(w * t)) ** 2 / 2 - work
 
             want_sink = float(p.C_sink) * quad(dE, -tau, theta) / (theta + tau) / h
-            want_sink *= float(model.sink_factor(st, h, A, p))  # 1 but for the hybrid's correction
+            corr = model.find(sr.LearnedCorrection)  # the hybrid's correction multiplies the sinking
+            want_sink *= 1.0 if corr is None else float(corr.factors(st, h, A, p)[0])
             np.testing.assert_allclose(sink, want_sink, rtol=1e-7, atol=1e-14)
         else:
             want_rise = rest(-T4, T4)
@@ -119,16 +124,16 @@ def test_extensions_reduce_to_derived_at_zero(paper, rng):
     h, A, f = random_points(rng, 200, paper)
     ref = np.asarray(sr.depth_rate(h, A, f, paper, "derived"))
     for m in (
-        sr.SpeedResistance(n_speed=0.0),
-        sr.AmplitudeRise(kappa=0.0),
-        sr.SpeedAmplitude(n_speed=0.0, kappa=0.0),
-        sr.Hybrid(),
+        sr.make_model("speed", n_speed=0.0),
+        sr.make_model("amplitude", kappa=0.0),
+        sr.make_model("speed-amplitude", n_speed=0.0, kappa=0.0),
+        sr.MODELS["hybrid"],
     ):
         np.testing.assert_allclose(np.asarray(sr.depth_rate(h, A, f, paper, m)), ref, rtol=1e-13, atol=0)
     # and the extensions do change the rate: the rise grows with A (amplitude) and with A w (speed)
     base = float(sr.depth_rate(0.3, 0.1, 2.0, paper, "derived"))
-    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.AmplitudeRise(kappa=1.0))) < base < 0
-    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.SpeedResistance(n_speed=0.5))) < base
+    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.make_model("amplitude", kappa=1.0))) < base < 0
+    assert float(sr.depth_rate(0.3, 0.1, 2.0, paper, sr.make_model("speed", n_speed=0.5))) < base
 
 
 @pytest.mark.parametrize("model", RATCHETS, ids=lambda m: m.name)
@@ -136,12 +141,14 @@ def test_ratchet_rise_is_the_smooth_minimum_of_its_parent_and_the_bound(points_b
     """The ratchet's rise per stroke is its parent's closed-form rise (tested against its integral
     above) through the smooth minimum with climb A: never above either, within 2^(-1/4) of the
     smaller, and the parent's exactly as climb -> infinity; the sinking is the parent's."""
-    parent = sr.Derived() if isinstance(model, sr.RatchetRise) else sr.SpeedAmplitude(n_speed=0.4, kappa=1.2)
+    parent = (
+        sr.MODELS["derived"] if model.name == "ratchet" else sr.make_model("speed-amplitude", n_speed=0.4, kappa=1.2)
+    )
     bound_hit = 0
     for _, h, A_, _, _, p, st in _strokes(points_by_regime, model, paper, 8, scales=(1.0, 0.25)):
         sink, rise = (float(x) for x in model.per_stroke(st, h, A_, p, 0.02))
         sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A_, p, 0.02))
-        cap = model.climb * A_
+        cap = model.values()["climb"] * A_
         assert sink == sink0
         want = rise0 / (1.0 + (rise0 / cap) ** 4) ** 0.25
         assert rise == pytest.approx(want, rel=1e-12)
@@ -166,13 +173,13 @@ def test_fill_keeps_the_share_of_the_bounded_rise_that_falling_grains_hold(point
     """The void-filling models' rise per stroke is their parent's (the ratchets, tested above)
     times 1 - exp(-g / (8 f^2 fill)), value for value; the sinking is the parent's; fill -> 0
     gives the parent; the share falls with frequency and with fill; bad fill is a one-line error."""
-    parent = sr.RatchetRise(climb=0.15) if isinstance(model, sr.RatchetFill) else RATCHETS[1]
+    parent = sr.make_model("ratchet", climb=0.15) if model.name == "ratchet-fill" else RATCHETS[1]
     assert float(sr.free_fall(2 * np.pi * 4.0, 9.81)) == pytest.approx(9.81 / (8 * 16), rel=1e-14)
     for _, h, A, f, _, p, st in _strokes(points_by_regime, model, paper, 8):
         sink, rise = (float(x) for x in model.per_stroke(st, h, A, p, 0.02))
         sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p, 0.02))
         assert sink == sink0
-        assert rise == pytest.approx(rise0 * (1.0 - np.exp(-paper.g / (8 * f**2) / model.fill)), rel=1e-12)
+        assert rise == pytest.approx(rise0 * (1.0 - np.exp(-paper.g / (8 * f**2) / model.values()["fill"])), rel=1e-12)
         near = model.with_values({"fill": 1e-9})
         assert float(near.per_stroke(st, h, A, p, 0.02)[1]) == pytest.approx(rise0, rel=1e-12)
     share = [float(sr.fill_factor(2 * np.pi * f, 9.81, 0.03)) for f in (2.0, 4.0, 8.0, 12.0, 16.0)]
@@ -194,16 +201,16 @@ def test_persistent_lift_rises_as_in_regime_a_everywhere_and_sinks_as_derived(po
     """`persistent-lift`: the rise per stroke is regime A's closed form (times the lever, bounded,
     kept by the fill factor) in every regime (sharp switches); the sinking is `speed-amplitude`'s;
     in regime A it is `speed-amplitude-ratchet-fill` value for value; in B it rises more."""
-    from sinkrise._models import _capped_rise
+    from sinkrise._mechanisms import capped_rise
 
-    model = sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
-    parent = sr.SpeedAmplitudeRatchetFill(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
+    model = sr.make_model("persistent-lift", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
+    parent = sr.make_model("speed-amplitude-ratchet-fill", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03)
     more = 0
     for k, h, A, _, w, p, st in _strokes(points_by_regime, model, paper, 8):
         sink, rise = (float(x) for x in model.per_stroke(st, h, A, p))
         sink0, rise0 = (float(x) for x in parent.per_stroke(st, h, A, p))
         assert sink == sink0
-        want = _capped_rise(rise_A(st, p) * (1 + 1.2 * A / p.R), 0.1, A, 4) * sr.fill_factor(w, p.g, 0.03)
+        want = capped_rise(rise_A(st, p) * (1 + 1.2 * A / p.R), 0.1, A, 4) * sr.fill_factor(w, p.g, 0.03)
         assert rise == pytest.approx(float(want), rel=1e-12)
         if k == 0:
             assert rise == pytest.approx(rise0, rel=1e-12)
@@ -213,7 +220,7 @@ def test_persistent_lift_rises_as_in_regime_a_everywhere_and_sinks_as_derived(po
 
 @pytest.mark.parametrize(
     ("model", "field"),
-    [(m, k) for m in EXTENSIONS[:3] + RATCHETS + FILLS + [PERSISTENT] for k in m.EXTRA],
+    [(m, k) for m in EXTENSIONS[:3] + RATCHETS + FILLS + [PERSISTENT] for k in m.own_fields()],
     ids=lambda x: x if isinstance(x, str) else x.name,
 )
 def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, model, field):
@@ -229,7 +236,7 @@ def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, mo
                 m = model.with_values({field: x[0]})
                 return sr.depth_rate(h, x[2], 4.0, sr.Params.paper(C=x[1]), m, smooth)
 
-            x = jnp.array([getattr(model, field), 1770.0, 0.1])
+            x = jnp.array([model.values()[field], 1770.0, 0.1])
             g = np.asarray(jax.grad(rate)(x))
             assert np.all(np.isfinite(g)), (smooth, h, g)
             if abs(h - h_switch) > 0.01:
@@ -240,7 +247,7 @@ def test_extension_gradients_are_finite_and_match_fd_across_boundaries(paper, mo
 
 
 def test_extension_simulates_and_solvers_agree(paper):
-    m = sr.SpeedAmplitude(n_speed=0.4, kappa=1.0)
+    m = sr.make_model("speed-amplitude", n_speed=0.4, kappa=1.0)
     a = sr.simulate(0.1, 4.0, 0.3, paper, m, t1=10.0, n_save=41)
     b = sr.simulate(0.1, 4.0, 0.3, paper, m, t1=10.0, n_save=41, solver="quadrature")
     assert bool(a.solver_ok) and bool(b.solver_ok)
@@ -248,14 +255,14 @@ def test_extension_simulates_and_solvers_agree(paper):
     assert float(a.initial_velocity) < float(sr.depth_rate(0.3, 0.1, 4.0, paper, "derived")) < 0  # faster rise
     assert float(a.initial_velocity) == pytest.approx(float(sr.depth_rate(0.3, 0.1, 4.0, paper, m)), rel=1e-12)
     by_name = sr.depth_rate(0.3, 0.1, 4.0, paper, "speed-amplitude")
-    assert float(by_name) == float(sr.depth_rate(0.3, 0.1, 4.0, paper, sr.SpeedAmplitude()))
+    assert float(by_name) == float(sr.depth_rate(0.3, 0.1, 4.0, paper, sr.MODELS["speed-amplitude"]))
 
 
-@pytest.mark.parametrize("hybrid", [HYBRID, sr.HybridRatchet(n_speed=0.4, kappa=1.2, climb=0.1, weights=HYBRID.weights),
-                                    sr.HybridPersistent(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
-                                                        weights=HYBRID.weights),
-                                    sr.HybridPersistentVc(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
-                                                          weights=np.asarray(HYBRID.weights) * [[1, 1, 0], [1, 1, 1]])],
+@pytest.mark.parametrize("hybrid", [HYBRID, sr.make_model("hybrid-ratchet", n_speed=0.4, kappa=1.2, climb=0.1, correction=W_HYBRID),
+                                    sr.make_model("hybrid-persistent", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
+                                                        correction=W_HYBRID),
+                                    sr.make_model("hybrid-persistent-vc", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03,
+                                                          correction=np.asarray(W_HYBRID) * [[1, 1, 0], [1, 1, 1]])],
                          ids=lambda m: m.name)  # fmt: skip
 def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid):
     """d(dh/dt)/d(weights) at, below and above the A/B switch: the correction multiplies each half
@@ -266,19 +273,20 @@ def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid
     w = 2 * np.pi * 4.0
     h_switch = float(-paper.vc.length * np.log(1.0 - 0.07 * w / paper.vc.v_inf))
     physics = {
-        "hybrid": sr.Derived(),
-        "hybrid-ratchet": sr.SpeedAmplitudeRatchet(n_speed=0.4, kappa=1.2, climb=0.1),
-        "hybrid-persistent": sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
-        "hybrid-persistent-vc": sr.PersistentLift(n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
+        "hybrid": sr.MODELS["derived"],
+        "hybrid-ratchet": sr.make_model("speed-amplitude-ratchet", n_speed=0.4, kappa=1.2, climb=0.1),
+        "hybrid-persistent": sr.make_model("persistent-lift", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
+        "hybrid-persistent-vc": sr.make_model("persistent-lift", n_speed=0.4, kappa=1.2, climb=0.1, fill=0.03),
     }[hybrid.name]
-    free = np.ones((2, 3)) if hybrid.MASK is None else np.asarray(hybrid.MASK)
+    correction = hybrid.find(sr.LearnedCorrection)
+    free = correction.free()
     for smooth in (None, 0.02):
         for h in (h_switch - 0.02, h_switch, h_switch + 0.02):
             g = np.asarray(jax.grad(lambda W: sr.depth_rate(h, 0.07, 4.0, paper, hybrid.with_values({"correction": W}),
-                                                            smooth))(jnp.asarray(hybrid.weights)))  # fmt: skip
+                                                            smooth))(jnp.asarray(correction.weights)))  # fmt: skip
             assert np.all(np.isfinite(g))
             st, p = _stroke_of(hybrid, h, 0.07, 4.0, paper, smooth)  # the stroke at the model's own switch
-            phi = np.asarray(hybrid.features(st, h, 0.07, p))
+            phi = np.asarray(correction.features(st, h, 0.07, p))
             sink, rise = (float(x) for x in hybrid.per_stroke(st, h, 0.07, p, smooth))
             expect = 2 * 4.0 * np.stack([sink * phi, -rise * phi]) * free
             np.testing.assert_allclose(g, expect, rtol=1e-10, atol=1e-16)
@@ -291,7 +299,9 @@ def test_hybrid_gradients_through_its_weights_are_finite_and_exact(paper, hybrid
 def test_hybrid_prior_predictive_correction_is_centred_on_zero():
     from numpyro.infer import Predictive
 
-    draws = Predictive(lambda: sr.Hybrid().sample_own(), num_samples=4000)(jax.random.PRNGKey(0))
+    from sinkrise.calibration import sample_mechanisms
+
+    draws = Predictive(lambda: sample_mechanisms("hybrid"), num_samples=4000)(jax.random.PRNGKey(0))
     w = np.asarray(draws["correction"])
     assert w.shape == (4000, 2, 3)
     np.testing.assert_allclose(w.mean(0), 0.0, atol=4 * w.std() / np.sqrt(4000))
@@ -299,16 +309,32 @@ def test_hybrid_prior_predictive_correction_is_centred_on_zero():
     paper = sr.Params.paper()
     for A, f, h in [(0.05, 4.0, 0.3), (0.15, 12.0, 0.2), (0.1, 2.0, 0.45)]:
         st = sr.stroke(h, A, 2 * np.pi * f, paper)
-        logf = w @ np.asarray(sr.Hybrid().features(st, h, A, paper))
+        logf = w @ np.asarray(sr.LearnedCorrection().features(st, h, A, paper))
         assert abs(float(np.median(logf))) < 0.05 and abs(float(np.mean(logf > 0)) - 0.5) < 0.03
 
 
 def test_hybrid_weights_change_the_trajectory_and_non_finite_ones_are_rejected(paper):
-    a = sr.simulate(0.05, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [0.5, 0.0, 0.0]])), t1=5.0, n_save=11)
-    b = sr.simulate(0.05, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [0.9, 0.0, 0.0]])), t1=5.0, n_save=11)
+    a = sr.simulate(
+        0.05,
+        4.0,
+        0.3,
+        paper,
+        sr.make_model("hybrid", correction=np.array([[0.0] * 3, [0.5, 0.0, 0.0]])),
+        t1=5.0,
+        n_save=11,
+    )
+    b = sr.simulate(
+        0.05,
+        4.0,
+        0.3,
+        paper,
+        sr.make_model("hybrid", correction=np.array([[0.0] * 3, [0.9, 0.0, 0.0]])),
+        t1=5.0,
+        n_save=11,
+    )
     assert float(b.h[-1]) > float(a.h[-1])  # a larger exponent of A/R below the centre: a smaller rise
     with pytest.raises(sr.ParameterError, match=r"`hybrid.correction` must be finite and in \(-10, 10\)"):
-        sr.simulate(0.1, 4.0, 0.3, paper, sr.Hybrid(weights=np.array([[0.0] * 3, [np.nan, 0.0, 0.0]])))
+        sr.simulate(0.1, 4.0, 0.3, paper, sr.make_model("hybrid", correction=np.array([[0.0] * 3, [np.nan, 0.0, 0.0]])))
 
 
 def test_hybrid_persistent_vc_learns_five_weights_and_holds_the_sixth_at_zero(paper):
@@ -318,23 +344,25 @@ def test_hybrid_persistent_vc_learns_five_weights_and_holds_the_sixth_at_zero(pa
     import arviz as az
     from numpyro.infer import Predictive
 
-    from sinkrise.calibration import diagnostics, max_rhat, posterior_table
+    from sinkrise.calibration import diagnostics, max_rhat, posterior_table, sample_mechanisms
 
-    m = sr.HybridPersistentVc()
-    assert m.fixed_weights() == ("correction[0, 2]",) and sr.HybridPersistent().fixed_weights() == ()
-    draws = Predictive(lambda: m.sample_own(), num_samples=500)(jax.random.PRNGKey(1))
+    m = sr.MODELS["hybrid-persistent-vc"]
+    assert m.fixed_sites() == ("correction[0, 2]",) and sr.MODELS["hybrid-persistent"].fixed_sites() == ()
+    draws = Predictive(lambda: sample_mechanisms(m), num_samples=500)(jax.random.PRNGKey(1))
     w = np.asarray(draws["correction"])
     assert draws["correction_z"].shape == (500, 5) and np.all(w[:, 0, 2] == 0.0)
     assert np.all(np.abs(w[:, [0, 0, 1, 1, 1], [0, 1, 0, 1, 2]]) > 0.0)
     W = np.array([[0.3, -0.4, 0.0], [0.5, 0.25, -0.6]])
     for A, f, h in [(0.05, 4.0, 0.3), (0.15, 12.0, 0.2), (0.1, 2.0, 0.45)]:
-        assert float(sr.depth_rate(h, A, f, paper, sr.HybridPersistentVc(weights=W), 0.02)) == float(
-            sr.depth_rate(h, A, f, paper, sr.HybridPersistent(weights=W), 0.02)
+        assert float(sr.depth_rate(h, A, f, paper, sr.make_model("hybrid-persistent-vc", correction=W), 0.02)) == float(
+            sr.depth_rate(h, A, f, paper, sr.make_model("hybrid-persistent", correction=W), 0.02)
         )
     with pytest.raises(
         sr.ParameterError, match=r"weights\[0, 2\] \(sink x log\(h/R\)\) must be 0 in `hybrid-persistent-vc`"
     ):
-        sr.simulate(0.1, 4.0, 0.3, paper, sr.HybridPersistentVc(weights=W + [[0, 0, 0.2], [0, 0, 0]]))
+        sr.simulate(
+            0.1, 4.0, 0.3, paper, sr.make_model("hybrid-persistent-vc", correction=W + [[0, 0, 0.2], [0, 0, 0]])
+        )
     rng = np.random.default_rng(0)
     post = {"C": rng.normal(1770, 10, (2, 400)), "correction": np.zeros((2, 400, 2, 3))}
     post["correction"][..., [0, 0, 1, 1, 1], [0, 1, 0, 1, 2]] = rng.normal(0, 1, (2, 400, 5))
@@ -354,7 +382,7 @@ def test_speed_prior_is_what_the_dem_force_data_give():
     """The `speed` model's prior on n_speed is the lab DEM's own force estimate (data/dem/lab-ao.nc)."""
     from pathlib import Path
 
-    from sinkrise._models import N_SPEED_FORCE
+    from sinkrise.calibration import N_SPEED_FORCE, mechanism_priors
     from sinkrise.dem.analysis import ao_tables, speed_exponent
 
     ao = Path(__file__).resolve().parents[1] / "data" / "dem" / "lab-ao.nc"
@@ -365,7 +393,7 @@ def test_speed_prior_is_what_the_dem_force_data_give():
         and se == pytest.approx(N_SPEED_FORCE[1], abs=0.005)
     )
     assert 1000 < C1 < 4000  # N/m at 1 m/s
-    prior = sr.SpeedResistance().priors()["n_speed"]
+    prior = mechanism_priors("speed")["n_speed"]
     assert float(prior.mean) == pytest.approx(n, abs=0.02)
 
 
@@ -387,7 +415,7 @@ def _map_of(truth_model, name, steps=400):
 def test_speed_model_recovers_its_exponent_from_synthetic_runs():
     """7 synthetic runs made with `speed` at n_speed = 0.9 (its force-data prior says 0.63 ± 0.18):
     the MAP finds 0.9 and fits to the 2 mm noise."""
-    v = _map_of(sr.SpeedResistance(n_speed=0.9), "speed")
+    v = _map_of(sr.make_model("speed", n_speed=0.9), "speed")
     assert float(v["n_speed"]) == pytest.approx(0.9, abs=0.03)
     assert float(v["sigma_model"]) < 0.003
 
@@ -398,7 +426,7 @@ def test_fill_model_recovers_its_fill_length_from_synthetic_runs():
     finds the fill length and fits to the 2 mm noise. At climb = 0.15 the bound is not reached on
     these runs (the MAP leaves climb near its prior median, 1), so only fill is asserted; with a
     binding climb = 0.05 the 4-start MAP stopped in a local optimum (measured: sigma 5.7 mm)."""
-    v = _map_of(sr.RatchetFill(climb=0.15, fill=0.04), "ratchet-fill")
+    v = _map_of(sr.make_model("ratchet-fill", climb=0.15, fill=0.04), "ratchet-fill")
     assert float(v["fill"]) == pytest.approx(0.04, rel=0.1)
     assert float(v["sigma_model"]) < 0.003
 
@@ -408,7 +436,7 @@ def test_hybrid_map_recovers_the_rise_exponent_and_fits_to_noise():
     """Synthetic runs made with the hybrid (rise x (A/R)^0.8 Gamma^0.4 at the design centre): the
     MAP recovers the amplitude exponent and fits to the 2 mm noise; the Gamma exponent trades
     against C (measured: 0.55 and C = 2060 against 0.4 and 1600), so only the first is asserted."""
-    v = _map_of(sr.Hybrid(weights=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]])), "hybrid")
+    v = _map_of(sr.make_model("hybrid", correction=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]])), "hybrid")
     assert float(np.asarray(v["correction"])[1, 0]) == pytest.approx(0.8, abs=0.1)
     assert float(v["sigma_model"]) < 0.004
 
@@ -419,7 +447,7 @@ def test_hybrid_persistent_map_recovers_the_depth_exponent_of_the_rise():
     (h/R)^-0.8 at the design centre (what its MAP on the DEM training runs asks for, -0.77): the
     MAP (4 starts x 800 steps) finds the exponent and fits to the 2 mm noise (at 400 steps it had
     the exponent but stopped at sigma 4.1 mm: 16 parameters)."""
-    truth = sr.HybridPersistent(weights=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.8]]))
+    truth = sr.make_model("hybrid-persistent", correction=np.array([[0.0, 0.0, 0.0], [0.0, 0.0, -0.8]]))
     v = _map_of(truth, "hybrid-persistent", steps=800)
     assert float(np.asarray(v["correction"])[1, 2]) == pytest.approx(-0.8, abs=0.15)
     assert float(v["sigma_model"]) < 0.004
@@ -442,8 +470,8 @@ def test_extension_posterior_covers_its_truth(name):
     from sinkrise.calibration import FitSettings, calibrate
     from sinkrise.synthetic import make_synthetic
 
-    truth = {"speed": sr.SpeedResistance(n_speed=0.9),
-             "hybrid": sr.Hybrid(weights=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]]))}[name]  # fmt: skip
+    truth = {"speed": sr.make_model("speed", n_speed=0.9),
+             "hybrid": sr.make_model("hybrid", correction=np.array([[0.0, 0.0, 0.0], [0.8, 0.4, 0.0]]))}[name]  # fmt: skip
     ts = make_synthetic(runs=RECOVERY_RUNS, variant=truth, seed=2)
     settings = FitSettings(variant=name, chains=2, warmup=300, draws=300, seed=0, progress=False, solver="quadrature")
     idata = calibrate(ts, settings)
@@ -457,7 +485,7 @@ def test_extension_posterior_covers_its_truth(name):
 
 def test_posterior_table_names_every_parameter_of_an_extension_with_its_unit():
     """The text report of `calibrate` and `demo` (`posterior_table`) on archived fits of the
-    extensions: each model's own parameters get their unit from `Model.EXTRA`, and a vector
+    extensions: each model's own parameters get their unit from `Model.own_fields`, and a vector
     parameter (the hybrid's correction) one row per entry (it raised KeyError: 'n_speed' before)."""
     import arviz as az
 

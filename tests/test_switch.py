@@ -34,7 +34,7 @@ def run():
 @pytest.fixture(scope="module")
 def median_point(run):
     idata = az.from_netcdf(ARCHIVE)
-    names = FIT_PARAMS + tuple(sr.resolve_model("persistent-lift").EXTRA)
+    names = FIT_PARAMS + tuple(sr.resolve_model("persistent-lift").own_fields())
     theta = {k: jnp.asarray(idata.posterior[k].median(("chain", "draw")).values) for k in names}
     base = sr.Params.paper(R=run.R, rho_m=run.rho_m, H=run.H)
     return idata, params_from(theta, base), theta
@@ -132,12 +132,12 @@ def test_fits_record_their_switch_and_are_predicted_with_it(median_point):
     from sinkrise.cli import build_parser
 
     args = build_parser().parse_args(["calibrate", "x.nc", "--out", "p.nc"])
-    assert sr.DEFAULT_SWITCH == sr.Derived().switch == FitSettings().switch == args.switch == "soft"
+    assert sr.DEFAULT_SWITCH == sr.MODELS["derived"].switch == FitSettings().switch == args.switch == "soft"
     assert FitSettings().model.switch == "soft"
     with pytest.raises(ValueError, match="switch.*soft, clipped.*'smooth'"):
         FitSettings(switch="smooth")
     with pytest.raises(ValueError, match="switch"):
-        sr.Derived(switch="cusp")
+        sr.Model("derived", switch="cusp")
 
 
 def test_cli_rejects_an_unknown_switch(tmp_path, capsys):

@@ -6,9 +6,10 @@ from __future__ import annotations
 import numpy as np
 import xarray as xr
 
+from ._eom import regime
 from ._params import Params
 from ._simulate import af_grid, simulate_grid
-from ._stroke import REGIMES, regime
+from ._stroke import REGIMES
 from ._trajectory import FATES
 
 __all__ = ["phase_diagram", "DEFAULT_AMPLITUDES", "DEFAULT_FREQUENCIES"]

@@ -79,8 +79,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._eom import _is_sharp, depth_rate
+from ._eom import depth_rate
 from ._params import Params
+from ._stroke import is_sharp
 from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root, _rejected
 
 __all__ = ["trajectory_quadrature", "quadrature_nodes"]
@@ -344,7 +345,7 @@ def _path(
     amplitude, frequency, h0, params, variant, smooth, eq_tol, n_grid, n_nodes, u_nodes=None, t_last=None
 ) -> _Path:
     dtype = jnp.result_type(float)
-    sharp = _is_sharp(smooth)
+    sharp = is_sharp(smooth)
     # non-finite inputs or scan: solved with stand-ins, reported as NaN (`_trajectory._guarded_root`)
     (amplitude, frequency, h0, p), bad, (found, h_eq, d, scan) = _guarded_root(
         amplitude, frequency, h0, params, variant, smooth, n_grid

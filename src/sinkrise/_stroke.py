@@ -25,7 +25,7 @@ import jax.numpy as jnp
 from ._cone import lifted_mass
 from ._params import Params
 
-__all__ = ["Stroke", "stroke", "REGIMES", "regime"]
+__all__ = ["Stroke", "stroke", "REGIMES", "is_sharp"]
 
 REGIMES = ("A", "BI", "BII", "BIII")
 
@@ -33,6 +33,11 @@ REGIMES = ("A", "BI", "BII", "BIII")
 # at r = 1, and the branch is evaluated (then discarded by `where`) even where r >= 1. With this
 # margin the largest slope is ~1e5 and the value error at the switch ~1e-5 of a phase.
 _R_MARGIN = 1e-10
+
+
+def is_sharp(smooth) -> bool:
+    """Whether `smooth` asks for the sharp model (None or 0): jumps at the regime switches."""
+    return smooth is None or (isinstance(smooth, (int, float)) and smooth == 0)
 
 
 class Stroke(NamedTuple):
@@ -97,13 +102,3 @@ def stroke(h, amplitude, omega, params: Params, soft=None) -> Stroke:
     theta = jnp.where(is_BIII, a, jnp.arcsin(u_safe))
     paper_sinks = G >= s * (1.0 - s)  # gamma >= sin(omega tau), since gamma = G / (1 - s)
     return Stroke(omega, vc, m, lifted_mass(h, p), r, is_B, a, s, c, G, q, u, is_BIII, theta, paper_sinks)
-
-
-def regime(h, amplitude, frequency, params: Params, variant="derived"):
-    """Regime index (0 = A, 1 = BI, 2 = BII, 3 = BIII; names in `REGIMES`) at depth `h` under the
-    model `variant` (a name or a `Model`)."""
-    from ._models import resolve_model  # the models build on this module
-
-    m = resolve_model(variant)
-    omega = 2.0 * jnp.pi * frequency
-    return m.regime(stroke(h, amplitude, omega, m.effective_params(params, amplitude, omega)))

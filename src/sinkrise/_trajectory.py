@@ -32,8 +32,9 @@ import jax
 import jax.numpy as jnp
 import optimistix as optx
 
-from ._eom import _is_sharp, depth_rate, rate_and_code
+from ._eom import depth_rate, rate_and_code
 from ._params import Params
+from ._stroke import is_sharp
 from ._validate import check_choice
 
 __all__ = ["FATES", "SOLVERS", "Trajectory", "trajectory", "equilibrium_depth"]
@@ -250,7 +251,7 @@ def _root_from(amplitude, frequency, h0, params, variant, smooth, n_grid):
     def probe(h):
         return rate_and_code(h, A_, f_, p_, variant, smooth)
 
-    sharp = _is_sharp(smooth)
+    sharp = is_sharp(smooth)
     found, root, d, scan = _first_stop(probe, h0_, p_.R, p_.H - p_.R, n_grid, _PASSES if sharp else 1)
     width = _IMPLICIT_WIDTH if sharp else smooth
 

@@ -11,12 +11,13 @@ import math
 import jax
 import numpy as np
 
-from ._models import MODEL_NAMES, Model
+from ._model import Model
 from ._params import ParameterError, Params
+from ._registry import MODEL_NAMES, MODELS
 
 __all__ = ["check_range", "check_params", "check_inputs", "check_choice", "VARIANTS"]
 
-# every registered model's name (`sinkrise._models.MODELS`): the one list behind `--model`
+# the built-in models' names; checks take every registered one (`sinkrise.MODELS`)
 VARIANTS = MODEL_NAMES
 
 
@@ -72,7 +73,7 @@ def check_variant(variant) -> None:
         for name, value, lo, hi, closed, unit in variant.checks():
             check_range(f"{variant.name}.{name}", value, lo, hi, closed_high=closed, unit=unit)
         return
-    check_choice("variant", variant, VARIANTS)
+    check_choice("variant", variant, tuple(MODELS))
 
 
 def check_inputs(amplitude, frequency, h0, params: Params, variant: str, smooth=None) -> None:

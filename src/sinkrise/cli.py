@@ -76,8 +76,8 @@ def _params_from_args(args):
 
 def _add_param_args(p, default_variant="derived"):
     g = p.add_argument_group("model parameters (default: the paper's)")
-    from ._models import MODEL_NAMES
     from ._params import FIELD_UNITS
+    from ._registry import MODEL_NAMES
 
     for name in _CLI_FIELDS:
         unit = FIELD_UNITS[name]
@@ -225,8 +225,9 @@ def _sampler_failure_as_user_error():
 
 def cmd_calibrate(args):
     from ._atomic import write_text
-    from ._models import Model
-    from ._validate import VARIANTS, check_choice
+    from ._model import Model
+    from ._registry import MODELS
+    from ._validate import check_choice
     from .calibration import (
         LIKELIHOODS,
         SAMPLERS,
@@ -241,7 +242,7 @@ def cmd_calibrate(args):
     out = _check_new(Path(args.out), args.force)
     report = _check_new(out.with_suffix(".txt"), args.force)
     _check_fit_sizes(args)
-    check_choice("--model", args.variant, VARIANTS, UserError)
+    check_choice("--model", args.variant, tuple(MODELS), UserError)
     if bool(args.data) == bool(args.claims):
         raise UserError("give either trajectory DATA files or `--claims FILE`, not both or neither")
     smooth = None if args.smooth == 0 else args.smooth
@@ -524,7 +525,8 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("calibrate", help="Bayesian calibration (MAP + NUTS) to trajectory data")
     c.add_argument("data", nargs="*", help="datasets (.nc or CSV directories)")
     c.add_argument("--claims", help="fit to a paper's claims instead (e.g. data/paper_claims.json)")
-    from ._models import DEFAULT_MODEL, DEFAULT_SWITCH, MODEL_NAMES
+    from ._model import DEFAULT_SWITCH
+    from ._registry import DEFAULT_MODEL, MODEL_NAMES
 
     c.add_argument(
         "--model",
@@ -571,7 +573,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--quiet", action="store_true", help="no progress bar")
     c.set_defaults(func=cmd_calibrate)
 
-    from ._models import DEFAULT_MODEL, MODEL_NAMES
+    from ._registry import DEFAULT_MODEL, MODEL_NAMES
 
     m = sub.add_parser("demo", help="the main job: calibrate a model to the bundled DEM runs and write a report")
     m.add_argument("out", help="output folder (refused if it exists, unless --force)")
@@ -681,12 +683,13 @@ def _quiet_arviz_notice():
 
 def main(argv=None) -> int:
     from ._params import ParameterError
-    from ._validate import VARIANTS, check_choice
+    from ._registry import MODELS
+    from ._validate import check_choice
 
     try:
         args = build_parser().parse_args(argv)
         if getattr(args, "variant", None) not in (None, "both"):
-            check_choice("--model", args.variant, VARIANTS)
+            check_choice("--model", args.variant, tuple(MODELS))
         for name in ("na", "nf", "n_save"):
             if getattr(args, name, 2) < 2:
                 raise ParameterError(f"`{name}` must be an integer >= 2, got {getattr(args, name)}")

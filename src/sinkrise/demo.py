@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._models import DEFAULT_MODEL
+from ._registry import DEFAULT_MODEL
 
 __all__ = ["BUNDLED", "run_demo"]
 
@@ -62,8 +62,8 @@ def run_demo(out, data_path=BUNDLED, model: str = DEFAULT_MODEL, chains: int = 2
     import jax.numpy as jnp
 
     from . import data as data_mod
-    from ._models import resolve_model
     from ._params import Params
+    from ._registry import resolve_model
     from .calibration import (
         FIT_PARAMS,
         FitSettings,

@@ -11,9 +11,12 @@ notebooks use is exported here; the underscored modules are implementation.
   `reuse_mismatch` and `reusable_fit` (whether a saved fit stands for a new one: what the scripts' `--reuse` checks),
   `SAMPLERS`, `VAR_NAMES`. Solver breakdowns inside a fit are rejected points: equinox runs in its
   NaN mode (`sinkrise.SOLVER_ERROR_MODE`).
-- The model: `model`, `priors`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
+- The model: `model`, `sample_theta`, `sampling_values`, `params_from`, `make_batch`,
   `Batch`, `predict_runs`, `FIT_PARAMS`, `NOISE_NAMES`, `REPORTED`, `SOLVER_SETTINGS`, `DEFAULT_SOLVER`
   (the likelihood's solver).
+- Priors (`_priors`): `priors` (the physical parameters), `MECHANISM_PRIORS` (each mechanism's own,
+  keyed by its class), `register_prior` and `independent` (a new mechanism's), `sample_mechanisms`,
+  `mechanism_priors`, `N_SPEED_FORCE`.
 - Likelihoods of a trajectory (`_likelihood`): `LIKELIHOODS`, `trajectory_likelihood`,
   `OUResiduals` (errors correlated in time), `tau_prior`, `rate_prior`, `rate_scaled` (a run's own rate).
 - Samplers' compiled programs: `programs` (shared by every fit of one shape); tempered SMC:
@@ -84,7 +87,6 @@ from ._model import make_batch as make_batch
 from ._model import model as model
 from ._model import params_from as params_from
 from ._model import predict_runs as predict_runs
-from ._model import priors as priors
 from ._model import sample_theta as sample_theta
 from ._model import sampling_values as sampling_values
 from ._ppc import data_setup as data_setup
@@ -98,6 +100,13 @@ from ._predict import psis_loo_by_run as psis_loo_by_run
 from ._predict import run_log_likelihood as run_log_likelihood
 from ._predict import run_scores as run_scores
 from ._predict import stacking_weights as stacking_weights
+from ._priors import MECHANISM_PRIORS as MECHANISM_PRIORS
+from ._priors import N_SPEED_FORCE as N_SPEED_FORCE
+from ._priors import independent as independent
+from ._priors import mechanism_priors as mechanism_priors
+from ._priors import priors as priors
+from ._priors import register_prior as register_prior
+from ._priors import sample_mechanisms as sample_mechanisms
 from ._report import fate_table as fate_table
 from ._report import fit_header as fit_header
 from ._report import loo_table as loo_table

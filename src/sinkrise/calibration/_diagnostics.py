@@ -11,7 +11,7 @@ import jax
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from .._models import MODELS
+from .._registry import MODELS
 from . import _programs as programs
 from ._map import MapResult
 from ._model import REPORTED
@@ -87,10 +87,10 @@ def reported_summary(idata: az.InferenceData):
 
 def fixed_entries(idata: az.InferenceData, summary) -> np.ndarray:
     """Which rows of an `az.summary` table (one per scalar, `name[i, j]` for vector sites) are
-    constants of the fitted model rather than sampled (`Hybrid.MASK`: the weights a hybrid does
-    not learn), as its recorded model names them. Boolean, one per row."""
+    constants of the fitted model rather than sampled (`Model.fixed_sites`: the weights a learned
+    correction does not learn), as its recorded model names them. Boolean, one per row."""
     model = MODELS.get(idata.posterior.attrs.get("variant"))
-    fixed = set(model.fixed_weights()) if hasattr(model, "fixed_weights") else set()
+    fixed = set(model.fixed_sites()) if model is not None else set()
     return np.asarray([str(k) in fixed for k in summary.index], bool)
 
 

@@ -22,10 +22,11 @@ import numpy as np
 
 from .. import __version__
 from .._devices import _cores
-from .._models import DEFAULT_SWITCH, Model, resolve_model
+from .._model import DEFAULT_SWITCH, Model
 from .._params import Params
 from .._provenance import source_commit
-from .._validate import VARIANTS, check_choice
+from .._registry import MODELS, resolve_model
+from .._validate import check_choice
 from ..data import TrajectorySet
 from . import _programs as programs
 from ._diagnostics import dead_chains, diagnostics, optima_outside_draws
@@ -88,7 +89,7 @@ class FitSettings:
 
     def __post_init__(self):
         check_choice("sampler", self.sampler, SAMPLERS, ValueError)
-        check_choice("variant", self.variant, VARIANTS, ValueError)  # every registered model
+        check_choice("variant", self.variant, tuple(MODELS), ValueError)  # every registered model
         if not (0.0 < self.smc_ess < 1.0):
             raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
         check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)

@@ -20,8 +20,8 @@ import arviz as az
 import numpy as np
 import xarray as xr
 
-from .._models import resolve_model
 from .._params import FIELD_UNITS, Params
+from .._registry import resolve_model
 from ..data import RUN_FIELDS
 
 # the A/B switch of a fit that records none (`smooth_switch`): every fit before 2026-12-18

@@ -4,19 +4,7 @@ Calibrated (the paper's five plus noise): C, the v_c(h) parameters (v_inf, vc_le
 alpha and beta, and `sigma_model`, a model-discrepancy/noise scale added in quadrature to any
 per-point sigma the data carry. Each run keeps its own A, f, h0, R, rho_m (and H when given).
 
-Priors (each physically bounded; the reason for each):
-
-- `C ~ LogNormal(log 1770, 0.5)` N/m: positive; centred on the paper's fit, a factor ~1.6 wide
-  because the bed, friction and AO differ between set-ups.
-- `v_inf ~ LogNormal(log 4.3, 0.3)` m/s, `vc_length ~ LogNormal(log 0.236, 0.5)` m: positive
-  (v_c > 0 and monotone rising to a plateau); centred on the values that reproduce the paper's
-  3.1 m/s at 0.3 m and ≈4.2 m/s plateau.
-- `C_sink ~ LogNormal(log 1e-4, 1.0)` s²/kg: positive; the paper only says "≈ 1e-4", so an order
-  of magnitude either way.
-- `alpha ~ Uniform(pi/6, pi/4)` rad: the paper's argument (alpha <= pi/4 by construction, > pi/6
-  from earlier work), nothing more.
-- `beta ~ Beta(2, 2)`: a fraction in (0, 1); the paper's 1/4 is an equipartition guess.
-- `sigma_model ~ HalfNormal(0.01)` m: depth noise and model error of order a grain radius.
+Priors: `sinkrise.calibration._priors` (the physical parameters and each mechanism's own).
 
 Trajectories that reach the surface or bottom are held there by the EoM solver, and observed
 depths stop at the boundary, so no unphysical continuation is fitted.
@@ -64,11 +52,12 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
-from .._models import MODELS, resolve_model
 from .._params import Params, SaturatingVc
+from .._registry import MODELS, resolve_model
 from .._trajectory import trajectory
 from ..data import TrajectorySet
 from ._likelihood import LIKELIHOODS, rate_prior, rate_scaled, tau_prior, trajectory_likelihood
+from ._priors import priors, sample_mechanisms
 
 __all__ = [
     "FIT_PARAMS",
@@ -80,7 +69,6 @@ __all__ = [
     "LIKELIHOODS",
     "Batch",
     "make_batch",
-    "priors",
     "sample_theta",
     "sampling_values",
     "params_from",
@@ -92,8 +80,8 @@ FIT_PARAMS = ("C", "v_inf", "vc_length", "C_sink", "alpha", "beta")
 VAR_NAMES = [*FIT_PARAMS, "sigma_model"]  # every sampled quantity a fit reports
 NOISE_NAMES = ("sigma_model", "tau_noise", "sigma_rate")  # the error model's (tau_noise: `"ou"`, sigma_rate: `"rate"`)
 RUN_EFFECTS = ("log_rate",)  # per-run sites (dim `run`): each run's log-rate under `"rate"`
-# the physics extensions' own parameters (`sinkrise._models`), sampled where the fitted model has them
-MODEL_PARAMS = tuple(dict.fromkeys(k for m in MODELS.values() for k in (*m.EXTRA, *m.SITES)))
+# the built-in models' own parameters (their mechanisms'), sampled where the fitted model has them
+MODEL_PARAMS = tuple(dict.fromkeys(k for m in MODELS.values() for k in (*m.own_fields(), *m.sites())))
 REPORTED = [
     *FIT_PARAMS,
     *MODEL_PARAMS,
@@ -107,19 +95,6 @@ _LOG_C_WORK = (math.log(1e-4 * 1770.0), 1.2)
 _LOGIT_KAPPA = (math.log(0.29 / 0.71), 1.5)  # kappa = beta sin 2 alpha = 0.3 sin 1.3
 _W_ALPHA = (0.0, 1.6)
 _U_KIN = (math.log(0.3 / 0.7) + math.log(1e-4), 1.5)
-
-
-def priors() -> dict:
-    """The prior of every calibrated parameter (see module docstring)."""
-    return {
-        "C": dist.LogNormal(math.log(1770.0), 0.5),
-        "v_inf": dist.LogNormal(math.log(4.3), 0.3),
-        "vc_length": dist.LogNormal(math.log(0.236), 0.5),
-        "C_sink": dist.LogNormal(math.log(1e-4), 1.0),
-        "alpha": dist.Uniform(math.pi / 6, math.pi / 4),
-        "beta": dist.Beta(2.0, 2.0),
-        "sigma_model": dist.HalfNormal(0.01),
-    }
 
 
 class Batch(NamedTuple):
@@ -388,7 +363,7 @@ def model(batch: Batch, base: Params, variant: str = "derived", smooth=0.02, obs
     pri = priors()
     theta = sample_theta()
     physics = resolve_model(variant)
-    theta |= physics.sample_own()
+    theta |= sample_mechanisms(physics)
     sigma_model = numpyro.sample("sigma_model", pri["sigma_model"])
     tau_noise = numpyro.sample("tau_noise", tau_prior()) if likelihood == "ou" else None
     solved = batch

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import xarray as xr
 
-from .._models import resolve_model
+from .._registry import resolve_model
 from .._simulate import af_grid
 from .._trajectory import FATES, trajectory
 from ._meta import base_from, fitted_model, observation_times, runs_of

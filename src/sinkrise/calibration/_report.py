@@ -7,7 +7,7 @@ import json
 import arviz as az
 import numpy as np
 
-from .._models import MODELS
+from .._registry import MODELS
 from ._diagnostics import diagnostics, fixed_entries, reported_summary
 from ._meta import UNRECORDED_SOLVER, UNRECORDED_SWITCH
 
@@ -15,9 +15,9 @@ __all__ = ["posterior_table", "fit_header", "loo_table", "fate_table", "vc_at"]
 
 UNITS = {"C": "N/m", "v_inf": "m/s", "vc_length": "m", "C_sink": "s²/kg", "alpha": "rad", "beta": "1",
          "sigma_model": "m", "tau_noise": "s", "sigma_rate": "1", "log_rate": "1"}  # fmt: skip
-# the models' own parameters (`Model.EXTRA`: name -> (unit, ...)) and sites (dimensionless scales)
-UNITS |= {k: v[0] for m in MODELS.values() for k, v in m.EXTRA.items()}
-UNITS |= {k: "1" for m in MODELS.values() for k in m.SITES}
+# the models' own parameters (`Model.own_fields`: name -> (unit, ...)) and sites (dimensionless scales)
+UNITS |= {k: v[0] for m in MODELS.values() for k, v in m.own_fields().items()}
+UNITS |= {k: "1" for m in MODELS.values() for k in m.sites()}
 
 
 def _fmt(x: float) -> str:
