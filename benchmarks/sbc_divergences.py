@@ -1,4 +1,4 @@
-"""Where SBC divergences come from (benchmarks/README.md): refit replicates of bench_sbc's sequence
+"""Where SBC divergences come from (benchmarks/log.md): refit replicates of bench_sbc's sequence
 with the draws kept and compare divergent and other draws.
 
     python benchmarks/sbc_divergences.py 5 [more 0-based replicate indices]

@@ -40,7 +40,6 @@ from sinkrise.calibration import (  # noqa: E402
     diagnostics,
     fit_header,
     loo_table,
-    plot_run_bands,
     posterior_table,
     predict_trajectories,
     reusable_fit,
@@ -50,6 +49,7 @@ from sinkrise.calibration import (  # noqa: E402
 )
 from sinkrise.data import TrajectorySet, load, write_text  # noqa: E402
 from sinkrise.dem.analysis import force_estimates  # noqa: E402
+from sinkrise.plotting import plot_run_bands  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 VC_BINS = (0.0, 0.15, 0.25, 0.35, 0.6)  # depth bins (m) of the DEM's v_c estimates; the lab bed is 0.6 m deep

@@ -299,7 +299,7 @@ def test_parameter_recovery(recovery_fit):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="known miscalibration on sparse designs (benchmarks/README.md, SBC v4/v5: a multimodal posterior "
+    reason="known miscalibration on sparse designs (benchmarks/log.md, SBC v4/v5: a multimodal posterior "
     "along the C_sink ridge): at 4 x (1000 + 1000) this fit has 52 divergences, R-hat up to 1.027 and C_sink's "
     "truth 1.5e-4 above its 94 % HDI [4.1e-5, 1.34e-4] (before the screened MAP: 31, HDI [4.0e-5, 1.38e-4])"
 )
@@ -315,7 +315,7 @@ def test_parameter_recovery_two_runs_other_seed(tmp_path):
 @pytest.mark.xfail(
     reason="tempered SMC covers every truth here (C_sink's 94 % HDI [4.1e-5, 1.78e-4] holds 1.5e-4, NUTS's does "
     "not), but its 4 populations of 1000 disagree on the weights of the C_sink/beta modes: R-hat 1.17, bulk ESS "
-    "17 (benchmarks/README.md, SBC v6, where the same sampler is calibrated on the 3-run design)"
+    "17 (benchmarks/log.md, SBC v6, where the same sampler is calibrated on the 3-run design)"
 )
 def test_parameter_recovery_two_runs_other_seed_smc():
     """The same poorer design with tempered SMC (4 populations x 1000 particles): truths inside

@@ -182,5 +182,16 @@ def _python_blocks():
 def test_documented_python_runs(block, tmp_path, monkeypatch):
     """Every ```python block of the README and the docs runs as shown (in a temporary folder, with
     the repository's data files by absolute path)."""
+    import sinkrise as sr
+    from sinkrise.calibration import MECHANISM_PRIORS
+
     monkeypatch.chdir(tmp_path)
-    exec(compile(block.replace('"data/', f'"{ROOT}/data/'), "<doc>", "exec"), {})
+    # a block may register a model or a prior (docs/extending.md): the registries are restored after it
+    models, priors = dict(sr.MODELS), dict(MECHANISM_PRIORS)
+    try:
+        exec(compile(block.replace('"data/', f'"{ROOT}/data/'), "<doc>", "exec"), {})
+    finally:
+        sr.MODELS.clear()
+        sr.MODELS.update(models)
+        MECHANISM_PRIORS.clear()
+        MECHANISM_PRIORS.update(priors)

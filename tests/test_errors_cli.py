@@ -18,8 +18,10 @@ from sinkrise.cli import main
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        (dict(amplitude=0.0), r"`amplitude` must be in \(0, inf\) m"),
+        (dict(amplitude=0.0), r"`amplitude` must be in \(0, 1\) m, got 0 \(below the bed depth H\)"),
         (dict(amplitude=-0.1), "`amplitude`"),
+        (dict(amplitude=1e9), r"`amplitude` must be in \(0, 1\) m, got 1e\+09 \(below the bed depth H\)"),
+        (dict(amplitude=0.5, params=sr.Params.paper(H=0.4)), r"`amplitude` must be in \(0, 0.4\) m"),
         (dict(frequency=0.0), r"`frequency` must be in \(0, inf\) Hz"),
         (dict(frequency=math.nan), "`frequency` must be finite"),
         (dict(h0=0.06), r"`h0` must be in \(0.06, 0.94\) m"),
@@ -52,7 +54,9 @@ def run_cli(*args):
 @pytest.mark.parametrize(
     "args,needle",
     [
-        (["simulate", "-A", "0", "-f", "3"], "`amplitude` must be in (0, inf) m"),
+        (["simulate", "-A", "0", "-f", "3"], "`amplitude` must be in (0, 1) m"),
+        (["simulate", "-A", "1e9", "-f", "3"], "`amplitude` must be in (0, 1) m, got 1e+09 (below the bed depth H)"),
+        (["sensitivity", "--out", "/dev/null/x"], "cannot write /dev/null/x/sensitivity.nc: /dev/null is not a folder"),
         (["simulate", "-A", "0.1", "-f", "-3"], "`frequency`"),
         (["simulate", "-A", "0.1", "-f", "3", "--h0", "1.5"], "`h0` must be in (0.06, 0.94) m"),
         (["simulate", "-A", "0.1", "-f", "nan"], "`frequency` must be finite"),

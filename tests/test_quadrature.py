@@ -62,7 +62,7 @@ def test_agrees_with_diffrax_over_the_plane(variant, smooth):
     """A 12 x 12 grid of the (A, f) plane from h0 = 0.5 m: every regime, every fate; same fate and
     event time, depths within 1e-5 m on 95 % of the trajectories and 5e-4 m on all (the worst are
     smooth-model trajectories whose dh/dt has a feature narrower than the scan spacing, where the
-    node placement cannot see it: benchmarks/README.md). Both solvers stop at the first zero of
+    node placement cannot see it: benchmarks/log.md). Both solvers stop at the first zero of
     dh/dt also where it shares a scan cell with others (`CELL_STOPS`)."""
     p = _as_array_params(sr.Params.paper())
     A, f = np.meshgrid(np.linspace(0.05, 0.25, 12), np.linspace(1.0, 20.0, 12), indexing="ij")

@@ -2,7 +2,7 @@
 2026-12-18) leaves a square-root cusp in dh/dt where A omega = v_c(h); "soft" (the default since)
 evaluates the B branch at a smooth minimum of r = v_c / (A omega) and 1, which does not. Checked at
 the point that made the likelihood rough: `persistent-lift` at its archived posterior median on
-lab A = 0.1 m, 8 Hz (benchmarks/README.md, "The smooth model's A/B switch")."""
+lab A = 0.1 m, 8 Hz (benchmarks/log.md, "The smooth model's A/B switch")."""
 
 from __future__ import annotations
 

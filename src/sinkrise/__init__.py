@@ -37,6 +37,8 @@ from ._mechanisms import fill_factor as fill_factor
 from ._mechanisms import free_fall as free_fall
 from ._model import DEFAULT_SWITCH as DEFAULT_SWITCH
 from ._model import Model as Model
+from ._options import SOLVERS as SOLVERS
+from ._options import SolverOptions as SolverOptions
 from ._params import ConstantVc as ConstantVc
 from ._params import ParameterError as ParameterError
 from ._params import Params as Params

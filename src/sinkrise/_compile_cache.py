@@ -2,10 +2,9 @@
 of the same shape loads its compiled programs from disk instead of compiling them again.
 
 Most of a short fit is XLA compiling the trajectory likelihood's programs (MAP gradient, NUTS,
-log-likelihood, predictive; benchmarks/README.md). Every program can be cached, since solver
-errors are NaN rather than host callbacks (`sinkrise._errors_mode`). Measured (2026-12-17,
-`sinkrise demo` at the tiny size of `test_cli_demo_tiny`, fast-compile XLA flags, one core shared
-with a niced job): 391 s with an empty cache, 186 s with the cache the first run left.
+log-likelihood, predictive). Every program can be cached, since solver errors are NaN rather
+than host callbacks (`sinkrise._errors_mode`); a second run of the same fit then spends about half
+the time (benchmarks/log.md).
 """
 
 from __future__ import annotations
@@ -36,7 +35,7 @@ CACHE_LIMIT_BYTES = 2 * 1024**3  # JAX evicts the least recently used programs b
 # XLA flags for a process whose time is compiling programs that each run a few times (the test
 # session, a report made from saved fits): LLVM's backend optimisation off, XLA's CPU fusion
 # emitters off, codegen in one piece. Compiling a 5-run likelihood's gradient took 3.3 s against
-# 25.6 s with XLA's defaults, at 1.5x its run time (benchmarks/README.md, "XLA flags"); no
+# 25.6 s with XLA's defaults, at 1.5x its run time (benchmarks/log.md, "XLA flags"); no
 # fast-math either way, so results agree to rounding. Not for fits: NUTS runs its programs
 # thousands of times (the shared recovery fit: 541 s with these flags, ~300 s without).
 FAST_COMPILE_OPTIONS = {
@@ -51,11 +50,9 @@ FAST_COMPILE_FLAGS = " ".join(f"--{k}={str(v).lower()}" for k, v in FAST_COMPILE
 # XLA options for the fit's gradient program (`calibration.programs.potential_and_grad`: the MAP's
 # Adam steps and L-BFGS line searches, its Laplace differences, the screen and the chains' starts,
 # several hundred calls per fit): XLA's CPU fusion emitters off and LLVM's backend at optimisation
-# level 1. Measured on the 12 lab DEM runs (`derived`, 16 points, one process, alternating,
-# 2026-12-24): compiling 14.2 -> 7.1 s, an evaluation 22.3 -> 21.4 ms (median of 5 x 20), the
-# potential the same to 1e-13 relative (benchmarks/README.md, session 45). Not for NUTS's programs,
-# which take thousands of gradients: session 32 measured each leapfrog step about 15 % slower with
-# the emitters off.
+# level 1: it compiles in about half the time and evaluates as fast, with the same potential to
+# rounding (benchmarks/log.md). Not for NUTS's programs, which take thousands of gradients and
+# are slower per leapfrog step with the emitters off.
 GRADIENT_COMPILE_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 1}
 
 
@@ -124,10 +121,8 @@ def filter_jit_options(options):
 def filter_jit_fast_compile(fun):
     """`filter_jit_options` with `FAST_COMPILE_OPTIONS`, whatever the process's XLA flags: for a
     program that runs once or a few times per fit (the posterior predictive with the pointwise
-    log-likelihood, the predicted depths of the draws).
-
-    Measured on `inference/fit_dem.py` (12 lab DEM runs, both variants, 2026-12-23): these
-    programs took 44 s of its compiling with XLA's defaults (benchmarks/README.md)."""
+    log-likelihood, the predicted depths of the draws), whose compiling with XLA's defaults would
+    dominate their running."""
     return filter_jit_options(_fast_options)(fun)
 
 

@@ -6,7 +6,7 @@ one core. Given several CPU devices (`jax_num_cpu_devices`, JAX's public setting
 (`calibration._programs.nuts_chains`), one group of chains per device, each device on a core.
 JAX reads the setting when it starts its backend (the first computation), so a program sets it
 at its start: `sinkrise calibrate` and the scripts in `inference/` do, a notebook calls
-`use_cpu_devices()` right after its imports. Measured in benchmarks/README.md ("NUTS chains on
+`use_cpu_devices()` right after its imports. Measured in benchmarks/log.md ("NUTS chains on
 several CPU cores").
 """
 

@@ -12,14 +12,11 @@ once, when it is first imported. sinkrise sets it to `"nan"` on import unless th
   solvers already report such a trajectory as NaN depths with `solver_ok` False (as for non-finite
   inputs, `_trajectory`), and `calibrate` refuses to write a non-finite result (`FitError`).
 - **Every program can be cached on disk.** In `"raise"` mode each check is a host callback, and
-  JAX does not persist a program with host callbacks in its compilation cache. Measured
-  (2026-12-17, `sinkrise demo` at the tiny size of `test_cli_demo_tiny`, fast-compile flags, one
-  core shared with a niced job): the second run with a warm cache took 251 s in `"raise"` mode and
-  186 s in `"nan"` mode (first runs 436 s and 391 s); the sensitivity grid and the PPC-plane
-  programs are the ones now cached.
+  JAX does not persist a program with host callbacks in its compilation cache; in `"nan"` mode
+  the sensitivity grid's and the PPC plane's programs are cached too (benchmarks/log.md).
 - **One mode per process.** Before, the fits switched equinox's private module variable to
   `"nan"` while tracing, and JAX's trace caches carried whichever mode a solve was first traced in
-  into the other mode (benchmarks/README.md, session 15).
+  into the other mode.
 
 This changes equinox's behaviour for the whole process, the user's own `error_if` checks
 included: it is documented in the README. To keep equinox's default, set `EQX_ON_ERROR=raise`

@@ -1,7 +1,7 @@
 """Exact trajectories by quadrature: h(t) as the inverse of t(h) = integral of dh / (dh/dt).
 
 The EoM is autonomous and one-dimensional, so a trajectory from h0 is monotone and is fixed by
-where it stops (`_trajectory` module docstring). With the stop known, the time to any depth on
+where it stops (`_stop` module docstring). With the stop known, the time to any depth on
 the way is a one-dimensional integral, and h(t) is its inverse; no time stepping is needed. The
 three kinds of stop are treated exactly:
 
@@ -16,7 +16,7 @@ three kinds of stop are treated exactly:
   the switch, which is reached in finite time; the same parametrisation is used (harmless there).
 
 Nodes. u in [0, 1] is cut into `n_nodes` panels placed by equidistribution: the cumulative
-distribution u + sum |Delta log(dt/du)| over the equilibrium scan's cells (the scan `_first_stop`
+distribution u + sum |Delta log(dt/du)| over the equilibrium scan's cells (the scan `_stop._first_stop`
 already evaluates, dh/dt at `n_grid` + 1 depths from h0 to the boundary) is inverted at equal
 steps, so panels crowd where the integrand changes fast (a smooth regime switch a few mm wide)
 and stay uniform where it is smooth. In the sharp model every jump of dh/dt on the way (a change
@@ -25,9 +25,8 @@ straddles a discontinuity. The scan weighs a whole cell at once, so a near-singu
 inside one is graded explicitly (`_graded_nodes`, a few of the `n_nodes` moved there): either side
 of the first jump (past the A/B switch dh/dt goes as F0 + c sqrt(x), which may start near zero),
 either side of a dip of |dh/dt| that nearly touches zero, and a node at the dip's minimum (often a
-kink: the BII/BIII switch is an exact min). On the 10^4-trajectory bench grid this took the
-largest depth error against diffrax at rtol 1e-12 from 2.6e-5 m to 7e-6 m (session 40,
-benchmarks/README.md). Each panel is integrated by `order`-point Gauss-Legendre.
+kink: the BII/BIII switch is an exact min), which keeps the bench grid's depth error within its
+target (benchmarks/README.md). Each panel is integrated by `order`-point Gauss-Legendre.
 
 Window. The scan runs to the stop, but the save times may end long before it (a lab run observed
 for 8 s on its way to a surface it reaches in minutes): panels past the last save time only carry
@@ -35,9 +34,9 @@ the path on to a stop whose time is then not reported. `_window_cut` bounds from
 each scan point (a cell's width over the larger of its two end rates) and the layout gives about
 `_PAST` of its equidistributed panels to the path past the first scan point whose bound exceeds
 `_CUT_MARGIN` times the last save time. A trajectory that stops inside its save times keeps the
-layout it had before. On the likelihood's trajectories (12 lab runs, 32 panels, no Newton step, 16
-posterior draws of each of five fits) the largest depth error against diffrax at rtol 1e-12 went
-from 8.9e-5 to 1.4e-5 m (that run: 8.9e-5 to 4.7e-8 m; `window=False` is the old layout).
+layout it would have without the window (`window=False`), which puts the panels over the whole
+path; on the likelihood's trajectories the window cuts the largest depth error several-fold at the
+same cost (benchmarks/log.md).
 
 Interpolation. At the save times, u(t) is a monotone (Fritsch-Carlson-limited) cubic Hermite
 interpolant of the nodes (t_j, u_j) with the exact slopes du/dt = 1 / (dt/du) at the nodes; h
@@ -46,9 +45,9 @@ exactly up to the Hermite error of a nearly linear function. `n_newton` > 0 then
 Newton steps on t(u) = t inside the save time's panel, t(u) from the polynomial through the
 panel's dt/du at its nodes and Gauss points, which are already evaluated (`_panel_newton`), and
 at the few save times where that polynomial fits worst (`_FRESH`, a kink or the square-root onset
-past the A/B jump inside the panel), by one step with new evaluations of dh/dt. Before session 41
-every save time took such a step (`order` + 1 rates each, 5 per save time by default); on the
-bench samples the depths are as accurate as they were (`_FRESH`).
+past the A/B jump inside the panel), by one step with new evaluations of dh/dt; on the bench
+samples that is as accurate as a fresh step at every save time (`order` + 1 rates each), at a
+fraction of the cost (`_FRESH`).
 
 Gradients. By default (`adjoint=True`) every value is computed without a gradient and the
 gradient comes from the exact sensitivities of t(h) = integral from h0 to h of dh' / F(h'): at
@@ -81,8 +80,9 @@ import numpy as np
 
 from ._eom import depth_rate
 from ._params import Params
+from ._solution import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, finished
+from ._stop import guarded_root
 from ._stroke import is_sharp
-from ._trajectory import BOTTOM, EQUILIBRIUM, MOVING, SURFACE, Trajectory, _guarded_root, _rejected
 
 __all__ = ["trajectory_quadrature", "quadrature_nodes"]
 
@@ -189,10 +189,8 @@ def _horner(coef, s):
 
 
 # save times per trajectory (those before the stop with the largest `_panel_newton` misfit, in
-# depth) whose Newton step evaluates dh/dt afresh. On the bench grid's samples (sharp, 40 x 40, 31
-# save times; smooth 0.02, 30 x 30, 31; sharp, 20 x 20, 301), against diffrax at rtol 1e-12, 4
-# gave the largest depth errors of a fresh step at every save time (6.0e-6, 6.8e-7, 4.2e-6 m), 2
-# gave 6.0e-6, 6.8e-7, 4.7e-6 m, and none 1.0e-5, 1.1e-6, 6.2e-6 m (session 41)
+# depth) whose Newton step evaluates dh/dt afresh: the fewest that give the bench grid's samples
+# the depth errors of a fresh step at every save time (benchmarks/log.md)
 _FRESH = 4
 
 
@@ -346,8 +344,8 @@ def _path(
 ) -> _Path:
     dtype = jnp.result_type(float)
     sharp = is_sharp(smooth)
-    # non-finite inputs or scan: solved with stand-ins, reported as NaN (`_trajectory._guarded_root`)
-    (amplitude, frequency, h0, p), bad, (found, h_eq, d, scan) = _guarded_root(
+    # non-finite inputs or scan: solved with stand-ins, reported as NaN (`_stop.guarded_root`)
+    (amplitude, frequency, h0, p), bad, (found, h_eq, d, scan) = guarded_root(
         amplitude, frequency, h0, params, variant, smooth, n_grid
     )
     hs, F, _, jump_a, jump_b, jumps, dip_min, dip_open = scan
@@ -468,7 +466,7 @@ def trajectory_quadrature(
       instead of the layout from the scan; the sharp model's jumps are still added to them.
     - `window`: lay the panels out over the part of the path that the save times can reach
       (`_window_cut`, module docstring), with few past it; False spreads them over the whole path
-      to its stop (the layout before 2026-12-24). Values past the save times are not reported
+      to its stop. Values past the save times are not reported
       either way (a stop after the last save time has `event_time` inf).
     - `adjoint`: gradients from the exact sensitivities of t(h) (module docstring), one
       reverse pass through dh/dt at the quadrature's points; False differentiates through the
@@ -567,15 +565,4 @@ def trajectory_quadrature(
     event_time = jnp.where(at_eq0, 0.0, jnp.where(has_event, t_end, jnp.inf))
     hold = jnp.where(found, h_eq, boundary)
     h_out = jnp.where(at_eq0 | (has_event & (ts >= t_end)), hold, h_path)
-    tr = Trajectory(
-        t=ts,
-        h=h_out,
-        fate=fate,
-        event_time=event_time,
-        equilibrium_depth=jnp.where(found, h_eq, jnp.nan),
-        has_equilibrium=found,
-        initial_velocity=v0,
-        solver_ok=solver_ok,
-        num_steps=jnp.asarray(u_nodes.shape[0] - 1),
-    )
-    return _rejected(tr, bad)
+    return finished(ts, h_out, fate, event_time, found, h_eq, v0, solver_ok, jnp.asarray(u_nodes.shape[0] - 1), bad)

@@ -9,9 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._options import SolverOptions
 from ._params import Params
-from ._trajectory import SOLVERS, Trajectory, trajectory
-from ._validate import check_choice, check_inputs, check_range
+from ._trajectory import Trajectory, trajectory
+from ._validate import check_inputs, check_range
 
 __all__ = ["simulate", "simulate_grid", "enable_x64", "require_x64"]
 
@@ -34,10 +35,6 @@ def require_x64() -> None:
             UserWarning,
             stacklevel=3,
         )
-
-
-_OPTIONS = ("variant", "smooth", "t1", "n_save", "rtol", "atol", "eq_tol", "max_steps", "n_grid", "checkpoints",
-            "solver", "n_nodes", "n_newton", "adjoint")  # fmt: skip
 
 
 # equinox's filter_jit: arrays are traced, everything else (the options, a model's Python-float
@@ -92,8 +89,8 @@ def simulate(
 ) -> Trajectory:
     """Simulate one trajectory h(t) of Eq. EoM, validating the inputs first.
 
-    **Arguments:** as `sinkrise.trajectory`; `params` defaults to `Params.paper()`. Remaining
-    keyword options (`rtol`, `atol`, `eq_tol`, `max_steps`, `n_grid`) pass through.
+    **Arguments:** as `sinkrise.trajectory`; `params` defaults to `Params.paper()`. The solver's
+    options are `options` (a `SolverOptions`) or any of its fields by name (`solver`, `rtol`, ...).
 
     **Returns:** a `Trajectory`.
 
@@ -110,13 +107,8 @@ def _prepare(amplitude, frequency, h0, params, variant, smooth, t1, n_save, opti
     check_inputs(amplitude, frequency, h0, params, variant, smooth)
     check_range("t1", t1, 0.0, np.inf, unit="s")
     require_x64()
-    unknown = set(options) - set(_OPTIONS)
-    if unknown:
-        raise TypeError(f"unknown option(s) {sorted(unknown)}; allowed: {sorted(_OPTIONS[2:])}")
-    opts = dict(rtol=1e-8, atol=1e-10, eq_tol=1e-4, max_steps=4096, n_grid=256, checkpoints=None, solver="diffrax",
-                n_nodes=64, n_newton=1)  # fmt: skip
-    check_choice("solver", options.get("solver", "diffrax"), SOLVERS)
-    opts.update(options, variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save))
+    opts = SolverOptions.of(options.pop("options", None), **options)  # validated; an unknown name is refused
+    opts = dict(variant=variant, smooth=smooth, t1=float(t1), n_save=int(n_save), options=opts)
     return _as_array_params(params), opts
 
 
@@ -133,7 +125,7 @@ def simulate_grid(
 ) -> Trajectory:
     """Simulate every (A, f) pair of the outer product `amplitudes` x `frequencies` from `h0`.
 
-    One vmapped diffrax solve. Fields of the returned `Trajectory` have leading shape
+    One vmapped solve (the solver of the options, diffrax by default). Fields of the returned `Trajectory` have leading shape
     (len(amplitudes), len(frequencies)).
     """
     A = np.atleast_1d(np.asarray(amplitudes, float))

@@ -77,10 +77,18 @@ def check_variant(variant) -> None:
 
 
 def check_inputs(amplitude, frequency, h0, params: Params, variant: str, smooth=None) -> None:
-    """Validate a simulation request: A > 0 m, f > 0 Hz, R < h0 < H - R, parameters, variant."""
+    """Validate a simulation request: 0 < A < H m, f > 0 Hz, R < h0 < H - R, parameters, variant.
+
+    The amplitude's bound is the bed depth H: the model's bed is described by its depth alone, and
+    a stroke longer than the bed is deep leaves every set-up the theory and its DEM describe (the
+    paper's and the lab's boxes are about as wide as they are deep)."""
     check_variant(variant)
     check_params(params)
-    check_range("amplitude", amplitude, 0.0, math.inf, unit="m")
+    H = _concrete(params.H)
+    try:
+        check_range("amplitude", amplitude, 0.0, math.inf if H is None else float(np.min(H)), unit="m")
+    except ParameterError as e:
+        raise ParameterError(f"{e} (below the bed depth H)") from None
     check_range("frequency", frequency, 0.0, math.inf, unit="Hz")
     if h0 is not None:
         R, H = _concrete(params.R), _concrete(params.H)

@@ -10,6 +10,7 @@ import argparse
 import contextlib
 import json
 import math
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -54,8 +55,17 @@ def _finite(name):
 
 
 def _check_new(path: Path, force: bool) -> Path:
+    """`path`, once it is known that it may be written: not an existing file (unless `force`), and
+    under a folder that exists or can be made (checked before any computation)."""
     if path.exists() and not force:
         raise UserError(f"refusing to overwrite existing {path} (use --force)")
+    above = path.absolute().parent
+    while not above.exists():
+        above = above.parent
+    if not above.is_dir():
+        raise UserError(f"cannot write {path}: {above} is not a folder")
+    if not os.access(above, os.W_OK | os.X_OK):
+        raise UserError(f"cannot write {path}: {above} is not writable")
     return path
 
 
@@ -317,7 +327,8 @@ def cmd_ppc(args):
     import arviz as az
     import numpy as np
 
-    from .calibration import is_posterior, observed_rise, plot_ppc_plane, plot_run_bands, ppc_plane, runs_of
+    from .calibration import is_posterior, observed_rise, ppc_plane, runs_of
+    from .plotting import plot_ppc_plane, plot_run_bands
 
     src = Path(args.posterior)
     if not src.exists():
@@ -490,6 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
         "run in parallel, one group per CPU core the command may use (JAX_NUM_CPU_DEVICES=1: all on one).",
     )
     from . import __version__
+    from ._options import SOLVERS
 
     parser.add_argument("--version", action="version", version=f"sinkrise {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -502,7 +514,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--n-save", dest="n_save", type=int, default=301, help="save points (default 301)")
     s.add_argument(
         "--solver",
-        choices=("diffrax", "quadrature"),
+        choices=SOLVERS,
         default="diffrax",
         help="diffrax (Tsit5 with events, default) or quadrature (t(h) integrated and inverted)",
     )
@@ -540,7 +552,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--smooth", type=_finite("smooth"), default=0.02, help="switch width for NUTS (0 = sharp)")
     c.add_argument("--switch", default=DEFAULT_SWITCH,
                    help="the smooth model's A/B switch: soft (default: smooth where A w = v_c(h)) or clipped "
-                        "(the form of every fit before 2026-12-18: a square-root cusp in dh/dt there; "
+                        "(the form of older fits, which record it: a square-root cusp in dh/dt there; "
                         "docs/equations.md)")  # fmt: skip
     c.add_argument("--sampler", default="nuts",
                    help="nuts (default) or smc: tempered SMC for multimodal posteriors; chains = populations, "
@@ -585,14 +597,14 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"the model: {', '.join(MODEL_NAMES)} (default: {DEFAULT_MODEL})",
     )
     m.add_argument("--chains", type=int, default=2, help="NUTS chains (default 2)")
-    m.add_argument("--warmup", type=int, default=100, help="NUTS warm-up per chain (default 100: a short run)")
-    m.add_argument("--draws", type=int, default=100, help="NUTS draws per chain (default 100)")
+    m.add_argument("--warmup", type=int, default=500, help="NUTS warm-up per chain (default 500)")
+    m.add_argument("--draws", type=int, default=500, help="NUTS draws per chain (default 500)")
     m.add_argument("--seed", type=int, default=0, help="random seed of the fit")
     _map_options(m, starts=8)
     m.add_argument("--na", type=int, default=9, help="amplitudes of the maps (default 9)")
     m.add_argument("--nf", type=int, default=10, help="frequencies of the maps (default 10)")
     m.add_argument("--ppc-draws", type=int, default=20, help="posterior draws per map cell (default 20)")
-    m.add_argument("--solver", choices=("diffrax", "quadrature"), default="quadrature",  # as calibrate's
+    m.add_argument("--solver", choices=SOLVERS, default="quadrature",  # as calibrate's
                    help="the likelihood's trajectory solver (as for calibrate; default quadrature)")  # fmt: skip
     m.add_argument("--quiet", action="store_true", help="no progress bars")
     m.add_argument("--force", action="store_true", help="write into an existing folder")
@@ -706,6 +718,9 @@ def main(argv=None) -> int:
             return args.func(args)
     except (UserError, ParameterError, ValueError, FileNotFoundError, FileExistsError) as e:
         print(f"sinkrise: error: {e}".replace("sinkrise: error: sinkrise", "sinkrise"), file=sys.stderr)
+        return 2
+    except OSError as e:  # a file system that refuses a write the checks could not foresee
+        print(f"sinkrise: error: cannot write {e.filename}: {e.strerror}", file=sys.stderr)
         return 2
 
 

@@ -17,7 +17,9 @@ Dataset attributes (e.g. `truth` for synthetic data, as JSON) survive both forma
 to `attrs.json` beside the two tables.
 
 Every loader validates and raises `DataError` naming the file, the row (1-based, header = row 1)
-and the field.
+and the field. A run's `h0` is its depth at t = 0: where a run has a sample at t = 0, the two may
+differ by at most `H0_TOLERANCE` (or 3 sigma of that sample, where larger), a digitising error, not
+a different start.
 """
 
 from __future__ import annotations
@@ -134,6 +136,9 @@ def _check_value(where, row, field, value, low=0.0, high=math.inf, allow_nan=Fal
         )
 
 
+H0_TOLERANCE = 0.005  # m: the largest |h(t = 0) - h0| a run may have (module docstring)
+
+
 def _check_run(r: Run, where: str, row="-"):
     _check_value(where, row, "A", r.A)
     _check_value(where, row, "f", r.f)
@@ -164,6 +169,11 @@ def _check_run(r: Run, where: str, row="-"):
         s = np.asarray(r.sigma, float)
         if s.shape != t.shape or not np.all(np.isfinite(s)) or np.any(s <= 0):
             raise DataError(f"{where}: run {r.run_id!r}: field `sigma` must be finite and > 0 m for every sample")
+    if t[0] == 0.0:
+        tol = H0_TOLERANCE if r.sigma is None else max(H0_TOLERANCE, 3.0 * float(np.asarray(r.sigma, float)[0]))
+        if abs(h[0] - r.h0) > tol:
+            raise DataError(f"{where}: run {r.run_id!r}: `h0` = {r.h0:g} m but its depth at t = 0 is {h[0]:g} m; "
+                            f"h0 is the depth at t = 0 (they may differ by at most {tol:g} m)")  # fmt: skip
 
 
 # ---------------------------------------------------------------- CSV

@@ -1,7 +1,7 @@
 """`sinkrise demo OUT`: the main job on the bundled DEM data, end to end.
 
 Calibrates a model to the 12 lab DEM runs shipped in `data/dem/lab-trajectories.nc` (multi-start
-MAP, then a short NUTS run) and writes into OUT: the posterior (netCDF), posterior predictive maps
+MAP, then NUTS 2 x (500 + 500), which passes its diagnostics on these runs) and writes into OUT: the posterior (netCDF), posterior predictive maps
 over the amplitude-frequency plane in the runs' own set-up with the DEM runs drawn on them,
 trajectory bands against each run, a sensitivity map at the posterior median, arviz's trace, pair
 and LOO-PIT plots, and `index.html`, one self-contained page that links them and states the
@@ -52,7 +52,7 @@ class _Steps:
             self.bar.close()
 
 
-def run_demo(out, data_path=BUNDLED, model: str = DEFAULT_MODEL, chains: int = 2, warmup: int = 100, draws: int = 100,
+def run_demo(out, data_path=BUNDLED, model: str = DEFAULT_MODEL, chains: int = 2, warmup: int = 500, draws: int = 500,
              seed: int = 0, grid: tuple[int, int] = (9, 10), ppc_draws: int = 20, progress: bool = True, log=None,
              force: bool = False, solver: str = "diffrax", map_starts: int = 8, map_steps: int = 400) -> Path:  # fmt: skip
     """Run the demo into the folder `out` (refused if it exists, unless `force`); returns the
@@ -72,14 +72,12 @@ def run_demo(out, data_path=BUNDLED, model: str = DEFAULT_MODEL, chains: int = 2
         fit_header,
         observed_rise,
         params_from,
-        plot_ppc_plane,
-        plot_run_bands,
         posterior_table,
         ppc_plane,
         runs_of,
         save_idata,
     )
-    from .plotting import plt, write_arviz_plots
+    from .plotting import plot_ppc_plane, plot_run_bands, plt, write_arviz_plots
     from .sensitivity import plot_elasticities, sensitivity_grid
 
     log = sys.stdout if log is None else log
@@ -143,8 +141,8 @@ def _page(idata, model, data_path, passed, diag_text, header, table, ds, timings
         ""
         if passed
         else (
-            "<p>A short run does not converge: for a posterior to trust, run longer (<code>sinkrise demo OUT "
-            "--warmup 500 --draws 500</code>, or <code>sinkrise calibrate</code>, docs/calibration.md).</p>"
+            "<p>These chains have not converged: for a posterior to trust, run longer (<code>sinkrise demo OUT "
+            "--warmup 1000 --draws 1000</code>, or <code>sinkrise calibrate</code>, docs/calibration.md).</p>"
         )
     )
     rows = "".join(f"<li>{html.escape(k)}: {v:.0f} s</li>" for k, v in timings.items())

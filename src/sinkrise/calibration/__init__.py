@@ -2,9 +2,10 @@
 coordinates in `_model`), fits (`calibrate`: multi-start MAP, then NUTS or blackjax's tempered
 SMC), diagnostics, posterior predictive checks over the (A, f) plane, the paper's claims as data,
 and simulation-based calibration. Everything the CLI, `inference/`, `benchmarks/` and the
-notebooks use is exported here; the underscored modules are implementation.
+notebooks use is exported here; the underscored modules are implementation. Its figures
+(`plot_ppc_plane`, `plot_run_bands`) are in `sinkrise.plotting`, which builds on this package.
 
-- Fitting (`_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`, `FitError`,
+- Fitting (`_settings`, `_fit`, `_map`, `_samplers`, `_diagnostics`, `_io`): `FitSettings`, `calibrate`, `FitError`,
   `FitJob` and `run_fit_job` (a fit as a picklable task, for `sinkrise.engine.fan_out`),
   `run_sampler`, `SamplerFit`, `map_fit`, `MapResult`, `laplace_covariance`, `chain_starts`,
   `diagnostics`, `max_rhat`, `optima_outside_draws`, `save_idata`, `compact_fit`, `file_sha256`, `fit_provenance`,
@@ -26,15 +27,13 @@ notebooks use is exported here; the underscored modules are implementation.
 - Predicting runs (`_predict`): `predict_trajectories`, `run_scores` (RMSE, band coverage and
   width, CRPS), `log_predictive_density`, `run_log_likelihood` (per draw), `psis_loo_by_run` (PSIS-LOO
   with a run per observation, and its Pareto k), `stacking_weights`.
-- Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`, `plot_ppc_plane`, `plot_run_bands`,
+- Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
   `fate_check`, `claims_solver_options`, `FATE_NAMES`.
 - Simulation-based calibration: `sbc`, `design_batch`, `simulate_design`, `rank_uniformity`.
 """
 
-from ..plotting import plot_ppc_plane as plot_ppc_plane
-from ..plotting import plot_run_bands as plot_run_bands
 from . import _programs as programs  # noqa: F401 (public: `sinkrise.calibration.programs`)
 from ._claims import FATE_NAMES as FATE_NAMES
 from ._claims import calibrate_claims as calibrate_claims
@@ -48,7 +47,6 @@ from ._diagnostics import max_rhat as max_rhat
 from ._diagnostics import optima_outside_draws as optima_outside_draws
 from ._fit import FitError as FitError
 from ._fit import FitJob as FitJob
-from ._fit import FitSettings as FitSettings
 from ._fit import calibrate as calibrate
 from ._fit import fit_provenance as fit_provenance
 from ._fit import run_fit_job as run_fit_job
@@ -112,13 +110,14 @@ from ._report import fit_header as fit_header
 from ._report import loo_table as loo_table
 from ._report import posterior_table as posterior_table
 from ._report import vc_at as vc_at
-from ._samplers import SAMPLERS as SAMPLERS
 from ._samplers import SamplerFit as SamplerFit
 from ._samplers import run_sampler as run_sampler
 from ._sbc import design_batch as design_batch
 from ._sbc import rank_uniformity as rank_uniformity
 from ._sbc import sbc as sbc
 from ._sbc import simulate_design as simulate_design
+from ._settings import SAMPLERS as SAMPLERS
+from ._settings import FitSettings as FitSettings
 from ._smc import KERNELS as SMC_KERNELS  # noqa: F401 (public: the SMC moves)
 from ._smc import SmcError as SmcError
 from ._smc import SmcResult as SmcResult

@@ -14,8 +14,8 @@ Likelihoods:
   misclassification floor, log((1 - eps) p + eps/3), so one contradicted claim cannot dominate.
   It is differentiable in the parameters, so NUTS can be used with the smooth switches. The end
   depths come from the likelihood's `solver` (`claims_solver_options`): the quadrature by default,
-  as for trajectory data; until 2026-12-21 the claims fits used diffrax whatever the settings said
-  (equal likelihood and gradient at the synthetic truth to 1e-13, tested).
+  as for trajectory data (the same likelihood and gradient as diffrax's at the synthetic truth to
+  1e-13, tested).
 """
 
 from __future__ import annotations
@@ -31,8 +31,11 @@ import numpyro
 from .._params import Params
 from .._trajectory import FATES, trajectory
 from ..data import DataError
+from ._fit import _check_chains_moved, fit_provenance
 from ._meta import constant_data
 from ._model import DEFAULT_SOLVER, SOLVER_SETTINGS, params_from, sample_theta
+from ._ppc import ppc_plane
+from ._samplers import run_sampler
 
 __all__ = [
     "load_claims",
@@ -142,9 +145,6 @@ def calibrate_claims(claims: dict, settings, base: Params | None = None, claims_
     """Fit the model to a paper's claims (`claims_model`) with the recipe of `calibrate` (multi-
     start MAP, Laplace mass matrix, NUTS); returns InferenceData with posterior, sample_stats and
     the provenance attributes and `constant_data` (the fixed parameters; no runs) that `ppc_plane` reads."""
-    from ._fit import _check_chains_moved, fit_provenance
-    from ._samplers import run_sampler
-
     base = Params.paper() if base is None else base
     key = jax.random.PRNGKey(settings.seed)
     args = (claims, base, settings.model, settings.smooth, settings.solver)
@@ -165,9 +165,6 @@ def fate_check(idata, claims: dict, n_draws: int = 100):
     frequency, beside the claim: a list of dicts (f, claim, p_surface, p_equilibrium, p_bottom,
     p_moving, modal fate, whether the modal fate is the claim). Fates come from the trajectory
     solver at the fit's variant and smooth width (`ppc_plane`)."""
-
-    from ._ppc import ppc_plane
-
     fates = claims["fates"]
     ds = ppc_plane(idata, [fates["A"]], fates["frequencies"], h0=fates["h0"], t1=fates["t1"], n_draws=n_draws)
     rows = []

@@ -4,7 +4,7 @@ packaged as an arviz InferenceData with the run metadata (`_meta`) and provenanc
 live one concept per module: `_programs` (log density and compiled programs), `_map` (MAP and
 Laplace), `_samplers`, `_diagnostics`, `_io`.
 
-Sparse designs can give multimodal posteriors (benchmarks/README.md, SBC). The MAP fit therefore
+Sparse designs can give multimodal posteriors (benchmarks/log.md, SBC). The MAP fit therefore
 starts from the best of many prior draws, and after sampling every MAP end point that is more
 probable than half the draws yet outside all of them is recorded (`optima_outside_draws`,
 provenance `map_optima_outside_draws`) and fails `diagnostics`: the sampler then missed a mode.
@@ -22,20 +22,17 @@ import numpy as np
 
 from .. import __version__
 from .._devices import _cores
-from .._model import DEFAULT_SWITCH, Model
 from .._params import Params
 from .._provenance import source_commit
-from .._registry import MODELS, resolve_model
-from .._validate import check_choice
 from ..data import TrajectorySet
 from . import _programs as programs
 from ._diagnostics import dead_chains, diagnostics, optima_outside_draws
 from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
-from ._model import DEFAULT_SOLVER, LIKELIHOODS, REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
-from ._samplers import SAMPLERS, NutsFit, SamplerFit, run_sampler
-from ._smc import KERNELS as SMC_KERNELS
+from ._model import REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
+from ._samplers import NutsFit, SamplerFit, run_sampler
+from ._settings import SAMPLERS, FitSettings
 
 __all__ = [
     "FitSettings",
@@ -59,54 +56,6 @@ __all__ = [
     "save_idata",
     "file_sha256",
 ]
-
-
-@dataclasses.dataclass(frozen=True)
-class FitSettings:
-    """Sampler settings (recorded in the output's provenance)."""
-
-    variant: str = "derived"
-    smooth: float | None = 0.02
-    sampler: str = "nuts"  # or "smc": tempered SMC (blackjax, `_smc`), `chains` populations of `draws` particles
-    chains: int = 4
-    warmup: int = 500
-    draws: int = 500
-    seed: int = 0
-    target_accept: float = 0.9
-    max_tree_depth: int = 8
-    map_steps: int = 400
-    map_starts: int = 16
-    dense_mass: bool = True
-    init_spread: float = 1.0  # chain starts: Laplace draws scaled by this (0: every chain at the MAP)
-    ppc_draws: int | None = None  # posterior predictive draws; None: every draw, by chain (LOO-PIT needs it)
-    progress: bool = True
-    solver: str = DEFAULT_SOLVER  # the likelihood's trajectory solver: "diffrax" or "quadrature"
-    likelihood: str = "iid"  # the error model: "iid", "ou" (errors correlated in time) or "rate" (a rate per run)
-    switch: str = DEFAULT_SWITCH  # the smooth model's A/B switch: "soft" or "clipped" (`sinkrise.Model`)
-    smc_ess: float = 0.5  # SMC: effective sample size kept per tempering stage, as a fraction
-    smc_steps: int = 25  # SMC: Metropolis (random walk) or HMC moves per particle and stage
-    smc_kernel: str = "rw"  # SMC: the moves, "rw" (random-walk Metropolis) or "hmc" (`_smc.KERNELS`)
-
-    def __post_init__(self):
-        check_choice("sampler", self.sampler, SAMPLERS, ValueError)
-        check_choice("variant", self.variant, tuple(MODELS), ValueError)  # every registered model
-        if not (0.0 < self.smc_ess < 1.0):
-            raise ValueError(f"`smc_ess` must lie in (0, 1), got {self.smc_ess}")
-        check_choice("solver", self.solver, SOLVER_SETTINGS, ValueError)
-        check_choice("likelihood", self.likelihood, LIKELIHOODS, ValueError)
-        check_choice("switch", self.switch, Model.SWITCHES, ValueError)
-        check_choice("smc_kernel", self.smc_kernel, SMC_KERNELS, ValueError)
-        if not (int(self.smc_steps) >= 1):
-            raise ValueError(f"`smc_steps` must be >= 1, got {self.smc_steps}")
-        if not (int(self.map_starts) >= 1):
-            raise ValueError(f"`map_starts` must be an integer >= 1, got {self.map_starts}")
-        if not (int(self.map_steps) >= 0):
-            raise ValueError(f"`map_steps` must be an integer >= 0, got {self.map_steps}")
-
-    @property
-    def model(self) -> Model:
-        """The `Model` fitted: the registered `variant` with this `switch`."""
-        return dataclasses.replace(resolve_model(self.variant), switch=self.switch)
 
 
 def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Params, data_files=(),
@@ -196,9 +145,8 @@ class FitError(RuntimeError):
 
 def _check_chains_moved(fit) -> None:
     """Raise FitError if a NUTS chain diverged at every draw: its step size collapsed (a non-finite
-    or non-smooth log density near its start), so its "draws" are one point, not a posterior.
-    Measured: the `hybrid` model with the `ou` likelihood on the 12 lab DEM runs (2026-12-17,
-    2 x (200 + 200)) ended with step size 4.6e-151 and 400 of 400 draws divergent."""
+    or non-smooth log density near its start), so its "draws" are one point, not a posterior (seen
+    on a hybrid fit with correlated errors: a step size of 1e-151 and every draw divergent)."""
     dead = dead_chains(fit)
     if dead.any():
         step = np.asarray(fit.chains.step_size)[dead, -1]

@@ -66,7 +66,7 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     recorded (`_UNRECORDED`), or as a difference where there was none. The solver's own options
     (`SOLVER_SETTINGS`: its panels, scan and window, recorded as `solver_settings`) are not
     compared: they are its discretisation, each change of which was measured to move the
-    likelihood's depths by about 1e-4 m at most (`SOLVER_SETTINGS`' comment; benchmarks/README.md,
+    likelihood's depths by about 1e-4 m at most (`SOLVER_SETTINGS`' comment; benchmarks/log.md,
     sessions 24 and 44), so a fit made before one still stands for the fit asked
     (docs/dem-prediction.md lists each reused fit's)."""
     attrs = idata.posterior.attrs

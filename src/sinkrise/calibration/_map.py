@@ -39,13 +39,11 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     potential) of `n_screen` independent prior draws; then up to `polish` L-BFGS iterations from
     every Adam end (`programs.lbfgs_map`). The best end point wins.
 
-    Adam finds basins; it does not reach their floor. On the 12 lab DEM runs (seed 0, 16 starts,
-    400 steps) its best end lay 21.7 above the optimum that L-BFGS then reached (`derived`:
-    -2071.6 against -2093.3: a mode whose chains mix, their draws' log density 21 above that of
-    the fit made without L-BFGS) and 20.1 above (`paper`), for 358-501 more gradient evaluations (9 s -> 17-21
-    s of MAP, warm; benchmarks/README.md, session 47). An optimum can be a kink: the `paper`
-    posterior's highest one balances one run on an unstable equilibrium at its start depth, where
-    NUTS's step size collapses (same section); the diagnostics then fail, as they should.
+    Adam finds basins; it does not reach their floor: on the lab DEM runs its best end lies tens
+    of nats above the optimum that L-BFGS then reaches, for about twice the gradient evaluations
+    (benchmarks/log.md). An optimum can be a kink: the `paper` posterior's highest one balances one
+    run on an unstable equilibrium at its start depth, where NUTS's step size collapses; the
+    diagnostics then fail, as they should.
     `polish = 0` keeps Adam's ends.
 
     The posterior can be multimodal, and on sparse designs the global mode can lie far from the
@@ -53,7 +51,7 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     C_sink and beta ranks fell at the ends, Adam from the true parameters reached a potential 6 to
     133 lower than the MAP from starts within +-1 of the prior median). Screening prior draws by
     their potential costs one batched evaluation, about `n_screen / n_starts` Adam steps, and
-    found lower optima in all nine of those (benchmarks/README.md, SBC v5). `steps = 0` skips
+    found lower optima in all nine of those (benchmarks/log.md, SBC v5). `steps = 0` skips
     Adam and L-BFGS: the best start is then the point estimate (enough for SMC, which starts from
     the prior and uses the MAP only for the multimodality check). It does not make the chains
     visit every mode: `optima_outside_draws` reports the ones they miss. The compiled

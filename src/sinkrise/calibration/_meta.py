@@ -24,7 +24,7 @@ from .._params import FIELD_UNITS, Params
 from .._registry import resolve_model
 from ..data import RUN_FIELDS
 
-# the A/B switch of a fit that records none (`smooth_switch`): every fit before 2026-12-18
+# the A/B switch of a fit that records none (`smooth_switch`): fits made before the switch was a choice
 UNRECORDED_SWITCH = "clipped"
 # the likelihood's solver of a fit that records none: diffrax, the only one before the quadrature
 UNRECORDED_SOLVER = "diffrax"
@@ -79,7 +79,7 @@ def observation_times(idata: az.InferenceData) -> tuple[np.ndarray, np.ndarray]:
 def fitted_model(idata: az.InferenceData) -> tuple:
     """(model, smooth width or None, likelihood name) recorded by the fit. The model is the
     registered `Model` of the recorded name with the fit's `switch` (`Model`): `"clipped"` for a
-    fit that does not record one (made before the switch was a choice, 2026-12-18), so that every
+    fit that does not record one (made before the switch was a choice), so that every
     fit is predicted with the model it was fitted with."""
     at = idata.posterior.attrs
     sm = at.get("smooth", "none")

@@ -52,6 +52,7 @@ import numpy as np
 import numpyro
 import numpyro.distributions as dist
 
+from .._options import SolverOptions
 from .._params import Params, SaturatingVc
 from .._registry import MODELS, resolve_model
 from .._trajectory import trajectory
@@ -151,59 +152,20 @@ def params_from(theta: dict, base: Params) -> Params:
     )  # fmt: skip
 
 
-# the likelihood's solver settings (`trajectory` keywords) for each solver, shared with the
-# diagnostics that re-solve its runs.
-#
-# diffrax at rtol 1e-10, atol 1e-12 (1e-6 and 1e-8 before 2026-12-18). A run whose AO crosses the
-# smoothed A/B switch on the way (lab A = 0.1 m, 8 Hz, at the `persistent-lift` MAP) was solved
-# in 15 steps at 1e-6 with an error of 2.5e-5 m against a tight solve, and the error changed with
-# the step sequence, so the log density was rough at the scale of the posterior: second
-# differences of 0.03-0.56 at 0.0025 posterior sd (a Gaussian gives 6e-6), NUTS adapted a step
-# of 0.001-0.003 and hit the tree-depth limit (255 leapfrog steps) at every draw, and the chains
-# of one fit stayed in different modes (R-hat 2.7). At 1e-10 the roughness is 1e-4-2e-4, NUTS
-# adapts a step of 0.17 and takes 24-26 leapfrog steps (R-hat <= 1.02 over 2 x (150 + 100)); one
-# log-density gradient costs 10.5 ms against 3.3 ms, a draw about 0.26 s against 0.84 s (one core). The
-# quadrature solver with 96 panels and no Newton step is 3.7e-6 m from a tight diffrax solve on
-# that run (8.7e-6 m as the worst of the 12 lab DEM runs at the paper's point) and its gradient is
-# 5-7x cheaper than diffrax's at 1e-10 (`benchmarks/bench_likelihood.py`). With the clipped A/B
-# switch its log density was rough on that same run and NUTS did not mix on `persistent-lift`
-# (step 0.005-0.028, 241 leapfrog steps, R-hat 2.25); the roughness was the clipped switch's
-# square-root cusp, not the quadrature's. With the soft switch (`sinkrise.DEFAULT_SWITCH`) the
-# quadrature is 1.7e-8 m from a tight solve on that run and a `persistent-lift` fit of the 12 lab
-# runs is 2.9x faster than with diffrax, with the same posterior (18 against 20 leapfrog steps,
-# R-hat 1.023 / 1.011; benchmarks/README.md, "Session 22"), so it is the likelihood's default since
-# 2026-12-18. diffrax stays the integrator of record (`simulate`'s default, and the reference the
-# tests hold the quadrature to).
-#
-# 32 panels since 2026-12-19 (96 before; the 96 were set against the clipped switch's cusp). With
-# the soft switch, at 16 posterior draws of each `persistent-lift` fit on the 12 runs, 32 panels
-# are at most 2.8e-6 m from diffrax at rtol 1e-12 (96: 9.3e-8 m; the data's noise scale is >= 6 mm),
-# and a `persistent-lift / iid` fit (2 x (300 + 300), seed 0, one core) adapts the same step
-# (0.34, 0.30 against 0.32, 0.33) and tree (13.7 against 13.3 leapfrog steps) with the same
-# posterior in 181 s of NUTS against 315 s (benchmarks/README.md, "Session 24").
-#
-# `adjoint: False` since 2026-12-20: the quadrature's default gradient (its exact sensitivities,
-# `sinkrise._quadrature`) is the derivative of the exact t(h), not of the discretised value that
-# NUTS's acceptance step evaluates, and in the fit it bought nothing. `inference/fit_dem.py`
-# (2 x (150 + 150), seed 0, one pinned core): derived NUTS 138 s, 38 leapfrog steps, 3 divergences
-# against 102 s, 35, 0 through the discretisation (session 25's run); one `paper` chain adapted a
-# step of 0.003 and stuck (R-hat 2.11) in a region where the value is discontinuous in C_sink and
-# alpha (central differences -3.7e6 against gradients of 1.3e4 from either path). Per evaluation
-# of the 12-run likelihood at the derived posterior (2 points vmapped, as NUTS's chains): gradient
-# 4.77 ms against 5.12 ms, forward 2.12 against 1.76 ms (benchmarks/README.md, "Session 26").
-#
-# The panels over the save times' window since 2026-12-24 (`trajectory(window=True)`, the
-# quadrature's default; `sinkrise._quadrature`, "Window"). Measured at 16 posterior draws of each of
-# five fits of the 12 runs (derived and paper from `fit_dem.py`, persistent-lift, hybrid-persistent
-# and speed-amplitude-ratchet-fill / iid from inference/fits/prediction), largest depth error
-# against diffrax at rtol 1e-12: the whole-path layout 8.9e-5, 1.6e-6, 1.3e-6, 2.5e-5 and 1.6e-6 m;
-# the window 5.2e-6, 1.6e-6, 1.3e-6, 1.4e-5 and 7.6e-8 m (the 2.8e-6 m above had been measured on
-# persistent-lift fits only). The derived draws' worst run, lab A = 0.1 m, f = 10 Hz, rises for its
-# 8 s of data towards a surface it reaches after minutes: 28 of the 32 panels lay past the data.
-# Tried, not taken (benchmarks/README.md, session 44): 16 panels, 1.54 against 2.05 ms per
-# gradient, but up to 5.5e-4 m off on the derived draws (9.3e-5 m with the window); the Newton
-# step (`n_newton=1`, 16 panels: 1.4e-5 m without the window) costs as much per gradient as the
-# panels it saves, and its larger programs compile longer (`fit_dem.py` 335 s against 294-300 s).
+# The likelihood's solver settings (`SolverOptions` fields) for each solver, shared with the
+# diagnostics that re-solve its runs. Why these values (the measurements: benchmarks/log.md):
+# - diffrax at rtol 1e-10, atol 1e-12: at looser tolerances the error of a run that crosses the
+#   smoothed A/B switch changes with the step sequence, so the log density is rough at the scale of
+#   the posterior and NUTS adapts tiny steps; at these it is smooth. diffrax stays the integrator of
+#   record (`simulate`'s default, and the reference the tests hold the quadrature to).
+# - the quadrature (the default): with the soft A/B switch (`sinkrise.DEFAULT_SWITCH`) its depths
+#   are far within the data's noise of a tight diffrax solve, and its gradient is several times
+#   cheaper, with the same posterior.
+# - 32 panels laid over the save times' window (`window`): the fewest that keep the depth error far
+#   below the data's noise at the fits' posterior draws; 16 were not accurate enough.
+# - `adjoint: False`: the gradient of the discretised value, the one NUTS's acceptance step
+#   evaluates (the exact sensitivities of t(h) differ from it where the value jumps).
+# - no Newton step (`n_newton: 0`): it costs as much per gradient as the panels it saves.
 SOLVER_SETTINGS = {
     "diffrax": {"solver": "diffrax", "rtol": 1e-10, "atol": 1e-12, "max_steps": 512, "n_grid": 48},
     "quadrature": {
@@ -227,26 +189,24 @@ def predict_runs(theta: dict, batch: Batch, base: Params, variant: str, smooth, 
     them."""
     p = params_from(theta, base)
     variant = resolve_model(variant).with_values(theta)
-    opts = dict(SOLVER_SETTINGS[solver])
-    opts.update(solver_options or {})
+    opts = SolverOptions.of(None, **SOLVER_SETTINGS[solver], **(solver_options or {}))
     if n_grid is not None:
-        opts["n_grid"] = n_grid
+        opts = SolverOptions.of(opts, n_grid=n_grid)
 
     return _run_depths(batch.A, batch.f, batch.h0, batch.R, batch.rho_m, batch.H, batch.t, p, variant, smooth, opts)
 
 
 @eqx.filter_jit
-def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts):
+def _run_depths(A, f, h0, R, rho_m, H, t, p, variant, smooth, opts: SolverOptions):
     """The runs' depths, one vmapped solve. Jitted on its own so that its trace, and JAX's
     transformations of it (gradient, batching over draws), are made once per process and shapes,
     and every program that calls it reuses them: the MAP's gradient, NUTS's, the log-likelihood
-    and the predictive. A tiny fit of 5 synthetic runs traced 55.5 s of jaxprs before, 23-29 s
-    with it (2026-12-17, one core, benchmarks/README.md)."""
+    and the predictive (tracing the runs' solve once per fit, not once per program: benchmarks/log.md)."""
 
     def one(A, f, h0, R, rho_m, H, t):
         pr = Params(R=R, rho_m=rho_m, rho_b=p.rho_b, H=H, g=p.g, C=p.C, C_sink=p.C_sink, alpha=p.alpha,
                     beta=p.beta, eta=p.eta, vc=p.vc)  # fmt: skip
-        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, **opts)
+        tr = trajectory(A, f, h0, pr, variant, smooth, save_times=t, options=opts)
         return tr.h
 
     return jax.vmap(one)(A, f, h0, R, rho_m, H, t)

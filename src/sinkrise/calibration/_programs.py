@@ -168,10 +168,8 @@ def potential_and_grad(model_fn, model_args, zs: dict, width: int | None = None)
 
     A fit passes one `width` (its number of MAP starts) to every gradient it needs: the Adam
     steps, the Laplace differences, the screen of prior draws and the chains' starts. So one
-    compiled program serves them all; before, the MAP loop, the screen and the NUTS start were
-    programs of their own, each tracing and compiling the likelihood again (on the 12 lab DEM
-    runs, 1 core: 25 + 19 s (Adam), 8 + 3.5 s (screen), 20 + 14 s (NUTS start) of compiling +
-    tracing, 2026-12-17, benchmarks/README.md). The last block is padded by repeating points."""
+    compiled program serves them all, rather than one per caller, each tracing and compiling the
+    likelihood again. The last block is padded by repeating points."""
     dynamic, static = _split(model_args)
     n = _leading(zs)
     width = n if width is None else int(width)
@@ -402,10 +400,9 @@ def _nuts_programs(model_fn, static, spec: NutsSpec):
 
         def chunk(state, dynamic):
             # the chains one after the other (`lax.map`), each its `spec.chunk` iterations: a
-            # trajectory likelihood's gradient costs in proportion to the points it is taken at
-            # (12 lab runs: 2.19, 4.44, 8.93 ms at 1, 2, 4 points vmapped), so vectorised chains
-            # cost every iteration the longest tree among them times their number, and chains in
-            # turn only the sum of their own trees (benchmarks/README.md, session 43)
+            # trajectory likelihood's gradient costs in proportion to the points it is taken at,
+            # so vectorised chains cost every iteration the longest tree among them times their
+            # number, and chains in turn only the sum of their own trees
             def one_chain(s):
                 def body(s, _):
                     s = sample_kernel(s, model_args=(dynamic,))
@@ -477,8 +474,7 @@ def nuts_chains(model_fn, model_args, z_init: dict, inverse_mass, key, *, warmup
         state = jax.tree_util.tree_map(lambda x: x.reshape(n_dev, -1, *x.shape[1:]), state)
         # laid out over the devices as the chunk's own output is: a first call on the reshaped
         # (one-device) state traced and compiled the chunk a second time (jit's cache keys on
-        # the inputs' sharding): 5.8 s of tracing and 14-17 s of compiling per fit of the 12 lab
-        # DEM runs (2026-12-23, benchmarks/README.md)
+        # the inputs' sharding)
         state = _spread(state)
 
         def chunk(state, dynamic):

@@ -61,8 +61,8 @@ def _form(st: dict) -> str:
 
 
 def _cpu(at) -> str:
-    """The cores a fit's wall times had, as the fit recorded them (fits before 2026-12-18 did not:
-    those ran on the 2-core development machine, beside other jobs or not)."""
+    """The cores a fit's wall times had, as the fit recorded them (older fits do not: those ran
+    on the 2-core development machine, beside other jobs or not)."""
     n, dev = at.get("cpu_cores"), at.get("chain_devices")
     spread = f", chains on {int(dev)} devices" if dev is not None and int(dev) > 1 else ""
     return f" ({int(n)}-core CPU{spread})" if n is not None else " (cores not recorded)"

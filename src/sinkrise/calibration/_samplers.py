@@ -7,7 +7,6 @@ starts with the Laplace covariance as the initial dense mass matrix) or blackjax
 from __future__ import annotations
 
 import time
-from typing import TYPE_CHECKING
 
 import arviz as az
 import jax
@@ -17,13 +16,10 @@ from .._errors_mode import check_fit_error_mode
 from . import _programs as programs
 from ._diagnostics import optima_outside_draws
 from ._map import chain_starts, laplace_covariance, map_fit
-
-if TYPE_CHECKING:  # pragma: no cover
-    from ._fit import FitSettings
+from ._settings import SAMPLERS, FitSettings
+from ._smc import smc_chains
 
 __all__ = ["SAMPLERS", "SamplerFit", "NutsFit", "run_sampler"]
-
-SAMPLERS = ("nuts", "smc")
 
 
 class SamplerFit:
@@ -112,8 +108,6 @@ def _run_sampler(model_fn, model_args, settings: FitSettings, key):
             dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z, width=width,
         )  # fmt: skip
     else:
-        from ._smc import smc_chains
-
         res = smc_chains(model_fn, model_args, k_mcmc, chains=settings.chains, particles=settings.draws,
                          ess_target=settings.smc_ess, num_mcmc_steps=settings.smc_steps,
                          kernel=settings.smc_kernel, progress=settings.progress)  # fmt: skip

@@ -21,10 +21,10 @@ from scipy import stats
 
 from .._params import Params
 from ._diagnostics import dead_chains
-from ._fit import FitSettings
 from ._likelihood import tau_prior, trajectory_likelihood
 from ._model import DEFAULT_SOLVER, FIT_PARAMS, VAR_NAMES, Batch, model, predict_runs, priors
 from ._samplers import run_sampler
+from ._settings import FitSettings
 
 __all__ = ["design_batch", "simulate_design", "sbc", "rank_uniformity"]
 

@@ -1,7 +1,7 @@
 """Tempered sequential Monte Carlo through blackjax: a sampler for multimodal posteriors.
 
 NUTS started round one optimum explores that optimum's basin. On sparse designs the posterior
-of (C, C_sink, beta) is a thin ridge broken into basins by barriers (benchmarks/README.md, SBC v5:
+of (C, C_sink, beta) is a thin ridge broken into basins by barriers (benchmarks/log.md, SBC v5:
 replicate 3 has optima of potential -127.4 and -125.9 behind a barrier of about 145), so the
 chains sit in one basin and the pooled draws are narrower than the posterior. Tempered SMC
 (Del Moral, Doucet & Jasra 2006) moves a population of particles from a reference density to the
@@ -33,7 +33,7 @@ sizes spread over `HMC_LOG_STEP_RANGE` in log below d^(-1/4). It is meant for po
 dimensions, where a random walk's steps shrink as d^(-1/2) and a gradient's as d^(-1/4) (the 24
 of the persistent-lift rate fit, where 25 and 100 random-walk steps per stage did not mix). On
 the bimodal test posterior both kernels give the modes' masses and the evidence
-(tests/test_smc.py; benchmarks/README.md has the figures).
+(tests/test_smc.py; benchmarks/log.md has the figures).
 
 The sum of the stages' log mean incremental weights estimates the log
 marginal likelihood (`log_evidence`; the factors that turn the base densities into the
@@ -52,7 +52,7 @@ After the last population reaches b = 1, one more stage resamples and moves ever
 b = 1, so the returned particles are equally weighted. Particles are kept in ancestor order, so
 arviz's ESS counts the surviving lineages' likeness as autocorrelation (a conservative figure).
 
-Simulation-based calibration on the sparse 3-run design (benchmarks/README.md): v6 calibrated the
+Simulation-based calibration on the sparse 3-run design (benchmarks/log.md): v6 calibrated the
 hand-written sampler this replaces; v7 repeats it with this one (same replicates).
 """
 
