@@ -9,7 +9,7 @@ chains) from the same start on the same three synthetic runs (two noise seeds: t
 sees other data of the same shape). Prints, per fit, the wall time and JAX's backend compile time
 and count (`jax.monitoring`), so the difference is attributed: numpyro re-initialises its kernel
 eagerly on every `run` (`initialize_model` and the vectorised `init_kernel`), which compiles
-again whenever the data change, while `_programs` compiles init and chunk once per shape.
+again whenever the data change, while `programs.nuts_chains` compiles init and chunk once per shape.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ def main():
         t0 = time.perf_counter()
         programs.nuts_chains(model, (b, base, *static), init, None, jax.random.PRNGKey(i), warmup=args.warmup,
                              draws=args.draws, progress=False)  # fmt: skip
-        report("sinkrise _programs", i, t0)
+        report("sinkrise programs.nuts_chains", i, t0)
 
 
 if __name__ == "__main__":

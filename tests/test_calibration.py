@@ -704,8 +704,7 @@ def _twin_peaks(width):
 def test_optima_outside_the_draws_are_reported():
     """Chains stuck in one of two equal modes: the MAP end point in the other is reported; end points
     inside the sampled mode are not (that a report fails `diagnostics` is the next test)."""
-    from sinkrise.calibration import MapResult, optima_outside_draws
-    from sinkrise.calibration import _programs as programs
+    from sinkrise.calibration import MapResult, optima_outside_draws, programs
 
     args = (jnp.asarray(0.3),)
     ends = {"x": jnp.asarray([4.0, 3.95, -4.0])}

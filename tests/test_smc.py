@@ -12,8 +12,7 @@ import numpyro.distributions as dist
 import pytest
 from scipy import integrate, stats
 
-from sinkrise.calibration import FitSettings, _smc, map_fit
-from sinkrise.calibration import _programs as programs
+from sinkrise.calibration import FitSettings, _smc, map_fit, programs
 
 
 def bimodal(y):
@@ -128,6 +127,12 @@ def test_smc_settings_errors():
         _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), kernel="mala", progress=False)
     with pytest.raises(ValueError, match="`particles` >= 2"):
         _smc.smc_chains(bimodal, (jnp.asarray(4.0),), jax.random.PRNGKey(0), particles=1, progress=False)
+
+
+def test_every_sampler_fit_settings_accepts_has_a_step_in_the_registry():
+    from sinkrise.calibration import _samplers
+
+    assert tuple(_samplers.SAMPLER_STEPS) == _samplers.SAMPLERS
 
 
 def test_smc_population_without_support_is_an_error():

@@ -12,7 +12,7 @@ import numpy as np
 from jax.flatten_util import ravel_pytree
 
 from .._registry import MODELS
-from . import _programs as programs
+from ._chains import Chains
 from ._map import MapResult
 from ._model import REPORTED
 
@@ -29,7 +29,7 @@ def dead_chains(fit) -> np.ndarray:
     return div.all(axis=1)
 
 
-def optima_outside_draws(fit: MapResult, chains: programs.Chains) -> list[dict]:
+def optima_outside_draws(fit: MapResult, chains: Chains) -> list[dict]:
     """The MAP fit's end points that the chains did not reach: potential below the median
     potential of the draws, and a Mahalanobis distance from the draws' mean (in the draws'
     covariance, unconstrained coordinates) beyond that of every draw. A unimodal posterior has no

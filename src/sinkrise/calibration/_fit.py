@@ -1,7 +1,7 @@
 """Fitting trajectories: `FitSettings` and `calibrate` (a MAP point estimate with optax, then
 NUTS with several chains or, `FitSettings.sampler = "smc"`, blackjax's tempered SMC; `_samplers`),
 packaged as an arviz InferenceData with the run metadata (`_meta`) and provenance. The pieces
-live one concept per module: `_programs` (log density and compiled programs), `_map` (MAP and
+live one concept per module: `_density` (the compiled log density), `_map` (MAP and
 Laplace), `_samplers`, `_diagnostics`, `_io`.
 
 Sparse designs can give multimodal posteriors (benchmarks/log.md, SBC). The MAP fit therefore
@@ -25,12 +25,13 @@ from .._devices import _cores
 from .._params import Params
 from .._provenance import source_commit
 from ..data import TrajectorySet
-from . import _programs as programs
+from . import _density as density
 from ._diagnostics import dead_chains, diagnostics, optima_outside_draws
 from ._io import file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
 from ._model import REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
+from ._nuts import chain_devices
 from ._samplers import NutsFit, SamplerFit, run_sampler
 from ._settings import SAMPLERS, FitSettings
 
@@ -81,8 +82,8 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
         "wall_time_map_s": timing["map"],
         "wall_time_sampling_s": timing["sample"],
         "cpu_cores": _cores(),  # the cores the wall times had (a process pinned with taskset has fewer)
-        # the devices the NUTS chains ran on (`programs.chain_devices`)
-        **({"chain_devices": programs.chain_devices(settings.chains)} if settings.sampler == "nuts" else {}),
+        # the devices the NUTS chains ran on (`_nuts.chain_devices`)
+        **({"chain_devices": chain_devices(settings.chains)} if settings.sampler == "nuts" else {}),
         **({"wall_time_nuts_s": timing["nuts"]} if "nuts" in timing else {}),
         **{k: json.dumps(v) for k, v in timing.items() if k.startswith("smc_")},
         "map_optima_outside_draws": json.dumps(timing.get("optima_outside_draws", [])),
@@ -108,11 +109,11 @@ def calibrate(data: TrajectorySet, settings: FitSettings = FitSettings(), base: 
     take = np.arange(n) if every else np.linspace(0, n - 1, settings.ppc_draws).astype(int)
     run_ids = [r.run_id for r in data.runs]
     # the posterior predictive and the pointwise log likelihood of every draw from one trace of the
-    # model (one compiled program, `programs.predictive_log_likelihood`); a thinned predictive keeps
+    # model (one compiled program, `density.predictive_log_likelihood`); a thinned predictive keeps
     # `take` of the draws. A solver breakdown at a draw is NaN (`sinkrise._errors_mode`), so both
     # are checked: no NaN reaches the file. The prior and support factors are not data: LOO sees
     # the trajectories only.
-    draws, ll = programs.predictive_log_likelihood(
+    draws, ll = density.predictive_log_likelihood(
         model, (*args, False, settings.solver, settings.likelihood), samples, k_pp, {"h": batch.h}
     )
     pp = np.asarray(draws["h"])[take]

@@ -11,7 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from . import _programs as programs
+from . import _density as density
+from ._optimise import adam_map, lbfgs_map
 
 __all__ = ["MapResult", "map_fit", "laplace_covariance", "chain_starts", "LBFGS_ITERATIONS"]
 
@@ -37,7 +38,7 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     """Maximum a posteriori of `model_fn(*model_args)` by Adam on the unconstrained parameters,
     from `n_starts` starts run in parallel: the prior median and the `n_starts - 1` best (lowest
     potential) of `n_screen` independent prior draws; then up to `polish` L-BFGS iterations from
-    every Adam end (`programs.lbfgs_map`). The best end point wins.
+    every Adam end (`_optimise.lbfgs_map`). The best end point wins.
 
     Adam finds basins; it does not reach their floor: on the lab DEM runs its best end lies tens
     of nats above the optimum that L-BFGS then reaches, for about twice the gradient evaluations
@@ -55,30 +56,30 @@ def map_fit(model_fn, model_args, key, steps: int = 400, learning_rate: float = 
     Adam and L-BFGS: the best start is then the point estimate (enough for SMC, which starts from
     the prior and uses the MAP only for the multimodality check). It does not make the chains
     visit every mode: `optima_outside_draws` reports the ones they miss. The compiled
-    programs are shared by every fit of the same shape (`_programs`)."""
+    programs are shared by every fit of the same shape (`_density`)."""
     k_med, k_draw = jax.random.split(key)
-    z_med = programs.prior_median_z(model_fn, model_args, k_med)
+    z_med = density.prior_median_z(model_fn, model_args, k_med)
     starts = jax.tree_util.tree_map(lambda v: v[None], z_med)
     if n_starts > 1:
-        draws = programs.prior_draws_z(model_fn, model_args, k_draw, max(int(n_screen), n_starts - 1))
+        draws = density.prior_draws_z(model_fn, model_args, k_draw, max(int(n_screen), n_starts - 1))
         # in blocks of n_starts through the gradient program that Adam steps with: no program of its own
-        pe = np.asarray(programs.potential(model_fn, model_args, draws, width=n_starts))
+        pe = np.asarray(density.potential(model_fn, model_args, draws, width=n_starts))
         best = np.argsort(np.where(np.isfinite(pe), pe, np.inf), kind="stable")[: n_starts - 1]
         picked = jax.tree_util.tree_map(lambda v: v[best], draws)
         starts = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b]), starts, picked)
     if steps > 0:
-        xs, losses, final = programs.adam_map(model_fn, model_args, starts, steps, learning_rate)
+        xs, losses, final = adam_map(model_fn, model_args, starts, steps, learning_rate)
         if polish > 0:
-            xs, more, final = programs.lbfgs_map(model_fn, model_args, xs, polish, width=n_starts)
+            xs, more, final = lbfgs_map(model_fn, model_args, xs, polish, width=n_starts)
             losses = np.concatenate([np.asarray(losses), more], axis=1)  # numpy: no program per length
     else:  # no optimisation (e.g. before SMC, which needs no MAP): the best start is the point estimate
-        final = programs.potential(model_fn, model_args, starts, width=n_starts)
+        final = density.potential(model_fn, model_args, starts, width=n_starts)
         final = jnp.where(jnp.isfinite(final), final, jnp.inf)
         xs, losses = starts, final[:, None]
     best = int(jnp.argmin(final))
     z = jax.tree_util.tree_map(lambda x: x[best], xs)
     values = jax.tree_util.tree_map(
-        lambda x: x[0], programs.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()})
+        lambda x: x[0], density.constrain(model_fn, model_args, {k: v[None] for k, v in z.items()})
     )
 
     return MapResult(dict(values), z, np.asarray(losses[best]), np.asarray(final), dict(xs))
@@ -96,7 +97,7 @@ def laplace_covariance(model_fn, model_args, z: dict, eps: float = 1e-3, width: 
     d = flat.size
     steps = jnp.concatenate([jnp.eye(d), -jnp.eye(d)]) * eps
     points = jax.vmap(unravel)(flat + steps)
-    _, grads = programs.potential_and_grad(model_fn, model_args, points, width)
+    _, grads = density.potential_and_grad(model_fn, model_args, points, width)
     g = np.asarray(jax.vmap(lambda gi: ravel_pytree(gi)[0])(grads))
     H = (g[:d] - g[d:]) / (2 * eps)
     H = 0.5 * (H + H.T)

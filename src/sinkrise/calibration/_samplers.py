@@ -1,7 +1,7 @@
 """The samplers behind one interface, `run_sampler(model_fn, model_args, settings, key)`:
-multi-start MAP, then NUTS (numpyro's kernel, `programs.nuts_chains`, from Laplace-dispersed
-starts with the Laplace covariance as the initial dense mass matrix) or blackjax's tempered SMC
-(`_smc.smc_chains`); either way a `SamplerFit` with numpyro-like accessors and
+multi-start MAP, then the step the registry `SAMPLER_STEPS[settings.sampler]` names: NUTS
+(numpyro's kernel, `_nuts.nuts_chains`, from Laplace-dispersed starts with the Laplace covariance
+as the initial dense mass matrix) or blackjax's tempered SMC (`_smc.smc_chains`); either way a `SamplerFit` with numpyro-like accessors and
 `to_inference_data`. Solver breakdowns inside a fit are rejections (NaN: `sinkrise._errors_mode`)."""
 
 from __future__ import annotations
@@ -13,25 +13,27 @@ import jax
 import numpy as np
 
 from .._errors_mode import check_fit_error_mode
-from . import _programs as programs
+from . import _density as density
+from ._chains import Chains
 from ._diagnostics import optima_outside_draws
 from ._map import chain_starts, laplace_covariance, map_fit
+from ._nuts import nuts_chains
 from ._settings import SAMPLERS, FitSettings
 from ._smc import smc_chains
 
-__all__ = ["SAMPLERS", "SamplerFit", "NutsFit", "run_sampler"]
+__all__ = ["SAMPLERS", "SAMPLER_STEPS", "SamplerFit", "NutsFit", "run_sampler"]
 
 
 class SamplerFit:
-    """A finished fit (NUTS or SMC): the chains (`programs.Chains`), their constrained samples (every
+    """A finished fit (NUTS or SMC): the chains (`Chains`), their constrained samples (every
     latent and deterministic site, leading axes (chain, draw)) and the model they sampled.
     `get_samples` / `get_extra_fields` read like numpyro's `MCMC`."""
 
-    def __init__(self, chains: programs.Chains, model_fn, model_args, sampler: str = "nuts"):
+    def __init__(self, chains: Chains, model_fn, model_args, sampler: str = "nuts"):
         self.chains, self.model_fn, self.model_args, self.sampler = chains, model_fn, model_args, sampler
         n_chains, n_draws = chains.diverging.shape
         flat = {k: np.asarray(v).reshape(n_chains * n_draws, *v.shape[2:]) for k, v in chains.z.items()}
-        values = programs.constrain(model_fn, model_args, flat)
+        values = density.constrain(model_fn, model_args, flat)
         self.samples = {k: np.asarray(v).reshape(n_chains, n_draws, *v.shape[1:]) for k, v in values.items()}
 
     def get_samples(self, group_by_chain: bool = False) -> dict:
@@ -65,7 +67,7 @@ class SamplerFit:
             if isinstance(log_likelihood, dict):
                 raw = names = log_likelihood
             else:
-                raw = programs.log_likelihood(self.model_fn, self.model_args, self.get_samples())
+                raw = density.log_likelihood(self.model_fn, self.model_args, self.get_samples())
                 names = raw if log_likelihood is True else log_likelihood
             ll = {k: np.asarray(raw[k]).reshape(n_chains, n_draws, *raw[k].shape[1:]) for k in names}
         return az.from_dict(posterior=self.samples, sample_stats=stats, log_likelihood=ll, observed_data=observed,
@@ -89,36 +91,50 @@ def run_sampler(model_fn, model_args, settings: FitSettings, key):
     return _run_sampler(model_fn, model_args, settings, key)
 
 
+def _nuts(model_fn, model_args, settings: FitSettings, fit, key):
+    """NUTS after the MAP: a Laplace covariance at the MAP as the initial (dense) inverse mass
+    matrix, chains started from independent draws of that Laplace approximation."""
+    # every gradient of the fit in blocks of the MAP's starts: one compiled gradient program
+    width = settings.map_starts
+    cov = laplace_covariance(model_fn, model_args, fit.z, width=width) if settings.dense_mass else None
+    z_init = chain_starts(fit.z, cov, jax.random.fold_in(key, 1), settings.chains, settings.init_spread)
+    chains = nuts_chains(
+        model_fn, model_args, z_init, cov, key, warmup=settings.warmup, draws=settings.draws,
+        target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
+        dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z, width=width,
+    )  # fmt: skip
+    return chains, {"mass_init": "laplace" if cov is not None else "identity"}
+
+
+def _smc(model_fn, model_args, settings: FitSettings, fit, key):
+    """Tempered SMC (blackjax) from the sample sites' base densities; the MAP serves the
+    multimodality check and the provenance only."""
+    res = smc_chains(model_fn, model_args, key, chains=settings.chains, particles=settings.draws,
+                     ess_target=settings.smc_ess, num_mcmc_steps=settings.smc_steps,
+                     kernel=settings.smc_kernel, progress=settings.progress)  # fmt: skip
+    extra = {"mass_init": "none (smc)", "smc_betas": [b.tolist() for b in res.betas],
+             "smc_log_evidence": res.log_evidence.tolist(), "smc_stages": res.stages.tolist(),
+             "smc_acceptance": res.acceptance.tolist()}  # fmt: skip
+    return res.chains, extra
+
+
+# The sampler registry: name -> step run after the MAP, `(model_fn, model_args, settings, map
+# result, key) -> (Chains, provenance extras)`; `FitSettings.sampler` is one of its names.
+# A new sampler is one function here and its name in `_settings.SAMPLERS`.
+SAMPLER_STEPS = {"nuts": _nuts, "smc": _smc}
+
+
 def _run_sampler(model_fn, model_args, settings: FitSettings, key):
     k_map, k_mcmc = jax.random.split(key)
     t0 = time.perf_counter()
     fit = map_fit(model_fn, model_args, k_map, steps=settings.map_steps, n_starts=settings.map_starts)
-    nuts = settings.sampler == "nuts"
-    # every gradient of the fit in blocks of the MAP's starts: one compiled gradient program
-    width = settings.map_starts
-    cov = laplace_covariance(model_fn, model_args, fit.z, width=width) if (settings.dense_mass and nuts) else None
     t_map = time.perf_counter() - t0
     t0 = time.perf_counter()
-    extra = {}
-    if nuts:
-        z_init = chain_starts(fit.z, cov, jax.random.fold_in(k_mcmc, 1), settings.chains, settings.init_spread)
-        chains = programs.nuts_chains(
-            model_fn, model_args, z_init, cov, k_mcmc, warmup=settings.warmup, draws=settings.draws,
-            target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
-            dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z, width=width,
-        )  # fmt: skip
-    else:
-        res = smc_chains(model_fn, model_args, k_mcmc, chains=settings.chains, particles=settings.draws,
-                         ess_target=settings.smc_ess, num_mcmc_steps=settings.smc_steps,
-                         kernel=settings.smc_kernel, progress=settings.progress)  # fmt: skip
-        chains = res.chains
-        extra = {"smc_betas": [b.tolist() for b in res.betas], "smc_log_evidence": res.log_evidence.tolist(),
-                 "smc_stages": res.stages.tolist(), "smc_acceptance": res.acceptance.tolist()}  # fmt: skip
+    chains, extra = SAMPLER_STEPS[settings.sampler](model_fn, model_args, settings, fit, k_mcmc)
     result = SamplerFit(chains, model_fn, model_args, sampler=settings.sampler)
     t_sample = time.perf_counter() - t0
-    timing = {"map": t_map, "sample": t_sample, "sampler": settings.sampler,
-              "mass_init": "laplace" if cov is not None else ("identity" if nuts else "none (smc)"),
+    timing = {"map": t_map, "sample": t_sample, "sampler": settings.sampler, "mass_init": extra.pop("mass_init"),
               "optima_outside_draws": optima_outside_draws(fit, chains), **extra}  # fmt: skip
-    if nuts:
+    if settings.sampler == "nuts":
         timing["nuts"] = t_sample
     return result, fit, timing

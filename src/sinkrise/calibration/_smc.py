@@ -72,7 +72,8 @@ from blackjax.smc.resampling import systematic
 from numpyro.distributions import biject_to
 
 from .._compile_cache import static_key
-from . import _programs as programs
+from . import _density as density
+from ._chains import Chains
 
 __all__ = ["SmcError", "SmcResult", "log_density_split", "smc_chains"]
 
@@ -111,7 +112,7 @@ def _dim(layout) -> int:
 
 def _reference(sites, layout, x):
     """log q at one flat unconstrained point x (d,): the sample sites' own densities with the
-    Jacobian, the density `programs.prior_draws_z` draws from."""
+    Jacobian, the density `density.prior_draws_z` draws from."""
     z = _unravel(x, layout)
     total = 0.0
     for name, fn in sites.items():
@@ -123,7 +124,7 @@ def _reference(sites, layout, x):
 
 def _densities(model_fn, dynamic, static, sites, layout):
     """(log q, log p/q) at one flat point, the second floored at -1e30 where it is not finite."""
-    potential = programs._potential(model_fn, dynamic, static)
+    potential = density._potential(model_fn, dynamic, static)
 
     def log_q(x):
         return _reference(sites, layout, x)
@@ -136,14 +137,14 @@ def _densities(model_fn, dynamic, static, sites, layout):
 
 
 def _setup(model_fn, model_args):
-    dynamic, static = programs._split(model_args)
-    sites = programs._latent_sites(model_fn, dynamic, static)
+    dynamic, static = density._split(model_args)
+    sites = density._latent_sites(model_fn, dynamic, static)
     return dynamic, static, sites, _layout(sites)
 
 
 @eqx.filter_jit
 def _split_batch(model_fn, dynamic, static, layout, flat):
-    sites = programs._latent_sites(model_fn, dynamic, static)
+    sites = density._latent_sites(model_fn, dynamic, static)
     log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
     return jax.vmap(log_q)(flat), jax.vmap(log_ratio)(flat)
 
@@ -172,7 +173,7 @@ def _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, ke
     """blackjax's adaptive tempered SMC with random-walk moves tuned from the particles
     (`inner_kernel_tuning`), or HMC moves with the particles' covariance as inverse mass matrix
     and a step size per particle tuned before each stage (`pretuning`, below)."""
-    sites = programs._latent_sites(model_fn, dynamic, static)
+    sites = density._latent_sites(model_fn, dynamic, static)
     log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
     d = _dim(layout)
     if kernel == "rw":
@@ -240,7 +241,7 @@ def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel="
 
         def init(X, dynamic):  # -> (SMC states, log p/q floored, log q + log p/q: log p where finite)
             alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel, X.shape[1])
-            sites = programs._latent_sites(model_fn, dynamic, static)
+            sites = density._latent_sites(model_fn, dynamic, static)
             log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
             states = jax.vmap(alg.init)(X)
             ratio = jax.vmap(jax.vmap(log_ratio))(X)
@@ -267,14 +268,14 @@ def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel="
 
 
 class SmcResult(NamedTuple):
-    """Tempered SMC output: `chains` (a `programs.Chains`, leading axes (population, particle):
+    """Tempered SMC output: `chains` (a `Chains`, leading axes (population, particle):
     `z` the final particles, `potential_energy` theirs, `diverging` all False, `num_steps` the
     Metropolis steps per stage (HMC: its leapfrog steps), `accept_prob` the last stage's
     acceptance rate, `step_size` the proposal's scale s 2.38 / sqrt(d), HMC's step s d^(-1/4)), `betas` the tempering schedule of every population (a list of
     arrays, each from 0 to 1), `log_evidence` per population, `stages` per population, and
     `acceptance` the mean Metropolis acceptance rate of every stage (mean over populations)."""
 
-    chains: programs.Chains
+    chains: Chains
     betas: list
     log_evidence: np.ndarray
     stages: np.ndarray
@@ -302,7 +303,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     d = _dim(layout)
     init, stage = _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel)
     k_init, k_run = jax.random.split(key)
-    z0 = programs.prior_draws_z(model_fn, model_args, k_init, chains * particles)
+    z0 = density.prior_draws_z(model_fn, model_args, k_init, chains * particles)
     X = jnp.reshape(_ravel(z0, layout, 1), (chains, particles, d))
     states, ratio, _ = init(X, dynamic)
     alive = np.asarray(ratio) > 0.5 * _FLOOR
@@ -345,7 +346,7 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     z = _unravel(X, layout)
     # minus the log density of the final particles: the init program again (same shapes, no compile)
     pe = -np.asarray(init(jnp.asarray(X), dynamic)[2])
-    ch = programs.Chains(z=z, diverging=np.zeros((chains, particles), bool),
+    ch = Chains(z=z, diverging=np.zeros((chains, particles), bool),
                          num_steps=np.full((chains, particles), num_mcmc_steps * (HMC_LEAPFROG if kernel == "hmc" else 1)),
                          accept_prob=np.repeat(np.asarray(acc)[:, None], particles, axis=1),
                          step_size=np.repeat(np.asarray(scale)[:, None] * _first_scale(kernel, d), particles, axis=1),
