@@ -47,7 +47,7 @@ SWITCH = FitSettings().switch
 
 def solve_run(p, A, f, h0, t_obs):
     """Depths at t_obs; held at the surface, bottom or sign change once reached. The A/B switch is
-    the fit's (`FitSettings().switch`, the soft one since 2026-12-18)."""
+    the fit's (`FitSettings().switch`, the soft one since it was introduced)."""
     eom = NumpyEoM(p, A, f, "derived", width=SMOOTH, switch=SWITCH)
     R, H = float(p.R), float(p.H)
     d0 = np.sign(eom(0, [h0])[0])

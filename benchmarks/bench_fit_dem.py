@@ -6,8 +6,8 @@ of the issue, c709ea1), one after the other on the same machine.
 
 The default is `fit_dem.py`'s own fit (4 chains x (300 + 300), what the script runs and its
 report shows: about 5 min with this engine on the 2-core machine, 24 min with c709ea1's).
-`--chains 2 --warmup 150 --draws 150`, the size earlier sessions timed, is mostly compiling: a
-figure for the fixed costs, not the headline (benchmarks/log.md, session 43).
+`--chains 2 --warmup 150 --draws 150`, the size timed before, is mostly compiling: a
+figure for the fixed costs, not the headline (benchmarks/log.md).
 
 The reference is checked out with `git worktree` into a temporary folder and run from there with
 its own `src/` first on the path; both write their posteriors and report into temporary folders

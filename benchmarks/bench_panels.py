@@ -7,7 +7,7 @@
 runs solved with the quadrature at each panel count (`SOLVER_SETTINGS["quadrature"]` otherwise)
 against diffrax at rtol 1e-12, atol 1e-14; prints the largest and the median over the draws of each
 draw's worst depth error. `--whole-path` adds each panel count with the panels spread over the
-whole path to its stop (`window=False`, the layout before session 44) beside the save window's.
+whole path to its stop (`window=False`, the earlier layout) beside the save window's.
 
 `fit`: the fit of `inference/predict_dem.py` (12 lab runs, 2 chains x (300 + 300), seed 0, MAP 8
 starts) once per panel count, one after the other in fresh processes (pin them with `taskset`), and

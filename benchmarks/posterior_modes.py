@@ -16,8 +16,8 @@ prints, on one potential (the fit's numpyro model on `--data`, unconstrained coo
   along that site's unconstrained coordinate, and the log likelihood of each run that moves by
   more than 0.1 there: a kink, and which run makes it.
 
-Session 46 (benchmarks/log.md) ran it on the `paper` fits of the 12 lab DEM runs at seeds 0 and
-2; session 47 probed the highest of them along v_inf (`--probe v_inf --step 5e-5`).
+benchmarks/log.md has its runs on the `paper` fits of the 12 lab DEM runs at seeds 0 and 2, and a
+probe of the highest of them along v_inf (`--probe v_inf --step 5e-5`).
 """
 
 from __future__ import annotations

@@ -14,9 +14,9 @@ from pathlib import Path
 # Compile fast, run a little slower: the suite's time is XLA compiling many small fitting programs
 # once each (a tiny fit of one DEM run spends ~100 of its ~140 s compiling). With LLVM's backend
 # optimisation off, one such fit compiled 2.5-3x faster and a likelihood gradient ran 1.6x slower
-# (2026-12-15, /tmp measurements quoted in benchmarks/log.md). Results do not depend on it (no
+# (/tmp measurements quoted in benchmarks/log.md). Results do not depend on it (no
 # fast-math either way). XLA's CPU fusion emitters off and codegen in one piece: on the 5-run
-# synthetic likelihood (one core, 2026-12-17) compiling its gradient took 3.3 s against 16.6 s with
+# synthetic likelihood (one core) compiling its gradient took 3.3 s against 16.6 s with
 # the optimisation flags alone (diffrax: 7.7 s against 25.5 s), at about the same run time; the two
 # fit tests `test_sbc_replicates_tiny` and the SMC calibrate test together took 237 s against 314 s
 # (side by side, serial). Set only where the caller has not chosen XLA flags; inherited by the CLI

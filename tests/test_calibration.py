@@ -241,17 +241,17 @@ def test_calibrate_cli_errors(tmp_path, synthetic):
 
 # The quadrature likelihood (32 panels: within 3e-6 m of diffrax, against 2 mm noise; the diffrax
 # likelihood is fitted end to end by the SBC test). Since the fit shares one gradient program
-# (session 14) its time is NUTS running, not compiling. It was 2 chains x (300 + 500) (vectorised
+# its time is NUTS running, not compiling. It was 2 chains x (300 + 500) (vectorised
 # chains move in lockstep, so 2 long chains were cheaper than 4 short ones); now 4 chains, the fewest
 # R-hat's authors recommend for its 1.01 threshold: at 2 chains the estimate is noisy at this ESS
 # (~450): the 32-panel likelihood gave R-hat 1.016 on v_inf with every truth inside its HDI, and
-# 4 x (300 + 250), the same 1000 draws, 1.006 in 6 min 16 s on a core shared with a fit (2026-12-20).
+# 4 x (300 + 250), the same 1000 draws, 1.006 in 6 min 16 s on a core shared with a fit.
 # 250 draws a chain was still too few for the threshold: the largest of 7 rank-normalised R-hats of
 # 4 independent AR(1) chains with this fit's ESS (about 0.6 per draw) is >= 1.01 a quarter of the time
 # at 250 draws, 2 % at 400 and never in 200 trials at 1000, and after the one-call-site quadrature
 # (8235052, values changed by 1e-15) this fit gave 1.011 (on CI and here at seed 0; 1.006 at seed 2;
 # at 400 draws 1.004-1.013 over seeds 0-2). At 1000 draws seeds 0-3 gave 1.0029-1.0039 with bulk
-# ESS >= 1862, 301-343 s on one core (188 s at 250 draws), 2026-12-21.
+# ESS >= 1862, 301-343 s on one core (188 s at 250 draws).
 RECOVERY_CHAINS, RECOVERY_DRAWS = 4, 1000
 RECOVERY_SETTINGS = ["--model", "derived", "--chains", str(RECOVERY_CHAINS), "--warmup", "300", "--draws",
                      str(RECOVERY_DRAWS), "--seed", "0", "--solver", "quadrature"]  # fmt: skip
@@ -342,7 +342,7 @@ def test_paper_claims_likelihood(tmp_path):
     # jitted: evaluated eagerly, every diffrax loop is compiled piecemeal on each call (minutes)
     value, grad = jax.jit(jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base)))(theta)
     assert np.isfinite(float(value)) and all(np.isfinite(float(g)) for g in grad.values())
-    # the fates' end depths by diffrax (the claims fits' solver before 2026-12-21) give the same
+    # the fates' end depths by diffrax (the claims fits' earlier solver) give the same
     # likelihood and gradient as the default quadrature (measured: equal to 1e-13)
     ref = jax.jit(jax.value_and_grad(lambda th: claims_log_likelihood(th, claims, base, solver="diffrax")))(theta)
     np.testing.assert_allclose(float(ref[0]), float(value), rtol=1e-6)

@@ -187,7 +187,7 @@ def test_cli_demo_tiny(tmp_path):
     """The main job (the README's first command) at a tiny size: every promised file, a page that
     links them and states the diagnostics (and, for this unconverged run, says to run longer), and
     no overwrite of an existing folder. Its time is compiling the 12-run fit, PPC and sensitivity
-    programs (372 s beside two other jobs at full XLA optimisation, 2026-12-15); the calibrate
+    programs (372 s beside two other jobs at full XLA optimisation); the calibrate
     notebook's tiny fit is the same fit and loads them from the session's compilation cache."""
     from sinkrise.cli import main
 

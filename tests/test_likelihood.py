@@ -265,7 +265,7 @@ def test_ppc_plane_is_drawn_in_the_fitted_runs_own_setup(tmp_path):
 def test_the_likelihood_solver_is_accurate_where_a_run_crosses_the_regime_switch():
     """The fit's diffrax tolerances (`SOLVER_SETTINGS`) against a much tighter solve, on the lab run
     that crosses the smoothed A/B switch (A = 0.1 m, 8 Hz) at the `persistent-lift` MAP of
-    2026-12-18: at rtol 1e-6 the error was 2.5e-5 m and made the log density rough (see the
+    At rtol 1e-6 the error was 2.5e-5 m and made the log density rough (see the
     comment at SOLVER_SETTINGS)."""
     from sinkrise.calibration import SOLVER_SETTINGS, params_from
     from sinkrise.data import load

@@ -454,7 +454,7 @@ def test_hybrid_persistent_map_recovers_the_depth_exponent_of_the_rise():
 
 
 HYBRID_NUTS_XFAIL = pytest.mark.xfail(
-    reason="measured 2026-12-15: the truths lie inside the 94 % HDI, but the 2 chains disagree (R-hat 1.83 on "
+    reason="measured: the truths lie inside the 94 % HDI, but the 2 chains disagree (R-hat 1.83 on "
     "the correction): on 7 runs the sink exponents and the Gamma exponent trade against C (the MAP gives 0.55 and "
     "C = 2060 N/m against the truth's 0.4 and 1600), a ridge 2 x (300 + 300) NUTS does not mix along"
 )

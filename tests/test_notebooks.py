@@ -12,7 +12,7 @@ from nbclient import NotebookClient
 NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
 EXPECTED = {"quickstart", "explore", "calibrate", "sensitivity", "claims", "dem-data"}
 # run by `.ci/run` after the default run (`-m extended`): each spends 1-4 min compiling fits and
-# grids in its own kernel (2026-12-17, 2-core machine: claims 246 s, sensitivity 122 s, calibrate 106 s,
+# grids in its own kernel (2-core machine: claims 246 s, sensitivity 122 s, calibrate 106 s,
 # quickstart 74 s); explore and dem-data stay in the default run
 EXTENDED = {"quickstart", "calibrate", "sensitivity", "claims"}
 
@@ -30,7 +30,7 @@ def test_every_notebook_is_here_and_clean():
 def _param(path):
     # the calibrate notebook's tiny fit is the demo's (12 lab runs, 1 x (10 + 10), 2 MAP starts x
     # 20): in the demo test's worker, after it, its programs come from the session's compilation
-    # cache (2026-12-17, one core: 164 s warm against 293 s for the former 1-run tiny fit, cold)
+    # cache (one core: 164 s warm against 293 s for the former 1-run tiny fit, cold)
     marks = [pytest.mark.xdist_group("demo-fit")] if path.stem == "calibrate" else []
     if path.stem in EXTENDED:
         marks.append(pytest.mark.extended)

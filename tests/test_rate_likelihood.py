@@ -188,7 +188,7 @@ def test_calibrate_and_ppc_with_the_rate_likelihood(tmp_path, runs):
     post = tmp_path / "post.nc"
     # 50 warmup steps, not 20: NUTS adapts a step of ~0.01 here (the rate spread's funnel); after 20
     # it still had 0.05-0.3 and 9-20 of 20 draws diverged, and seed 0 died under the test flags at
-    # 7ccd24e, whose last digits moved the path. With 50, seeds 0-5 gave 0-2 divergences (2026-12-22).
+    # 7ccd24e, whose last digits moved the path. With 50, seeds 0-5 gave 0-2 divergences.
     args = ["calibrate", str(data), "--model", "derived", "--likelihood", "rate", "--chains", "1", "--warmup", "50",
             "--draws", "20", "--map-starts", "2", "--map-steps", "50", "--quiet", "--out", str(post)]  # fmt: skip
     assert main(args) == 0

@@ -1,5 +1,5 @@
 """The smooth model's A/B switch (`Model.switch`): "clipped" (the form of every fit made before
-2026-12-18) leaves a square-root cusp in dh/dt where A omega = v_c(h); "soft" (the default since)
+the soft switch) leaves a square-root cusp in dh/dt where A omega = v_c(h); "soft" (the default since)
 evaluates the B branch at a smooth minimum of r = v_c / (A omega) and 1, which does not. Checked at
 the point that made the likelihood rough: `persistent-lift` at its archived posterior median on
 lab A = 0.1 m, 8 Hz (benchmarks/log.md, "The smooth model's A/B switch")."""
@@ -113,10 +113,10 @@ def test_quadrature_meets_diffrax_on_the_run_that_crosses_the_switch(median_poin
 
 
 def test_fits_record_their_switch_and_are_predicted_with_it(median_point):
-    """A fit that records no switch (every archive before 2026-12-18) is read back as "clipped";
+    """A fit that records no switch (every archive made before it was recorded) is read back as "clipped";
     FitSettings records its own and refuses an unknown one, naming it."""
     idata, _, _ = median_point
-    assert idata.posterior.attrs["smooth_switch"] == "soft"  # refitted 2026-12-18 with the soft switch
+    assert idata.posterior.attrs["smooth_switch"] == "soft"  # refitted with the soft switch
     assert fitted_model(idata)[0].switch == "soft"
     old = az.from_netcdf(ARCHIVE.with_name("speed-amplitude-ratchet-iid-seed1.nc"))  # fitted before the choice
     assert "smooth_switch" not in old.posterior.attrs

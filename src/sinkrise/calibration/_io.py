@@ -67,7 +67,7 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     (`SOLVER_SETTINGS`: its panels, scan and window, recorded as `solver_settings`) are not
     compared: they are its discretisation, each change of which was measured to move the
     likelihood's depths by about 1e-4 m at most (`SOLVER_SETTINGS`' comment; benchmarks/log.md,
-    sessions 24 and 44), so a fit made before one still stands for the fit asked
+    the solver entries), so a fit made before one still stands for the fit asked
     (docs/dem-prediction.md lists each reused fit's)."""
     attrs = idata.posterior.attrs
     try:
