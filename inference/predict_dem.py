@@ -146,7 +146,7 @@ def score_left_out(idata, run, train: TrajectorySet, n_pred: int, commit: str) -
     """The archive entry of a leave-one-run-out refit `idata`: its prediction of the left-out `run`."""
     pred = predict_trajectories(idata, TrajectorySet([run], train.attrs).validate(), n_draws=n_pred)
     fit = {k: idata.posterior.attrs[k] for k in _FIT_ATTRS if k in idata.posterior.attrs}
-    fit["runs_meta"] = json.dumps(runs_of(idata))
+    fit["runs_meta"] = json.dumps([{"run_id": r["run_id"]} for r in runs_of(idata)])  # what reuse_mismatch compares
     return {"lpd": float(log_predictive_density(pred)[0]), "scores": run_scores(pred)[0], "rhat": max_rhat(idata),
             "n_pred": n_pred, "fit": fit, "scored_at": commit}  # fmt: skip
 
