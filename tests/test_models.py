@@ -314,23 +314,17 @@ def test_hybrid_prior_predictive_correction_is_centred_on_zero():
 
 
 def test_hybrid_weights_change_the_trajectory_and_non_finite_ones_are_rejected(paper):
-    a = sr.simulate(
-        0.05,
-        4.0,
-        0.3,
-        paper,
-        sr.make_model("hybrid", correction=np.array([[0.0] * 3, [0.5, 0.0, 0.0]])),
-        t1=5.0,
-        n_save=11,
-    )
-    b = sr.simulate(
-        0.05,
-        4.0,
-        0.3,
-        paper,
-        sr.make_model("hybrid", correction=np.array([[0.0] * 3, [0.9, 0.0, 0.0]])),
-        t1=5.0,
-        n_save=11,
+    a, b = (
+        sr.simulate(
+            0.05,
+            4.0,
+            0.3,
+            paper,
+            sr.make_model("hybrid", correction=np.array([[0.0] * 3, [w, 0.0, 0.0]])),
+            t1=5.0,
+            n_save=11,
+        )  # fmt: skip
+        for w in (0.5, 0.9)
     )
     assert float(b.h[-1]) > float(a.h[-1])  # a larger exponent of A/R below the centre: a smaller rise
     with pytest.raises(sr.ParameterError, match=r"`hybrid.correction` must be finite and in \(-10, 10\)"):

@@ -27,6 +27,8 @@ notebooks use is exported here; the underscored modules are implementation. Its 
 - Predicting runs (`_predict`): `predict_trajectories`, `run_scores` (RMSE, band coverage and
   width, CRPS), `log_predictive_density`, `run_log_likelihood` (per draw), `psis_loo_by_run` (PSIS-LOO
   with a run per observation, and its Pareto k), `stacking_weights`.
+- Leaving a run out without a refit (`_loro`): `fit_loro` (every run of a fit tempered away from
+  its draws), `temper_away`, `LeftOut`, `unconstrained_draws`.
 - Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
@@ -62,6 +64,10 @@ from ._likelihood import rate_prior as rate_prior
 from ._likelihood import rate_scaled as rate_scaled
 from ._likelihood import tau_prior as tau_prior
 from ._likelihood import trajectory_likelihood as trajectory_likelihood
+from ._loro import LeftOut as LeftOut
+from ._loro import fit_loro as fit_loro
+from ._loro import temper_away as temper_away
+from ._loro import unconstrained_draws as unconstrained_draws
 from ._map import MapResult as MapResult
 from ._map import chain_starts as chain_starts
 from ._map import laplace_covariance as laplace_covariance

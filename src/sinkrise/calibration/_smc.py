@@ -54,6 +54,10 @@ arviz's ESS counts the surviving lineages' likeness as autocorrelation (a conser
 
 Simulation-based calibration on the sparse 3-run design (benchmarks/log.md): v6 calibrated the
 hand-written sampler this replaces; v7 repeats it with this one (same replicates).
+
+`smc_chains` is the fit's sampler; `temper` is its loop for any first population and any pair
+of densities (log q, log ratio) compiled by `_programs_for`: `_loro` tempers one run's
+likelihood away from a fit's draws.
 """
 
 from __future__ import annotations
@@ -169,13 +173,11 @@ def _first_scale(kernel: str, d: int) -> float:
     return 2.38 / math.sqrt(d) if kernel == "rw" else d**-0.25
 
 
-def _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel="rw", n_particles=None):
-    """blackjax's adaptive tempered SMC with random-walk moves tuned from the particles
-    (`inner_kernel_tuning`), or HMC moves with the particles' covariance as inverse mass matrix
-    and a step size per particle tuned before each stage (`pretuning`, below)."""
-    sites = density._latent_sites(model_fn, dynamic, static)
-    log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
-    d = _dim(layout)
+def _algorithm(log_q, log_ratio, d, ess_target, num_mcmc_steps, kernel="rw", n_particles=None):
+    """blackjax's adaptive tempered SMC from `log_q` to `log_q + log_ratio` (flat points of `d`
+    coordinates) with random-walk moves tuned from the particles (`inner_kernel_tuning`), or HMC
+    moves with the particles' covariance as inverse mass matrix and a step size per particle
+    tuned before each stage (`pretuning`, below)."""
     if kernel == "rw":
         rw = blackjax.additive_step_random_walk.build_kernel()
 
@@ -232,31 +234,38 @@ def _proposal_root(particles, d):
 _PROGRAMS: dict = {}
 
 
-def _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel="rw"):
-    """(init, stage) for this model, static arguments and settings, jitted once: both take the
-    data (`dynamic`) as an argument and advance every population (leading axis) at once."""
-    key = (model_fn, static_key(static), layout, float(ess_target), int(num_mcmc_steps), kernel)
-    layout_dim = _dim(layout)
+def _model_densities(model_fn, static, layout):
+    """The tempered pair of a model: from its sample sites' base densities q to its posterior."""
+
+    def make(dynamic):
+        sites = density._latent_sites(model_fn, dynamic, static)
+        return _densities(model_fn, dynamic, static, sites, layout)
+
+    return make
+
+
+def _programs_for(make_densities, key, d, ess_target, num_mcmc_steps, kernel="rw"):
+    """(init, stage) for the tempered pair `make_densities(dynamic) -> (log q, log ratio)` (one
+    per `key`: model, static arguments and layout) and these settings, jitted once: both take
+    the data (`dynamic`) as an argument and advance every population (leading axis) at once."""
+    key = (key, d, float(ess_target), int(num_mcmc_steps), kernel)
     if key not in _PROGRAMS:
 
-        def init(X, dynamic):  # -> (SMC states, log p/q floored, log q + log p/q: log p where finite)
-            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel, X.shape[1])
-            sites = density._latent_sites(model_fn, dynamic, static)
-            log_q, log_ratio = _densities(model_fn, dynamic, static, sites, layout)
+        def init(X, dynamic):  # -> (SMC states, log ratio floored, log q + log ratio)
+            log_q, log_ratio = make_densities(dynamic)
+            alg = _algorithm(log_q, log_ratio, d, ess_target, num_mcmc_steps, kernel, X.shape[1])
             states = jax.vmap(alg.init)(X)
             ratio = jax.vmap(jax.vmap(log_ratio))(X)
             return states, ratio, jax.vmap(jax.vmap(log_q))(X) + ratio
 
         def stage(states, scale, keys, dynamic):
             n = states.sampler_state.particles.shape[1]
-            alg = _algorithm(model_fn, dynamic, static, layout, ess_target, num_mcmc_steps, kernel, n)
+            alg = _algorithm(*make_densities(dynamic), d, ess_target, num_mcmc_steps, kernel, n)
             states, info = jax.vmap(alg.step)(keys, states)
             rate = info.update_info.acceptance_rate
             acc = jnp.mean(rate, axis=tuple(range(1, rate.ndim)))
             if kernel == "hmc":  # step sizes tuned by pretuning: the scale reports their mean
-                scale = jnp.mean(jnp.exp(states.parameter_override["log_step"]), axis=1) / _first_scale(
-                    kernel, layout_dim
-                )
+                scale = jnp.mean(jnp.exp(states.parameter_override["log_step"]), axis=1) / _first_scale(kernel, d)
             else:  # the proposal's scale follows the acceptance rate towards 0.234 from stage to stage
                 scale = scale * jnp.clip(acc / 0.234, 0.25, 4.0)
                 sigma = states.parameter_override["sigma"] * scale[:, None, None, None]
@@ -282,6 +291,17 @@ class SmcResult(NamedTuple):
     acceptance: np.ndarray
 
 
+def _check_settings(kernel, ess_target, chains, particles, num_mcmc_steps):
+    if kernel not in KERNELS:
+        raise ValueError(f"`kernel` must be one of {', '.join(KERNELS)}, got {kernel!r}")
+    if not (0.0 < ess_target < 1.0):
+        raise ValueError(f"`ess_target` must lie in (0, 1), got {ess_target}")
+    if chains < 1 or particles < 2:
+        raise ValueError(f"`chains` must be >= 1 and `particles` >= 2, got {chains} and {particles}")
+    if num_mcmc_steps < 1:
+        raise ValueError(f"`num_mcmc_steps` must be >= 1, got {num_mcmc_steps}")
+
+
 def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 500, ess_target: float = 0.5,
                num_mcmc_steps: int = 25, max_stages: int = 500, kernel: str = "rw",
                progress: bool = True, desc: str = "SMC") -> SmcResult:  # fmt: skip
@@ -291,21 +311,32 @@ def smc_chains(model_fn, model_args, key, *, chains: int = 4, particles: int = 5
     leapfrog steps each, gradients of the log density). Raises `SmcError` when a population
     degenerates (no particle with a finite density) or its schedule needs more than `max_stages`
     stages."""
-    if kernel not in KERNELS:
-        raise ValueError(f"`kernel` must be one of {', '.join(KERNELS)}, got {kernel!r}")
-    if not (0.0 < ess_target < 1.0):
-        raise ValueError(f"`ess_target` must lie in (0, 1), got {ess_target}")
-    if chains < 1 or particles < 2:
-        raise ValueError(f"`chains` must be >= 1 and `particles` >= 2, got {chains} and {particles}")
-    if num_mcmc_steps < 1:
-        raise ValueError(f"`num_mcmc_steps` must be >= 1, got {num_mcmc_steps}")
+    _check_settings(kernel, ess_target, chains, particles, num_mcmc_steps)
     dynamic, static, _, layout = _setup(model_fn, model_args)
     d = _dim(layout)
-    init, stage = _programs_for(model_fn, static, layout, ess_target, num_mcmc_steps, kernel)
+    programs = _programs_for(_model_densities(model_fn, static, layout), (model_fn, static_key(static), layout), d,
+                             ess_target, num_mcmc_steps, kernel)  # fmt: skip
     k_init, k_run = jax.random.split(key)
     z0 = density.prior_draws_z(model_fn, model_args, k_init, chains * particles)
     X = jnp.reshape(_ravel(z0, layout, 1), (chains, particles, d))
+    return temper(programs, X, dynamic, layout, k_run, num_mcmc_steps=num_mcmc_steps, max_stages=max_stages,
+                  kernel=kernel, progress=progress, desc=desc)  # fmt: skip
+
+
+def temper(programs, X, dynamic, layout, key, *, num_mcmc_steps: int, max_stages: int, kernel: str,
+           progress: bool = True, desc: str = "SMC", first_from_particles: bool = False) -> SmcResult:  # fmt: skip
+    """Advance the populations `X` (population, particle, d), drawn from the pair's log q, to
+    log q + log ratio with the compiled `programs` (`_programs_for`), and one more stage at
+    b = 1; the `SmcResult` (module docstring). With `first_from_particles` the first stage's
+    random walk takes its proposal from the covariance of `X` (a population that is already a
+    posterior's draws), not from the unit one. Raises `SmcError` as `smc_chains` says."""
+    init, stage = programs
+    chains, particles, d = X.shape
+    k_run = key
     states, ratio, _ = init(X, dynamic)
+    if first_from_particles and kernel == "rw":
+        sigma = jax.vmap(lambda x: _proposal_root(x, d))(jnp.asarray(X))[:, None]
+        states = states._replace(parameter_override={"sigma": sigma})
     alive = np.asarray(ratio) > 0.5 * _FLOOR
     if not alive.any(axis=1).all():
         raise SmcError("SMC population degenerated: every particle of a population has zero density (no draw "
