@@ -139,7 +139,9 @@ def write_loro_scores(kept: dict) -> None:
 def stand_in(entry: dict) -> az.InferenceData:
     """A fit holding only the provenance an archived score recorded of its refit: what
     `reuse_mismatch` compares with the fit asked for."""
-    return az.InferenceData(posterior=xr.Dataset({"recorded": ((), 0.0)}, attrs=entry["fit"]))  # a group needs a variable
+    return az.InferenceData(
+        posterior=xr.Dataset({"recorded": ((), 0.0)}, attrs=entry["fit"])
+    )  # a group needs a variable
 
 
 def score_left_out(idata, run, train: TrajectorySet, n_pred: int, commit: str) -> dict:
