@@ -18,6 +18,8 @@ import numpy as np
 
 from sinkrise import MODELS, LearnedCorrection, Params, name_of
 from sinkrise.calibration import (
+    ENGINES,
+    FIT_ENGINE,
     fitted_model,
     max_rhat,
     psis_loo_by_run,
@@ -65,6 +67,14 @@ def write_report(args, fits, loro, sets, files, preds, fit):
                                             "leave-one-run-out warmup/draws": [args.loro_warmup, args.loro_draws]})
          + ".", ""]  # fmt: skip
     # the independent and the OU likelihood are every model's; the per-run rate likelihood is an addition
+    stale = [label[k] for k, idata in fits.items() if int(idata.posterior.attrs.get("fit_engine", 1)) != FIT_ENGINE]
+    if stale:  # allowed explicitly (`--allow-stale`), never silently
+        L += [f"**Stale fits**: {len(stale)} of the {len(fits)} fits"
+              + (f" and the leave-one-run-out scores of {len(args.loro_stale)} pairs" if args.loro_stale else "")
+              + f" were made by an earlier fitting engine than today's ({FIT_ENGINE}: {ENGINES[FIT_ENGINE]}; "
+              "`calibration.FIT_ENGINE`). They stand in only because `--allow-stale` was given: today's engine may "
+              "put these posteriors elsewhere (benchmarks/log.md: the default pair's seeds land 29 nats apart). "
+              "Refit them (`--reuse` without `--allow-stale`) before trusting a figure here.", ""]  # fmt: skip
     core = [p for p in args.missing if not p.endswith("/rate")]
     no_rate = [p.split("/")[0] for p in args.missing if p.endswith("/rate")]
     if core:

@@ -21,7 +21,8 @@ pair without its exact refits joins the stacking only where every run's Pareto k
 `--seeds 0,1` refits the best model with a second seed and reports R-hat over the chains of both.
 Fits are saved under --out and reused with --reuse (the script resumes: a fit already on disk is
 read, not redone, when it stands for the one asked: the same settings and runs, at least as many
-chains and draws, `calibration.reuse_mismatch`; any other is refitted, and the script says why).
+chains and draws, made by today's fitting engine, `calibration.reuse_mismatch`; any other is
+refitted, and the script says why; `--allow-stale` lets fits of an earlier engine stand in).
 
 Every main fit is also kept, compact, in the repository: `inference/fits/prediction/NAME.nc` holds
 its posterior, sample statistics, run metadata and provenance (about 0.2 MB; the predictive and the
@@ -72,6 +73,7 @@ from dem_report import write_report  # noqa: E402  (inference/dem_report.py, bes
 
 from sinkrise import MODELS, source_commit  # noqa: E402
 from sinkrise.calibration import (  # noqa: E402
+    FIT_ENGINE,
     LIKELIHOODS,
     FitJob,
     FitSettings,
@@ -119,7 +121,8 @@ def archived(out: Path) -> Path:
 LORO_SCORES = ARCHIVE / "loro-scores.json"
 # what a leave-one-run-out fit's scores record of it, so that they stand for it as the fit would
 # (`reuse_mismatch` reads these attributes)
-_FIT_ATTRS = ("sampler", "data_sha256", "smooth_switch", "solver_settings", "source_commit", "variant", "likelihood")
+_FIT_ATTRS = ("sampler", "data_sha256", "smooth_switch", "solver_settings", "source_commit", "variant", "likelihood",
+              "fit_engine")  # fmt: skip
 
 
 def read_loro_scores() -> dict:
@@ -173,6 +176,9 @@ def main(argv=None):
     ap.add_argument("--figures", default=str(ROOT / "docs" / "figures"))
     ap.add_argument("--reuse", action="store_true", help="read fits already saved under --out")
     ap.add_argument("--fits-only", action="store_true", help="make the fits, write no report")
+    ap.add_argument("--allow-stale", action="store_true",
+                    help="with --reuse, let fits (and leave-one-run-out scores) made by an earlier fitting engine "
+                         "stand in (`calibration.FIT_ENGINE`); without it they are refitted")  # fmt: skip
     ap.add_argument(
         "--available",
         action="store_true",
@@ -197,7 +203,7 @@ def main(argv=None):
         print(f"--fast-compile: not applied ({why})", flush=True)
     args.commit = source_commit()  # the code that runs, before anything is written into the checkout
     args.reuse = args.reuse or args.available
-    args.missing, args.loro_missing, args.loro_partial = [], [], {}
+    args.missing, args.loro_missing, args.loro_partial, args.loro_stale = [], [], {}, []
     models = [m for m in args.models.split(",") if m]
     liks = [x for x in args.likelihoods.split(",") if x]
     for m in models:
@@ -230,7 +236,7 @@ def main(argv=None):
             for path in (Path(j.out), archived(Path(j.out))):
                 if not path.exists():
                     continue
-                why = reuse_mismatch(az.from_netcdf(path), j.settings, j.run_ids, [j.data])
+                why = reuse_mismatch(az.from_netcdf(path), j.settings, j.run_ids, [j.data], args.allow_stale)
                 if why is None:
                     saved_at[j.out] = path
                     break
@@ -303,7 +309,7 @@ def main(argv=None):
                 entry = kept.get(f"{k[0]}/{k[1]}", {}).get(k[2])
                 ok = args.reuse and entry is not None and entry["n_pred"] == args.n_pred
                 return entry if ok and reuse_mismatch(stand_in(entry), jobs[k].settings, jobs[k].run_ids,
-                                                      [jobs[k].data]) is None else None  # fmt: skip
+                                                      [jobs[k].data], args.allow_stale) is None else None  # fmt: skip
 
             if args.available:  # only the pairs whose twelve left-out runs are all scored or on disk
                 n_ready = {k: sum(scored((*k, r.run_id)) is not None or on_disk(jobs[(*k, r.run_id)])
@@ -324,6 +330,8 @@ def main(argv=None):
                     entries[r.run_id] = scored(k) or score_left_out(held[k], r, train, args.n_pred, args.commit)
                 kept[f"{m}/{x}"] = entries
                 write_loro_scores(kept)  # after each pair: a report stopped part-way resumes from here
+                if any(int(e["fit"].get("fit_engine", 1)) != FIT_ENGINE for e in entries.values()):
+                    args.loro_stale.append(f"{m}/{x}")
                 loro[(m, x)] = {"lpd": [e["lpd"] for e in entries.values()],
                                 "scores": [e["scores"] for e in entries.values()],
                                 "rhat": [e["rhat"] for e in entries.values()]}  # fmt: skip

@@ -24,7 +24,7 @@ def test_one_pair_of_the_report_regenerates_from_the_archive(tmp_path, monkeypat
 
     doc = tmp_path / "dem-prediction.md"
     model, lik = (s.strip() for s in PAIR.split("/"))
-    predict_dem.main(["--models", model, "--likelihoods", lik, "--available", "--loro", "--scheduler", "none",
+    predict_dem.main(["--models", model, "--likelihoods", lik, "--available", "--allow-stale", "--loro", "--scheduler", "none",
                       "--out", str(tmp_path / "fits"), "--doc", str(doc), "--figures", str(tmp_path / "fig")])  # fmt: skip
     new, old = _rows(doc.read_text()), _rows(REPORT.read_text())
     assert "## Leave one run out (training runs) and stacking" in doc.read_text()  # from the archived scores

@@ -11,7 +11,16 @@ import numpy as np
 import pytest
 
 import sinkrise as sr
-from sinkrise.calibration import FitSettings, constant_data, file_sha256, make_batch, reusable_fit, reuse_mismatch
+from sinkrise.calibration import (
+    FIT_ENGINE,
+    FitSettings,
+    constant_data,
+    file_sha256,
+    fit_provenance,
+    make_batch,
+    reusable_fit,
+    reuse_mismatch,
+)
 from sinkrise.data import load, save
 from sinkrise.synthetic import make_synthetic
 
@@ -26,7 +35,7 @@ def _saved_fit(settings: FitSettings, data_file, drop=()):
     idata = az.from_dict(posterior={"C": np.full((settings.chains, 3), 1000.0)})
     idata.add_groups(constant_data=constant_data(base, make_batch(ts, base), [r.run_id for r in ts.runs]))
     recorded = {k: v for k, v in dataclasses.asdict(settings).items() if k not in drop}
-    idata.posterior.attrs.update(sampler=json.dumps(recorded),
+    idata.posterior.attrs.update(sampler=json.dumps(recorded), fit_engine=FIT_ENGINE,
                                  data_sha256=json.dumps({str(data_file): file_sha256(data_file)}))  # fmt: skip
     return idata
 
@@ -88,6 +97,35 @@ def test_an_unrecorded_setting_is_the_old_default_or_a_difference(data_file):
     assert reuse_mismatch(_saved_fit(made, data_file, drop=("smc_steps",)), made) == "smc_steps not recorded (asked 25)"
     old.posterior.attrs.pop("sampler")
     assert reuse_mismatch(old, made) == "it records no sampler settings"
+
+
+def test_a_fit_of_an_earlier_engine_is_stale_unless_allowed(data_file, tmp_path):
+    """A fit made by an earlier fitting engine (one that records none was made by engine 1, the
+    Adam-only MAP) does not stand for a fit made today: `--reuse` refuses it unless stale fits are
+    allowed explicitly."""
+    made = FitSettings(chains=2, warmup=100, draws=100, progress=False)
+    old = _saved_fit(made, data_file)
+    old.posterior.attrs.pop("fit_engine")
+    why = reuse_mismatch(old, made)
+    assert (
+        why == f"made by fit engine 1 (Adam-only MAP), today's is {FIT_ENGINE} (the L-BFGS-polished MAP): a stale fit"
+    )
+    assert reuse_mismatch(old, made, allow_stale=True) is None
+    path = tmp_path / "old.nc"
+    old.to_netcdf(path)
+    with pytest.raises(FileExistsError, match="a stale fit"):
+        reusable_fit(path, made)
+    assert reusable_fit(path, made, allow_stale=True) is not None
+
+
+def test_a_fit_records_the_engine_that_made_it():
+    prov = fit_provenance(FitSettings(progress=False), _FakeMap(), {"mass_init": "laplace", "map": 0.0, "sample": 0.0},
+                          sr.Params.paper())  # fmt: skip
+    assert prov["fit_engine"] == FIT_ENGINE
+
+
+class _FakeMap:  # a MAP result with no values: the provenance's other fields do not read it
+    values: dict = {}
 
 
 def test_reusable_fit_reads_refuses_or_yields_to_force(data_file, tmp_path):

@@ -53,6 +53,8 @@ from ._fit import calibrate as calibrate
 from ._fit import fit_provenance as fit_provenance
 from ._fit import run_fit_job as run_fit_job
 from ._io import COMPACT_GROUPS as COMPACT_GROUPS
+from ._io import ENGINES as ENGINES
+from ._io import FIT_ENGINE as FIT_ENGINE
 from ._io import compact_fit as compact_fit
 from ._io import file_sha256 as file_sha256
 from ._io import reusable_fit as reusable_fit

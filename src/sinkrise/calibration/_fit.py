@@ -27,7 +27,7 @@ from .._provenance import source_commit
 from ..data import TrajectorySet
 from . import _density as density
 from ._diagnostics import dead_chains, diagnostics, optima_outside_draws
-from ._io import file_sha256, save_idata
+from ._io import FIT_ENGINE, file_sha256, save_idata
 from ._map import MapResult, chain_starts, laplace_covariance, map_fit
 from ._meta import constant_data
 from ._model import REPORTED, SOLVER_SETTINGS, VAR_NAMES, make_batch, model
@@ -69,6 +69,7 @@ def fit_provenance(settings: FitSettings, fit: MapResult, timing: dict, base: Pa
     return {
         "sinkrise_version": __version__,
         "source_commit": source_commit(),
+        "fit_engine": FIT_ENGINE,
         "data_sha256": json.dumps({str(f): file_sha256(f) for f in data_files}),
         "variant": settings.variant,
         "likelihood": settings.likelihood,

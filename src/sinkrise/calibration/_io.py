@@ -14,7 +14,15 @@ import arviz as az
 from .._atomic import atomic_path, refuse_overwrite
 from ._meta import UNRECORDED_SOLVER, UNRECORDED_SWITCH, runs_of
 
-__all__ = ["save_idata", "file_sha256", "compact_fit", "COMPACT_GROUPS", "reuse_mismatch", "reusable_fit"]
+__all__ = ["save_idata", "file_sha256", "compact_fit", "COMPACT_GROUPS", "reuse_mismatch", "reusable_fit",
+           "FIT_ENGINE", "ENGINES"]  # fmt: skip
+
+# The fitting engine's version, recorded in every fit (`fit_engine`). It is raised when a change to
+# the MAP, the samplers or the likelihood moves fits of the same settings to other posterior regions,
+# so that a fit made before it does not stand for one made today (`reuse_mismatch`), unless a caller
+# allows stale fits explicitly. A fit that records none was made by engine 1.
+ENGINES = {1: "Adam-only MAP", 2: "the L-BFGS-polished MAP"}
+FIT_ENGINE = max(ENGINES)
 
 # what a fit needs to be predicted from again and diagnosed: its draws with the provenance in
 # their attrs, the sampler's statistics, and the run metadata
@@ -57,7 +65,8 @@ _NOT_COMPARED = ("progress", "ppc_draws")
 _UNRECORDED = {"switch": UNRECORDED_SWITCH, "solver": UNRECORDED_SOLVER, "smc_kernel": "rw"}
 
 
-def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=()) -> str | None:
+def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(),
+                   allow_stale: bool = False) -> str | None:  # fmt: skip
     """Why the saved fit `idata` cannot stand for a fit of `run_ids` (None: not compared) of
     `data_files` with `settings` (a `FitSettings`), or None when it can: every recorded setting
     that shapes the posterior equal to the asked one, the chains, warmup, draws and MAP starts at
@@ -68,7 +77,8 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     compared: they are its discretisation, each change of which was measured to move the
     likelihood's depths by about 1e-4 m at most (`SOLVER_SETTINGS`' comment; benchmarks/log.md,
     the solver entries), so a fit made before one still stands for the fit asked
-    (docs/dem-prediction.md lists each reused fit's)."""
+    (docs/dem-prediction.md lists each reused fit's). A fit made by an earlier fitting engine
+    (`FIT_ENGINE`) is a difference unless `allow_stale`."""
     attrs = idata.posterior.attrs
     try:
         saved = json.loads(attrs["sampler"])
@@ -78,6 +88,10 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     for name in ("solver", "smc_kernel"):
         saved.setdefault(name, _UNRECORDED[name])
     why = []
+    engine = int(attrs.get("fit_engine", 1))
+    if engine != FIT_ENGINE and not allow_stale:
+        why.append(f"made by fit engine {engine} ({ENGINES.get(engine, 'unknown')}), today's is {FIT_ENGINE} "
+                   f"({ENGINES[FIT_ENGINE]}): a stale fit")  # fmt: skip
     for name, want in dataclasses.asdict(settings).items():
         if name in _NOT_COMPARED:
             continue
@@ -102,7 +116,8 @@ def reuse_mismatch(idata: az.InferenceData, settings, run_ids=None, data_files=(
     return "; ".join(why) or None
 
 
-def reusable_fit(path, settings, run_ids=None, data_files=(), force: bool = False) -> az.InferenceData | None:
+def reusable_fit(path, settings, run_ids=None, data_files=(), force: bool = False,
+                 allow_stale: bool = False) -> az.InferenceData | None:  # fmt: skip
     """The fit saved at `path` when it stands for the asked one (`reuse_mismatch`), None when
     there is none or, with `force`, when it was made otherwise (the caller refits and replaces it).
     Without `force` such a fit raises FileExistsError naming the difference: what `--reuse` reads
@@ -111,7 +126,7 @@ def reusable_fit(path, settings, run_ids=None, data_files=(), force: bool = Fals
     if not path.exists():
         return None
     idata = az.from_netcdf(path)
-    why = reuse_mismatch(idata, settings, run_ids, data_files)
+    why = reuse_mismatch(idata, settings, run_ids, data_files, allow_stale)
     if why is None:
         return idata
     if force:
