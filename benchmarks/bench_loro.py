@@ -20,7 +20,6 @@ search. The figures go to benchmarks/README.md (latest) and benchmarks/log.md (h
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import time
 from pathlib import Path
@@ -33,17 +32,17 @@ import arviz as az  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sinkrise.calibration import (  # noqa: E402
-    FitSettings,
     base_from,
     calibrate,
     fit_loro,
-    fitted_model,
-    make_batch,
+    fit_model_args,
+    log_predictive_density,
     model,
     observation_times,
     predict_trajectories,
     programs,
     psis_loo_by_run,
+    recorded_settings,
     run_log_likelihood,
     runs_of,
     unconstrained_draws,
@@ -51,11 +50,6 @@ from sinkrise.calibration import (  # noqa: E402
 from sinkrise.data import TrajectorySet, load  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _log_mean_exp(x):
-    x = np.asarray(x, float)
-    return float(x.max() + np.log(np.mean(np.exp(x - x.max()))))
 
 
 def _flat(z: dict) -> dict:  # (chain, draw, ...) -> (chain * draw, ...)
@@ -78,12 +72,9 @@ def main():
     fitted = [r["run_id"] for r in runs_of(full)]
     runs = [r for r in args.runs.split(",") if r] or fitted
     rows = json.loads(Path(args.out).read_text()) if args.out and Path(args.out).exists() else {}
-    physics, smooth, lik = fitted_model(full)
     base = base_from(full)
     pad = observation_times(full)[0].shape[1]
-    saved = json.loads(full.posterior.attrs["sampler"])
-    known = {f.name for f in dataclasses.fields(FitSettings)}
-    settings = FitSettings(**{k: v for k, v in saved.items() if k in known} | {"progress": False})
+    settings = recorded_settings(full, progress=False)
     by_id = {r.run_id: r for r in data.runs}
     train = TrajectorySet([by_id[r] for r in fitted], data.attrs).validate()
 
@@ -113,9 +104,9 @@ def main():
             row["refit_s"] = time.perf_counter() - t0
             n = refit.posterior.sizes["chain"] * refit.posterior.sizes["draw"]
             one = TrajectorySet([by_id[rid]], data.attrs).validate()
-            row["refit_lpd"] = _log_mean_exp(run_log_likelihood(predict_trajectories(refit, one, n_draws=n))[:, 0])
+            row["refit_lpd"] = float(log_predictive_density(predict_trajectories(refit, one, n_draws=n))[0])
             # the run-less posterior's potential at both draws: one mode or two
-            rest_args = (make_batch(rest, base, pad_to=pad), base, physics, smooth, True, settings.solver, lik)
+            rest_args = fit_model_args(full, rest.runs, data)
             zr = unconstrained_draws(
                 model, rest_args, {k: refit.posterior[k].values for k in refit.posterior.data_vars}
             )

@@ -311,23 +311,24 @@ def main(argv=None):
                 return entry if ok and reuse_mismatch(stand_in(entry), jobs[k].settings, jobs[k].run_ids,
                                                       [jobs[k].data], args.allow_stale) is None else None  # fmt: skip
 
+            standing = {k: scored(k) for k in jobs}  # checked once: each check hashes the data file
             if args.available:  # only the pairs whose twelve left-out runs are all scored or on disk
-                n_ready = {k: sum(scored((*k, r.run_id)) is not None or on_disk(jobs[(*k, r.run_id)])
+                n_ready = {k: sum(standing[(*k, r.run_id)] is not None or on_disk(jobs[(*k, r.run_id)])
                                   for r in train.runs) for k in pairs}  # fmt: skip
                 done = [k for k in pairs if n_ready[k] == len(train.runs)]
                 args.loro_partial = {k: n for k, n in n_ready.items() if k not in done}
                 args.loro_missing = [f"{m}/{x}" for m, x in pairs if (m, x) not in done]
                 pairs, jobs = done, {k: j for k, j in jobs.items() if k[:2] in done}
-            held = fit_all({k: j for k, j in jobs.items() if scored(k) is None})
+            held = fit_all({k: j for k, j in jobs.items() if standing[k] is None})
             if args.fits_only:  # the scores below are the report's
                 return
             for m, x in pairs:
-                if any(scored((m, x, r.run_id)) is None for r in train.runs):
+                if any(standing[(m, x, r.run_id)] is None for r in train.runs):
                     release_compiled()
                 entries = {}
                 for r in train.runs:
                     k = (m, x, r.run_id)
-                    entries[r.run_id] = scored(k) or score_left_out(held[k], r, train, args.n_pred, args.commit)
+                    entries[r.run_id] = standing[k] or score_left_out(held[k], r, train, args.n_pred, args.commit)
                 kept[f"{m}/{x}"] = entries
                 write_loro_scores(kept)  # after each pair: a report stopped part-way resumes from here
                 if any(int(e["fit"].get("fit_engine", 1)) != FIT_ENGINE for e in entries.values()):

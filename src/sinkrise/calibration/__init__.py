@@ -28,7 +28,8 @@ notebooks use is exported here; the underscored modules are implementation. Its 
   width, CRPS), `log_predictive_density`, `run_log_likelihood` (per draw), `psis_loo_by_run` (PSIS-LOO
   with a run per observation, and its Pareto k), `stacking_weights`.
 - Leaving a run out without a refit (`_loro`): `fit_loro` (every run of a fit tempered away from
-  its draws), `temper_away`, `LeftOut`, `unconstrained_draws`.
+  its draws), `fit_model_args` (a fit's model arguments on given runs), `temper_away`, `LeftOut`,
+  `unconstrained_draws`; `recorded_settings` (the `FitSettings` a fit records).
 - Checks and reports: `posterior_draws`, `data_setup`, `observed_rise`, `loo_pit_inputs`, `ppc_plane`,
   `posterior_table`, `fit_header`, `loo_table`, `fate_table`, `vc_at`.
 - The paper's claims: `load_claims`, `claims_log_likelihood`, `claims_model`, `calibrate_claims`,
@@ -68,6 +69,7 @@ from ._likelihood import tau_prior as tau_prior
 from ._likelihood import trajectory_likelihood as trajectory_likelihood
 from ._loro import LeftOut as LeftOut
 from ._loro import fit_loro as fit_loro
+from ._loro import fit_model_args as fit_model_args
 from ._loro import temper_away as temper_away
 from ._loro import unconstrained_draws as unconstrained_draws
 from ._map import MapResult as MapResult
@@ -126,6 +128,7 @@ from ._sbc import sbc as sbc
 from ._sbc import simulate_design as simulate_design
 from ._settings import SAMPLERS as SAMPLERS
 from ._settings import FitSettings as FitSettings
+from ._settings import recorded_settings as recorded_settings
 from ._smc import KERNELS as SMC_KERNELS  # noqa: F401 (public: the SMC moves)
 from ._smc import SmcError as SmcError
 from ._smc import SmcResult as SmcResult

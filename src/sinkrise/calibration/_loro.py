@@ -35,8 +35,6 @@ per run, `rate`, does not).
 
 from __future__ import annotations
 
-import dataclasses
-import json
 from typing import NamedTuple
 
 import equinox as eqx
@@ -46,16 +44,17 @@ import numpy as np
 from numpyro import handlers
 from numpyro.distributions import biject_to
 from numpyro.infer.util import constrain_fn
+from scipy.special import logsumexp
 
 from .._compile_cache import static_key
 from ..data import TrajectorySet
 from . import _density as density
 from ._meta import base_from, fitted_model, observation_times, runs_of
 from ._model import make_batch, model
-from ._settings import FitSettings
+from ._settings import recorded_settings
 from ._smc import _FLOOR, SmcResult, _check_settings, _dim, _layout, _programs_for, _ravel, _unravel, temper
 
-__all__ = ["LeftOut", "fit_loro", "temper_away", "unconstrained_draws"]
+__all__ = ["LeftOut", "fit_loro", "fit_model_args", "temper_away", "unconstrained_draws"]
 
 
 class LeftOut(NamedTuple):
@@ -137,16 +136,25 @@ def temper_away(model_fn, model_args, one_args, z_draws: dict, key, *, ess_targe
                  kernel=kernel, progress=progress, desc="leave one run out", first_from_particles=True)  # fmt: skip
     # log Z per population estimates -log p(y_i | D_-i); their mean in the linear scale, and its error
     log_z = np.asarray(res.log_evidence, float)
-    top = log_z.max()
-    mean_z = np.exp(log_z - top)
-    lpd = -(top + np.log(mean_z.mean()))
+    lpd = -(logsumexp(log_z) - np.log(chains))
     lpd_se = float(np.std(-log_z, ddof=1) / np.sqrt(chains)) if chains > 1 else float("nan")
     # the final particles: log mean of p(y_i | theta), from the init program (same shapes, no compile)
     X_end = jnp.reshape(_ravel(res.chains.z, layout, 2), (chains, particles, d))
     ll = -np.asarray(programs[0](X_end, both)[1], float).ravel()
     ll = ll[ll < -0.5 * _FLOOR]
-    lpd_draws = float(np.max(ll) + np.log(np.mean(np.exp(ll - np.max(ll)))))
+    lpd_draws = float(logsumexp(ll) - np.log(len(ll)))
     return LeftOut(float(lpd), lpd_se, lpd_draws, res)
+
+
+def fit_model_args(idata, runs, data) -> tuple:
+    """The arguments of `_model.model` for the fit `idata`'s own model, error model, solver and
+    fixed parameters on `runs` (of the `TrajectorySet` `data`), padded as the fit's runs were."""
+    physics, smooth, likelihood = fitted_model(idata)
+    base = base_from(idata)
+    batch = make_batch(
+        TrajectorySet(list(runs), data.attrs).validate(), base, pad_to=observation_times(idata)[0].shape[1]
+    )
+    return (batch, base, physics, smooth, True, recorded_settings(idata).solver, likelihood)
 
 
 def fit_loro(idata, data, key, *, run_ids=None, ess_target: float = 0.5, num_mcmc_steps: int = 25,
@@ -154,29 +162,19 @@ def fit_loro(idata, data, key, *, run_ids=None, ess_target: float = 0.5, num_mcm
     """{run id: `LeftOut`} for the runs `run_ids` (default: every fitted run) of the fit `idata`
     to `data` (the `TrajectorySet` it was fitted to): its posterior draws, one population per
     chain, tempered away from each run in turn (`temper_away`) under the fit's own model, error
-    model, solver and fixed parameters. The runs' programs are compiled once."""
+    model, solver and fixed parameters (`fit_model_args`). The runs' programs are compiled once."""
     fitted = [r["run_id"] for r in runs_of(idata)]
     by_id = {r.run_id: r for r in data.runs}
     missing = [rid for rid in fitted if rid not in by_id]
     if missing:
         raise ValueError(f"the data lack the fitted run(s) {', '.join(missing)}")
-    saved = json.loads(idata.posterior.attrs["sampler"])
-    settings = FitSettings(**{k: v for k, v in saved.items() if k in {f.name for f in dataclasses.fields(FitSettings)}})
-    physics, smooth, likelihood = fitted_model(idata)
-    base = base_from(idata)
-    pad = observation_times(idata)[0].shape[1]
-    runs = [by_id[rid] for rid in fitted]
-
-    def args_of(rs):
-        batch = make_batch(TrajectorySet(rs, data.attrs).validate(), base, pad_to=pad)
-        return (batch, base, physics, smooth, True, settings.solver, likelihood)
-
-    full = args_of(runs)
+    full = fit_model_args(idata, [by_id[rid] for rid in fitted], data)
     post = idata.posterior
     z = unconstrained_draws(model, full, {k: post[k].values for k in post.data_vars})
     out = {}
     for rid in run_ids or fitted:
-        out[rid] = temper_away(model, full, args_of([by_id[rid]]), z, jax.random.fold_in(key, fitted.index(rid)),
-                               ess_target=ess_target, num_mcmc_steps=num_mcmc_steps, kernel=kernel,
-                               max_stages=max_stages, progress=progress)  # fmt: skip
+        out[rid] = temper_away(model, full, fit_model_args(idata, [by_id[rid]], data), z,
+                               jax.random.fold_in(key, fitted.index(rid)), ess_target=ess_target,
+                               num_mcmc_steps=num_mcmc_steps, kernel=kernel, max_stages=max_stages,
+                               progress=progress)  # fmt: skip
     return out

@@ -1,8 +1,8 @@
 """The samplers behind one interface, `run_sampler(model_fn, model_args, settings, key)`:
 multi-start MAP, then the step the registry `SAMPLER_STEPS[settings.sampler]` names: NUTS
 (numpyro's kernel, `_nuts.nuts_chains`, from Laplace-dispersed starts with the Laplace covariance
-as the initial dense mass matrix) or blackjax's tempered SMC (`_smc.smc_chains`); either way a `SamplerFit` with numpyro-like accessors and
-`to_inference_data`. Solver breakdowns inside a fit are rejections (NaN: `sinkrise._errors_mode`)."""
+as the initial dense mass matrix) or blackjax's tempered SMC (`_smc.smc_chains`); either way a
+`SamplerFit` with numpyro-like accessors and `to_inference_data`. Solver breakdowns inside a fit are rejections (NaN: `sinkrise._errors_mode`)."""
 
 from __future__ import annotations
 
@@ -96,14 +96,16 @@ def _nuts(model_fn, model_args, settings: FitSettings, fit, key):
     matrix, chains started from independent draws of that Laplace approximation."""
     # every gradient of the fit in blocks of the MAP's starts: one compiled gradient program
     width = settings.map_starts
+    t0 = time.perf_counter()
     cov = laplace_covariance(model_fn, model_args, fit.z, width=width) if settings.dense_mass else None
+    t_laplace = time.perf_counter() - t0  # counted with the MAP's time, as its approximation
     z_init = chain_starts(fit.z, cov, jax.random.fold_in(key, 1), settings.chains, settings.init_spread)
     chains = nuts_chains(
         model_fn, model_args, z_init, cov, key, warmup=settings.warmup, draws=settings.draws,
         target_accept=settings.target_accept, max_tree_depth=settings.max_tree_depth,
         dense_mass=settings.dense_mass, progress=settings.progress, z_fallback=fit.z, width=width,
     )  # fmt: skip
-    return chains, {"mass_init": "laplace" if cov is not None else "identity"}
+    return chains, {"mass_init": "laplace" if cov is not None else "identity", "laplace_s": t_laplace}
 
 
 def _smc(model_fn, model_args, settings: FitSettings, fit, key):
@@ -119,7 +121,8 @@ def _smc(model_fn, model_args, settings: FitSettings, fit, key):
 
 
 # The sampler registry: name -> step run after the MAP, `(model_fn, model_args, settings, map
-# result, key) -> (Chains, provenance extras)`; `FitSettings.sampler` is one of its names.
+# result, key) -> (Chains, provenance extras)`, the extras' `laplace_s` (time spent on the MAP's
+# Laplace approximation) counted with the MAP; `FitSettings.sampler` is one of its names.
 # A new sampler is one function here and its name in `_settings.SAMPLERS`.
 SAMPLER_STEPS = {"nuts": _nuts, "smc": _smc}
 
@@ -132,7 +135,10 @@ def _run_sampler(model_fn, model_args, settings: FitSettings, key):
     t0 = time.perf_counter()
     chains, extra = SAMPLER_STEPS[settings.sampler](model_fn, model_args, settings, fit, k_mcmc)
     result = SamplerFit(chains, model_fn, model_args, sampler=settings.sampler)
-    t_sample = time.perf_counter() - t0
+    # the Laplace approximation at the MAP (NUTS's mass matrix) is timed with the MAP
+    t_laplace = extra.pop("laplace_s", 0.0)
+    t_map += t_laplace
+    t_sample = time.perf_counter() - t0 - t_laplace
     timing = {"map": t_map, "sample": t_sample, "sampler": settings.sampler, "mass_init": extra.pop("mass_init"),
               "optima_outside_draws": optima_outside_draws(fit, chains), **extra}  # fmt: skip
     if settings.sampler == "nuts":

@@ -12,7 +12,7 @@ from .._validate import check_choice
 from ._model import DEFAULT_SOLVER, LIKELIHOODS, SOLVER_SETTINGS
 from ._smc import KERNELS as SMC_KERNELS
 
-__all__ = ["FitSettings", "SAMPLERS"]
+__all__ = ["FitSettings", "SAMPLERS", "recorded_settings"]
 
 SAMPLERS = ("nuts", "smc")  # the samplers behind `run_sampler` (`_samplers`)
 
@@ -63,3 +63,13 @@ class FitSettings:
     def model(self) -> Model:
         """The `Model` fitted: the registered `variant` with this `switch`."""
         return dataclasses.replace(resolve_model(self.variant), switch=self.switch)
+
+
+def recorded_settings(idata, **changes) -> FitSettings:
+    """The `FitSettings` a saved fit records in its provenance (`sampler`), with `changes`; a
+    recorded field this version no longer has is dropped."""
+    import json
+
+    saved = json.loads(idata.posterior.attrs["sampler"])
+    known = {f.name for f in dataclasses.fields(FitSettings)}
+    return FitSettings(**({k: v for k, v in saved.items() if k in known} | changes))
